@@ -1,0 +1,40 @@
+"""What the UI's buttons call: the pipeline implements this protocol, the viewer only calls it.
+
+Every call runs in the viewer's single worker thread, one at a time, never in a browser's
+request: a browser that closes mid-call changes nothing, and the call's result is drawn
+for every connected browser.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Protocol, runtime_checkable
+
+from flowgrasp.view.snapshot import Snapshot
+
+
+@runtime_checkable
+class ViewController(Protocol):
+    """The pick pipeline as the UI sees it. Each call returns the snapshot to draw."""
+
+    categories: Sequence[str]
+    """Category names offered in the new-scene dropdown."""
+
+    def new_scene(self, *, seed: int, category: str | None, num_objects: int) -> Snapshot:
+        """Build a fresh seeded scene. ``category`` None mixes categories."""
+        ...
+
+    def run_perception(self, *, num_candidates: int) -> Snapshot:
+        """Observe the scene and estimate the objects' pose distributions."""
+        ...
+
+    def plan(self) -> Snapshot:
+        """Plan a grasp on the target from the current pose distribution."""
+        ...
+
+    def execute(self, *, on_step: Callable[[Snapshot], None]) -> Snapshot:
+        """Run the chosen grasp; call ``on_step`` with intermediate snapshots as it moves.
+
+        Returns the final snapshot, with the outcome in its panel.
+        """
+        ...

@@ -1,0 +1,91 @@
+"""The control panel's widgets. Only builds them; the app wires their callbacks."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import viser
+
+from flowgrasp.view.config import ViewConfig
+from flowgrasp.view.layers import LAYERS
+
+ANY_CATEGORY = "any"
+"""Category dropdown entry that mixes categories (``category=None``)."""
+NO_OBJECT = "(none)"
+"""Object dropdown entry while no object has a pose distribution."""
+
+
+@dataclass(frozen=True)
+class Controls:
+    """Handles of the panel's widgets."""
+
+    panel: viser.GuiMarkdownHandle
+    seed: viser.GuiNumberHandle[int]
+    category: viser.GuiDropdownHandle[str]
+    num_objects: viser.GuiNumberHandle[int]
+    new_scene: viser.GuiButtonHandle
+    num_candidates: viser.GuiSliderHandle[int]
+    run_perception: viser.GuiButtonHandle
+    plan: viser.GuiButtonHandle
+    execute: viser.GuiButtonHandle
+    selected: viser.GuiDropdownHandle[str]
+    layers: dict[str, viser.GuiCheckboxHandle]
+    export: viser.GuiButtonHandle
+
+    @property
+    def actions(self) -> tuple[viser.GuiButtonHandle, ...]:
+        """The buttons that start a pipeline call (disabled while one runs)."""
+        return (self.new_scene, self.run_perception, self.plan, self.execute)
+
+
+def build_controls(gui: viser.GuiApi, *, cfg: ViewConfig, categories: Sequence[str]) -> Controls:
+    """Add the panel's widgets, initialised from ``cfg``."""
+    panel = gui.add_markdown("Starting...")
+    with gui.add_folder("Scene"):
+        seed = gui.add_number("Seed", initial_value=int(cfg.seed), step=1)
+        options = (ANY_CATEGORY, *categories)
+        category = gui.add_dropdown(
+            "Category",
+            options=options,
+            initial_value=cfg.category if cfg.category in options else ANY_CATEGORY,
+        )
+        num_objects = gui.add_number(
+            "Objects", initial_value=int(cfg.objects), min=1, max=10, step=1
+        )
+        new_scene = gui.add_button("New scene", icon=viser.Icon.REFRESH)
+    with gui.add_folder("Pick"):
+        num_candidates = gui.add_slider(
+            "Candidates", min=1, max=200, step=1, initial_value=int(cfg.num_candidates)
+        )
+        run_perception = gui.add_button("Run perception", icon=viser.Icon.EYE)
+        plan = gui.add_button("Plan", icon=viser.Icon.ROUTE)
+        execute = gui.add_button("Execute", icon=viser.Icon.PLAYER_PLAY)
+    with gui.add_folder("Layers"):
+        selected = gui.add_dropdown(
+            "Candidates of", options=(NO_OBJECT,), hint="Object whose pose candidates are shown"
+        )
+        layers = {
+            layer.key: gui.add_checkbox(layer.label, initial_value=layer.visible)
+            for layer in LAYERS
+        }
+    with gui.add_folder("Share"):
+        export = gui.add_button(
+            "Export HTML",
+            icon=viser.Icon.DOWNLOAD,
+            hint="Save the scene as a standalone page that opens without a server",
+        )
+    return Controls(
+        panel=panel,
+        seed=seed,
+        category=category,
+        num_objects=num_objects,
+        new_scene=new_scene,
+        num_candidates=num_candidates,
+        run_perception=run_perception,
+        plan=plan,
+        execute=execute,
+        selected=selected,
+        layers=layers,
+        export=export,
+    )

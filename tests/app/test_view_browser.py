@@ -1,0 +1,271 @@
+"""The web UI in a real headless Chromium: what it draws, what its buttons do, the export.
+
+The viewer's camera is placed by the test, so every check knows where a thing projects on
+screen and looks for its colour there: the target's orange point cloud, the chosen
+grasp's magenta glyph. Screenshots land in ``test-artifacts/``.
+"""
+
+from __future__ import annotations
+
+import shutil
+import socket
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_view_synthetic import TARGET_POINTS_RGB, SyntheticController, ready_snapshot
+
+from flowgrasp.view import ViewConfig
+from flowgrasp.view.glyphs import CHOSEN_GRASP_RGB, box_edges, gripper_edges, posed_segments
+from flowgrasp.view.snapshot import Snapshot
+
+pytestmark = pytest.mark.browser
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+CHROMIUM_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--enable-unsafe-swiftshader",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+VIEWPORT = {"width": 1280, "height": 800}
+ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
+
+# The browsers' camera: from beyond the table, to the side of and above the two objects.
+EYE_WORLD = np.array([1.2, -0.6, 0.65])
+LOOK_AT_WORLD = np.array([0.5, 0.0, 0.12])
+FOV_DEG = 50.0
+EXECUTE_STEPS = 30
+RENDER_TIMEOUT_S = 60.0
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _project(points_world: np.ndarray) -> np.ndarray:
+    """(K, 3) world points -> (K, 2) pixels (x right, y down) of the browsers' camera."""
+    forward = (LOOK_AT_WORLD - EYE_WORLD) / np.linalg.norm(LOOK_AT_WORLD - EYE_WORLD)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    d = np.asarray(points_world) - EYE_WORLD
+    x, y, z = d @ right, d @ up, d @ forward
+    w, h = VIEWPORT["width"], VIEWPORT["height"]
+    tan = np.tan(np.deg2rad(FOV_DEG) / 2)
+    return np.stack([w / 2 * (1 + x / z / (tan * w / h)), h / 2 * (1 - y / z / tan)], axis=1)
+
+
+def _region(points_world: np.ndarray, pad: int = 20) -> tuple[slice, slice]:
+    """Rows and columns of the screen box around the projection of ``points_world``."""
+    px = _project(points_world.reshape(-1, 3))
+    (x0, y0), (x1, y1) = px.min(0) - pad, px.max(0) + pad
+    h, w = VIEWPORT["height"], VIEWPORT["width"]
+    return slice(max(int(y0), 0), min(int(y1), h)), slice(max(int(x0), 0), min(int(x1), w))
+
+
+def _near(image: np.ndarray, rgb: tuple[int, int, int], tol: int = 40) -> np.ndarray:
+    """(H, W) mask of the pixels within ``tol`` of ``rgb`` in every channel."""
+    return np.all(np.abs(image.astype(int) - np.array(rgb)) <= tol, axis=-1)
+
+
+def _screenshot(page, name: str) -> np.ndarray:
+    from io import BytesIO
+
+    from PIL import Image
+
+    ARTIFACTS.mkdir(exist_ok=True)
+    png = page.screenshot(path=str(ARTIFACTS / name))
+    return np.asarray(Image.open(BytesIO(png)).convert("RGB"))
+
+
+def _wait_for(page, name: str, ok: Callable[[np.ndarray], bool]) -> np.ndarray:
+    """Screenshots until ``ok`` holds (software WebGL loads meshes over seconds)."""
+    deadline = time.monotonic() + RENDER_TIMEOUT_S
+    image = _screenshot(page, name)
+    while not ok(image) and time.monotonic() < deadline:
+        time.sleep(0.5)
+        image = _screenshot(page, name)
+    return image
+
+
+def _dismiss_software_rendering_notice(page) -> None:
+    # The client warns about software WebGL; the notice would cover part of the scene.
+    notice = page.locator("#webgl-software-rendering")
+    try:
+        notice.wait_for(timeout=5000)
+    except Exception:  # no notice: hardware WebGL
+        return
+    notice.locator("button").click()
+    notice.wait_for(state="detached", timeout=5000)
+
+
+def _target_regions(snapshot: Snapshot) -> dict[str, tuple[slice, slice]]:
+    grasps = snapshot.grasps
+    c = grasps.chosen
+    chosen = posed_segments(
+        grasps.T_world_grasp[c : c + 1], gripper_edges(grasps.widths[c : c + 1])
+    )
+    target_points = snapshot.point_cloud.points_world[
+        _near(snapshot.point_cloud.colors[None], TARGET_POINTS_RGB, tol=0)[0]
+    ]
+    return {"points": _region(target_points), "chosen": _region(chosen)}
+
+
+def _assert_in_region(mask: np.ndarray, region: tuple[slice, slice], what: str) -> None:
+    inside = int(mask[region].sum())
+    assert inside >= 30, f"{what}: only {inside} pixels of its colour in its screen region"
+    assert inside >= 0.9 * mask.sum(), f"{what}: its colour shows up outside its region"
+
+
+def _assert_not_blank(image: np.ndarray) -> None:
+    assert image.std() > 20, "screenshot is (nearly) one colour"
+    assert len(np.unique(image.reshape(-1, 3), axis=0)) > 200, "screenshot has few colours"
+
+
+def _scene_is_drawn(regions: dict[str, tuple[slice, slice]]) -> Callable[[np.ndarray], bool]:
+    def ok(image: np.ndarray) -> bool:
+        points = _near(image, TARGET_POINTS_RGB)[regions["points"]].sum()
+        chosen = _near(image, CHOSEN_GRASP_RGB)[regions["chosen"]].sum()
+        return points >= 30 and chosen >= 30
+
+    return ok
+
+
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory):
+    if not Path(CHROMIUM).exists():
+        pytest.skip("Debian's chromium is not installed")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as playwright:
+        context = playwright.chromium.launch_persistent_context(
+            str(tmp_path_factory.mktemp("chromium-profile")),
+            executable_path=CHROMIUM,
+            args=CHROMIUM_FLAGS,
+            headless=True,
+            viewport=VIEWPORT,
+        )
+        yield context
+        context.close()
+
+
+def _viewer(controller: SyntheticController, snapshot: Snapshot):
+    from flowgrasp.view.app import ViewerApp
+
+    app = ViewerApp(
+        controller,
+        cfg=ViewConfig(port=_free_port(), num_candidates=40),
+        camera_position_world=EYE_WORLD,
+        camera_look_at_world=LOOK_AT_WORLD,
+        camera_fov_deg=FOV_DEG,
+    )
+    app.show(snapshot, status="ready")
+    return app
+
+
+@pytest.fixture(scope="module")
+def viewer():
+    controller = SyntheticController(
+        execute_steps=EXECUTE_STEPS, step_delay_s=0.02, hold_after_first_step=threading.Event()
+    )
+    app = _viewer(controller, ready_snapshot(controller, num_candidates=16))
+    yield app
+    controller.hold_after_first_step.set()  # never leave the worker waiting on a failed test
+    app.close()
+
+
+@pytest.fixture(scope="module")
+def page(browser, viewer):
+    page = browser.new_page()
+    page.goto(viewer.url)
+    page.wait_for_selector("canvas", timeout=30_000)
+    page.get_by_text("Pose error").wait_for(timeout=30_000)
+    _dismiss_software_rendering_notice(page)
+    return page
+
+
+def test_page_shows_the_point_cloud_and_the_chosen_grasp_where_they_project(page, viewer):
+    assert f"(port {viewer.port})" in page.inner_text("body")
+    regions = _target_regions(viewer.snapshot)
+    image = _wait_for(page, "view_ready.png", _scene_is_drawn(regions))
+    _assert_not_blank(image)
+    _assert_in_region(_near(image, TARGET_POINTS_RGB), regions["points"], "point cloud")
+    _assert_in_region(_near(image, CHOSEN_GRASP_RGB), regions["chosen"], "chosen grasp")
+
+
+def test_run_perception_updates_the_panel_and_the_candidates(page, viewer):
+    before_snapshot = viewer.snapshot
+    pose = before_snapshot.pose_of(before_snapshot.target)
+    corners = posed_segments(pose.samples_T_world_obj, box_edges(pose.size))
+    region = _region(corners)
+    before = _wait_for(
+        page, "view_before_perception.png", _scene_is_drawn(_target_regions(before_snapshot))
+    )
+
+    page.get_by_role("button", name="Run perception").click()
+    page.get_by_text(f"of {before_snapshot.target}: 40 candidates").wait_for(timeout=30_000)
+    assert viewer.snapshot is not before_snapshot
+    assert "Pose error:" in page.inner_text("body")
+
+    def candidates_changed(image: np.ndarray) -> bool:
+        diff = np.abs(image.astype(int) - before.astype(int)).sum(-1) > 60
+        return diff[region].mean() > 0.03
+
+    after = _wait_for(page, "view_after_perception.png", candidates_changed)
+    assert candidates_changed(after), "the candidates on screen did not change"
+    # The old plan is stale after a new estimate: its chosen grasp must be gone.
+    assert _near(after, CHOSEN_GRASP_RGB).sum() < 10
+
+
+def test_execution_survives_a_closing_browser_and_reaches_the_others(browser, page, viewer):
+    controller = viewer._controller
+    actor = browser.new_page()
+    actor.goto(viewer.url)
+    actor.get_by_role("button", name="Plan").click()
+    page.get_by_text("chosen #").wait_for(timeout=30_000)
+
+    actor.get_by_role("button", name="Execute").click()
+    deadline = time.monotonic() + 30.0
+    while controller.steps_done == 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert controller.steps_done == 1, "the click did not start the execution"
+    actor.close()  # mid-pick: the controller holds after its first step until told
+    controller.hold_after_first_step.set()
+
+    page.get_by_text("\u2714 success").first.wait_for(timeout=60_000)
+    assert controller.steps_done == EXECUTE_STEPS
+    assert viewer.last_error is None
+    _screenshot(page, "view_executed.png")
+
+
+def test_exported_page_renders_from_file_without_a_server(browser, tmp_path):
+    controller = SyntheticController()
+    snapshot = ready_snapshot(controller)
+    app = _viewer(controller, snapshot)
+    path = app.export_html(tmp_path / "scene.html")
+    port = app.port
+    app.close()
+    with pytest.raises(OSError), socket.create_connection(("127.0.0.1", port), timeout=1):
+        pass
+
+    page = browser.new_page()
+    page.goto(path.as_uri())
+    page.wait_for_selector("canvas", timeout=30_000)
+    _dismiss_software_rendering_notice(page)
+    regions = _target_regions(snapshot)
+    image = _wait_for(page, "view_export.png", _scene_is_drawn(regions))
+    page.close()
+    _assert_not_blank(image)
+    _assert_in_region(_near(image, TARGET_POINTS_RGB), regions["points"], "point cloud")
+    _assert_in_region(_near(image, CHOSEN_GRASP_RGB), regions["chosen"], "chosen grasp")
