@@ -1,0 +1,264 @@
+"""Object categories: symmetry, rest poses, graspable sizes, and per-instance generation.
+
+An instance of a procedural category is fully determined by ``(category, seed)``. Seeds of
+the two splits come from disjoint streams (train: even, test: odd; see ``instance_seed``), so
+test objects are shapes no training scene ever contained. Every instance is expressed in
+its category's canonical frame (DESIGN.md): origin at the centre of the axis-aligned bbox,
++z up and along the symmetry axis, a mug's handle along +x; ``size`` is the bbox extents.
+"""
+
+from __future__ import annotations
+
+import colorsys
+import functools
+import hashlib
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import trimesh
+
+from envs import generators
+from envs.shapes import Shape
+from perception.symmetry import Symmetry
+
+Split = Literal["train", "test"]
+_SPLIT_OFFSET = {"train": 0, "test": 1}
+
+
+@dataclass(frozen=True)
+class CategorySpec:
+    """What every instance of a category shares."""
+
+    name: str
+    """Category name, as in ``CATEGORY_NAMES``."""
+    symmetry: Symmetry
+    """Symmetry of the canonical frame."""
+    can_lie: bool
+    """Whether scenes may lay it on its side (canonical z horizontal)."""
+    generate: Callable[[np.random.Generator], Shape]
+    """Procedural generator in the construction frame."""
+    size_min: tuple[float, float, float]
+    """Lower bounds of the canonical bbox extents (x, y, z) over instances, metres."""
+    size_max: tuple[float, float, float]
+    """Upper bounds of the canonical bbox extents (x, y, z) over instances, metres."""
+    grasp_width: tuple[float, float]
+    """Range of the width the gripper closes across (a rim wall, a handle is ~1 cm, a body
+    diameter, a box's narrow side), metres; always well under the 8 cm opening."""
+    mass: tuple[float, float]
+    """Range of the mass, kg."""
+    friction: tuple[float, float]
+    """Range of the lateral friction coefficient (PyBullet multiplies it with the finger's)."""
+    grasp_note: str = ""
+    """How the Panda can hold it."""
+
+
+CATEGORIES: dict[str, CategorySpec] = {
+    spec.name: spec
+    for spec in (
+        CategorySpec(
+            name="mug",
+            symmetry=Symmetry.none(),
+            can_lie=False,
+            generate=generators.mug,
+            size_min=(0.085, 0.068, 0.075),
+            size_max=(0.15, 0.101, 0.11),
+            grasp_width=(0.003, 0.006),
+            mass=(0.2, 0.4),
+            friction=(0.5, 0.8),
+            grasp_note="rim pinch (one finger inside the 3-6 mm wall) or across the handle",
+        ),
+        CategorySpec(
+            name="bowl",
+            symmetry=Symmetry.continuous((0.0, 0.0, 1.0), flip=False),
+            can_lie=False,
+            generate=generators.bowl,
+            size_min=(0.11, 0.11, 0.04),
+            size_max=(0.16, 0.16, 0.07),
+            grasp_width=(0.003, 0.006),
+            mass=(0.15, 0.4),
+            friction=(0.5, 0.8),
+            grasp_note="rim pinch, one finger inside the 3-6 mm wall",
+        ),
+        CategorySpec(
+            name="bottle",
+            symmetry=Symmetry.continuous((0.0, 0.0, 1.0), flip=False),
+            can_lie=True,
+            generate=generators.bottle,
+            size_min=(0.049, 0.049, 0.15),
+            size_max=(0.068, 0.068, 0.23),
+            grasp_width=(0.049, 0.068),
+            mass=(0.1, 0.5),
+            friction=(0.4, 0.7),
+            grasp_note="across the body (5-7 cm) or the neck",
+        ),
+        CategorySpec(
+            name="can",
+            symmetry=Symmetry.continuous((0.0, 0.0, 1.0), flip=True),
+            can_lie=True,
+            generate=generators.can,
+            size_min=(0.051, 0.051, 0.07),
+            size_max=(0.068, 0.068, 0.13),
+            grasp_width=(0.051, 0.068),
+            mass=(0.1, 0.4),
+            friction=(0.4, 0.7),
+            grasp_note="across the body (5-7 cm)",
+        ),
+        CategorySpec(
+            name="box",
+            symmetry=Symmetry.box(),
+            can_lie=True,
+            generate=generators.box,
+            size_min=(0.03 + 2 * generators.BOX_MIN_GAP, 0.03 + generators.BOX_MIN_GAP, 0.03),
+            size_max=(0.16, 0.09, 0.06),
+            grasp_width=(0.03, 0.06),
+            mass=(0.05, 0.5),
+            friction=(0.4, 0.8),
+            grasp_note="across the narrow side (z, 3-6 cm); x > y > z by at least 1.2 cm",
+        ),
+    )
+}
+
+CATEGORY_NAMES: tuple[str, ...] = ("mug", "bowl", "bottle", "can", "box")
+"""Fixed category order for one-hot encodings and shard category indices."""
+
+
+def get_category(name: str) -> CategorySpec:
+    """The spec of category ``name``; a ``ValueError`` naming the known ones otherwise."""
+    if name not in CATEGORIES:
+        raise ValueError(
+            f"unknown category {name!r}; known categories: {', '.join(CATEGORY_NAMES)}"
+        )
+    return CATEGORIES[name]
+
+
+def instance_seed(split: Split, index: int) -> int:
+    """The seed of instance ``index`` (>= 0) of ``split``: train seeds are even, test odd."""
+    if split not in _SPLIT_OFFSET:
+        raise ValueError(f"unknown split {split!r}; expected 'train' or 'test'")
+    if index < 0:
+        raise ValueError(f"instance index must be >= 0, got {index}")
+    return 2 * int(index) + _SPLIT_OFFSET[split]
+
+
+def split_of_seed(seed: int) -> Split:
+    """The split whose stream holds instance seed ``seed``."""
+    return "train" if seed % 2 == 0 else "test"
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectInstance:
+    """One object, procedural or loaded from a file, in its category's canonical frame."""
+
+    category: str
+    """Category name."""
+    seed: int
+    """Instance seed (same seed, same shape); -1 for an object loaded from a mesh file."""
+    visual: trimesh.Trimesh
+    """Render mesh, canonical frame, metres."""
+    collision_pieces: tuple[np.ndarray, ...]
+    """(V, 3) vertex sets of the convex collision pieces, canonical frame, metres."""
+    mass: float
+    """kg."""
+    friction: float
+    """Lateral friction coefficient."""
+    rgba: tuple[float, float, float, float]
+    """Render colour."""
+    key: str
+    """Name of the instance's directory in the object cache (category, split, seed and a
+    fingerprint of the geometry)."""
+    params: dict = field(default_factory=dict)
+    """Generator parameters (metres), or the source file, scale and alignment of a mesh."""
+
+    @property
+    def size(self) -> np.ndarray:
+        """(3,) bbox extents (x, y, z) of the canonical frame, metres."""
+        return np.asarray(self.visual.bounds[1] - self.visual.bounds[0], dtype=float)
+
+    @property
+    def symmetry(self) -> Symmetry:
+        """The category's symmetry."""
+        return CATEGORIES[self.category].symmetry
+
+    @functools.cached_property
+    def mass_properties(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Centre of mass and principal inertia at uniform density (computed once).
+
+        From the visual mesh when it is watertight (every procedural one is), else from the
+        collision pieces.
+
+        Returns:
+            com: (3,) metres, canonical frame.
+            R_obj_inertia: (3, 3) principal axes (columns), a proper rotation.
+            inertia: (3,) principal moments, kg m^2.
+        """
+        if self.visual.is_watertight and self.visual.volume > 0:
+            solids = [self.visual]
+        else:
+            solids = [trimesh.convex.convex_hull(v) for v in self.collision_pieces]
+        volumes = np.array([m.volume for m in solids])
+        density = self.mass / volumes.sum()
+        com = sum(v * m.center_mass for v, m in zip(volumes, solids)) / volumes.sum()
+        inertia = np.zeros((3, 3))
+        for v, m in zip(volumes, solids):
+            d = m.center_mass - com
+            # Parallel-axis theorem moves each piece's inertia to the common centre of mass.
+            inertia += density * (m.moment_inertia + v * (d @ d * np.eye(3) - np.outer(d, d)))
+        moments, axes = np.linalg.eigh(inertia)
+        if np.linalg.det(axes) < 0:
+            axes[:, 0] *= -1
+        return com, axes, moments
+
+
+def _rgba(rng: np.random.Generator) -> tuple[float, float, float, float]:
+    r, g, b = colorsys.hsv_to_rgb(rng.uniform(), rng.uniform(0.3, 0.9), rng.uniform(0.35, 0.95))
+    return (float(r), float(g), float(b), 1.0)
+
+
+def make_instance(category: str, seed: int) -> ObjectInstance:
+    """The procedural instance ``seed`` of ``category`` (pure: no disk access).
+
+    Args:
+        category: a name in ``CATEGORIES``.
+        seed: instance seed, >= 0; ``instance_seed(split, index)`` picks one of a split.
+    """
+    spec = get_category(category)
+    if seed < 0:
+        raise ValueError(f"instance seed must be >= 0, got {seed}")
+    # crc32, not hash(): Python salts string hashes per process.
+    shape_seq, material_seq = np.random.SeedSequence([zlib.crc32(category.encode()), seed]).spawn(2)
+    shape = spec.generate(np.random.default_rng(shape_seq))
+    material = np.random.default_rng(material_seq)
+    centre = 0.5 * (shape.visual.bounds[0] + shape.visual.bounds[1])
+    visual = shape.visual.copy()
+    visual.apply_translation(-centre)
+    pieces = tuple(np.asarray(v, dtype=float) - centre for v in shape.pieces)
+    params = dict(shape.params)
+    params["grasp_width"] = _grasp_width(category, params)
+    # The geometry's fingerprint in the cache key: if a generator changes, its instances get
+    # new cache entries instead of stale files that no longer match the in-memory mesh.
+    digest = hashlib.sha1(np.asarray(visual.vertices).round(9).tobytes())
+    for piece in pieces:
+        digest.update(piece.round(9).tobytes())
+    return ObjectInstance(
+        category=category,
+        seed=int(seed),
+        visual=visual,
+        collision_pieces=pieces,
+        mass=float(material.uniform(*spec.mass)),
+        friction=float(material.uniform(*spec.friction)),
+        rgba=_rgba(material),
+        key=f"{category}_{split_of_seed(seed)}_{seed:08d}_{digest.hexdigest()[:10]}",
+        params=params,
+    )
+
+
+def _grasp_width(category: str, params: dict) -> float:
+    """The width the gripper closes across for a generated instance, metres."""
+    if category in ("mug", "bowl"):
+        return params["wall"]
+    if category in ("bottle", "can"):
+        return 2 * params["radius"]
+    return params["extent_z"]

@@ -1,0 +1,270 @@
+"""``flowgrasp datagen``: render a split of training or test objects into shards.
+
+``flowgrasp datagen --out DIR --num N --seed S --split train|test --workers W``
+
+Work is cut into shards of ``shard_size`` objects. Shard k draws its scenes from seeds
+derived from (seed, split, k, scene index) and starts from a freshly built simulation, so
+its content depends only on the config and k, never on how many workers run or which one
+takes it. Each scene is viewed ``views_per_scene`` times; every view yields each object with
+at least ``min_visible_pixels`` valid depth pixels (clutter included), until the shard is
+full. The format is described in ``envs.shards`` and docs/architecture.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import multiprocessing
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from envs.camera import CameraIntrinsics, DepthNoise, ViewpointSampler
+from envs.categories import CATEGORIES, CATEGORY_NAMES, Split, get_category
+from envs.object_cache import DEFAULT_CACHE_DIR
+from envs.observation import NothingVisibleError, observe
+from envs.scene import SceneConfig, TabletopScene
+from envs.shards import FORMAT_VERSION, MANIFEST_FILE, shard_file, write_manifest, write_shard
+
+_SPLIT_STREAM = {"train": 0, "test": 1}
+
+
+@dataclass(frozen=True)
+class DatagenConfig:
+    """Options of ``flowgrasp datagen``."""
+
+    out: Path = Path("data/train")
+    """Split directory to write (manifest.json + shard_XXXXX.npz)."""
+    num: int = 1000
+    """Number of objects (samples) in the split."""
+    seed: int = 0
+    """Base seed; with the split and the other options it fixes every sample."""
+    split: Split = "train"
+    """'train' or 'test': which instance seed stream the objects come from."""
+    workers: int = 1
+    """Worker processes, each with its own PyBullet client; 1 runs in this process."""
+    categories: tuple[str, ...] = CATEGORY_NAMES
+    """Categories to draw objects from."""
+    num_instances: int = 100
+    """Distinct instances per category the scenes draw from."""
+    clutter_fraction: float = 0.5
+    """Fraction of scenes that are clutter (2..max_objects objects) rather than one object."""
+    max_objects: int = 6
+    """Most objects in a clutter scene."""
+    lying_fraction: float = 0.3
+    """Probability that a bottle, can or box is placed lying on its side."""
+    views_per_scene: int = 4
+    """Viewpoints rendered per settled scene."""
+    occlusion_fraction: float = 0.0
+    """Fraction of views whose objects get random square occluders."""
+    occlusion_area: float = 0.1
+    """Share of each object's pixels the occluders remove, in an occluded view."""
+    depth_noise: bool = True
+    """Apply the depth noise model (``envs.camera.DepthNoise``)."""
+    randomize_light: bool = True
+    """Draw a light direction per view (otherwise PyBullet's default light)."""
+    num_points: int = 1024
+    """Points per object, sampled with replacement from its visible pixels."""
+    min_visible_pixels: int = 100
+    """An object with fewer valid depth pixels in a view is not a sample."""
+    shard_size: int = 250
+    """Objects per shard (the last shard holds the remainder)."""
+    camera: CameraIntrinsics = field(default_factory=CameraIntrinsics)
+    """Camera intrinsics."""
+    viewpoints: ViewpointSampler = field(default_factory=ViewpointSampler)
+    """Viewpoint distribution around the workspace."""
+    cache_dir: Path = DEFAULT_CACHE_DIR
+    """Object mesh cache."""
+    overwrite: bool = False
+    """Replace an existing split in ``out`` instead of refusing to touch it."""
+
+    def __post_init__(self) -> None:
+        if self.num < 1 or self.shard_size < 1 or self.workers < 1 or self.num_points < 1:
+            raise ValueError("num, shard_size, workers and num_points must be >= 1")
+        if self.split not in _SPLIT_STREAM:
+            raise ValueError(f"unknown split {self.split!r}; expected 'train' or 'test'")
+        for name in self.categories:
+            get_category(name)
+
+    def scene_config(self) -> SceneConfig:
+        """The ``SceneConfig`` the scenes of this split are drawn with."""
+        return SceneConfig(
+            categories=tuple(self.categories),
+            split=self.split,
+            num_instances=self.num_instances,
+            clutter_fraction=self.clutter_fraction,
+            max_objects=self.max_objects,
+            lying_fraction=self.lying_fraction,
+        )
+
+
+def scene_seed(cfg: DatagenConfig, shard: int, scene: int) -> int:
+    """The seed of scene ``scene`` of shard ``shard`` (a non-negative int64)."""
+    seq = np.random.SeedSequence([cfg.seed, _SPLIT_STREAM[cfg.split], shard, scene])
+    return int(seq.generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
+def run(cfg: DatagenConfig) -> int:
+    """Write the split described by ``cfg``; returns 0."""
+    out = Path(cfg.out)
+    _prepare_out(out, cfg.overwrite)
+    counts = [
+        min(cfg.shard_size, cfg.num - k * cfg.shard_size)
+        for k in range(math.ceil(cfg.num / cfg.shard_size))
+    ]
+    jobs = [(cfg, k, n) for k, n in enumerate(counts)]
+    start = time.perf_counter()
+    with tqdm(total=cfg.num, unit="obj", desc=f"datagen {cfg.split}") as bar:
+        if cfg.workers == 1:
+            for job in jobs:
+                bar.update(_write_shard(job))
+        else:
+            # spawn: each worker starts clean and opens its own PyBullet client.
+            context = multiprocessing.get_context("spawn")
+            with context.Pool(min(cfg.workers, len(jobs))) as pool:
+                for count in pool.imap_unordered(_write_shard, jobs):
+                    bar.update(count)
+    seconds = time.perf_counter() - start
+    options = {k: _jsonable(v) for k, v in dataclasses.asdict(cfg).items()}
+    manifest = {
+        "format_version": FORMAT_VERSION,
+        "split": cfg.split,
+        "seed": cfg.seed,
+        "num_objects": cfg.num,
+        "num_points": cfg.num_points,
+        "categories": list(_split_categories(cfg)),
+        "symmetries": {n: CATEGORIES[n].symmetry.to_dict() for n in _split_categories(cfg)},
+        "camera": cfg.camera.to_dict(),
+        "shards": [{"file": shard_file(k), "num_objects": n} for k, n in enumerate(counts)],
+        "options": options,
+    }
+    write_manifest(out, manifest)
+    size = sum(f.stat().st_size for f in out.glob("shard_*.npz"))
+    print(
+        f"wrote {cfg.num} objects in {len(counts)} shards to {out} "
+        f"({cfg.num / seconds:.1f} objects/s, {size / cfg.num / 1024:.1f} KiB per object)"
+    )
+    return 0
+
+
+def _split_categories(cfg: DatagenConfig) -> tuple[str, ...]:
+    """The split's categories in ``CATEGORY_NAMES`` order; shard category indices point here."""
+    return tuple(name for name in CATEGORY_NAMES if name in cfg.categories)
+
+
+def _prepare_out(out: Path, overwrite: bool) -> None:
+    existing = [out / MANIFEST_FILE] if (out / MANIFEST_FILE).exists() else []
+    existing += sorted(out.glob("shard_*.npz"))
+    if existing and not overwrite:
+        raise FileExistsError(
+            f"{out} already holds a split ({len(existing)} files); pass --overwrite"
+        )
+    for path in existing:
+        path.unlink()
+    out.mkdir(parents=True, exist_ok=True)
+
+
+def _jsonable(value):
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (tuple, list)):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+_worker_scene: TabletopScene | None = None
+
+
+def _write_shard(job: tuple[DatagenConfig, int, int]) -> int:
+    """Render shard ``k`` with ``count`` objects and write it; returns ``count``."""
+    global _worker_scene
+    cfg, k, count = job
+    if _worker_scene is None or _worker_scene.config != cfg.scene_config():
+        _worker_scene = TabletopScene(
+            config=cfg.scene_config(), with_robot=False, cache_dir=cfg.cache_dir
+        )
+    scene = _worker_scene
+    # A fresh simulation per shard: shard k's physics cannot depend on earlier shards.
+    scene.reset(None, rebuild=True)
+    noise = DepthNoise() if cfg.depth_noise else None
+    rows: dict[str, list] = {name: [] for name in _ROW_FIELDS}
+    j = 0
+    barren = 0
+    while len(rows["category"]) < count:
+        seed = scene_seed(cfg, k, j)
+        j += 1
+        try:
+            scene.reset(seed)
+        except RuntimeError:
+            continue  # an object fell off the table while settling: skip this scene
+        rng = np.random.default_rng([seed, 1])
+        before = len(rows["category"])
+        for _ in range(cfg.views_per_scene):
+            _add_view(scene, cfg, noise, rng, seed, rows)
+        barren = barren + 1 if len(rows["category"]) == before else 0
+        if barren >= 20:
+            raise NothingVisibleError(
+                f"20 scenes in a row gave no object with >= {cfg.min_visible_pixels} visible "
+                "pixels: the viewpoints do not see the workspace (check --viewpoints.* and "
+                "--camera.*)"
+            )
+    arrays = {
+        name: np.asarray(rows[name][:count], dtype=dtype) for name, dtype in _ROW_FIELDS.items()
+    }
+    write_shard(Path(cfg.out) / shard_file(k), arrays, cfg.num_points)
+    return count
+
+
+_ROW_FIELDS = {
+    "points_cam": np.float32,
+    "colors": np.uint8,
+    "num_visible": np.int32,
+    "visible_fraction": np.float32,
+    "T_cam_obj": np.float32,
+    "size": np.float32,
+    "category": np.int16,
+    "instance_seed": np.int64,
+    "scene_seed": np.int64,
+}
+
+
+def _add_view(scene, cfg: DatagenConfig, noise, rng: np.random.Generator, seed: int, rows) -> None:
+    T_world_cam = cfg.viewpoints.sample(rng)
+    light = None
+    if cfg.randomize_light:
+        azimuth, elevation = rng.uniform(0, 2 * np.pi), rng.uniform(0.4, 1.5)
+        light = (
+            np.cos(elevation) * np.cos(azimuth),
+            np.cos(elevation) * np.sin(azimuth),
+            np.sin(elevation),
+        )
+    occlusion = cfg.occlusion_area if rng.random() < cfg.occlusion_fraction else 0.0
+    try:
+        observation = observe(
+            scene,
+            T_world_cam,
+            intrinsics=cfg.camera,
+            noise=noise,
+            occlusion=occlusion,
+            min_pixels=cfg.min_visible_pixels,
+            rng=rng,
+            light_direction=light,
+        )
+    except NothingVisibleError:
+        return
+    for obj in observation.objects:
+        pick = rng.integers(obj.num_visible, size=cfg.num_points)
+        rows["points_cam"].append(obj.points_cam[pick])
+        rows["colors"].append(obj.colors[pick])
+        rows["num_visible"].append(obj.num_visible)
+        rows["visible_fraction"].append(obj.visible_fraction)
+        rows["T_cam_obj"].append(obj.T_cam_obj)
+        rows["size"].append(obj.size)
+        rows["category"].append(_split_categories(cfg).index(obj.category))
+        rows["instance_seed"].append(obj.instance_seed)
+        rows["scene_seed"].append(seed)

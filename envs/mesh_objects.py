@@ -1,0 +1,147 @@
+"""Objects loaded from the user's own mesh files (OBJ, STL, GLB, ...), as a known category.
+
+The user supplies the category, a scale (file units -> metres) and a (4, 4) transform that
+aligns the scaled mesh with the category's canonical axes (+z up / symmetry axis, a mug's
+handle along +x); the mesh is then re-centred on its bbox, as every canonical frame is. The
+result is an ``ObjectInstance`` like a generated one. Collision pieces come from PyBullet's
+V-HACD and are cached on disk, keyed by the file's content, the category, scale and transform.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import pybullet
+import trimesh
+
+from envs.categories import ObjectInstance, get_category
+from envs.object_cache import (
+    COLLISION_FILE,
+    DEFAULT_CACHE_DIR,
+    VISUAL_FILE,
+    new_tmp_dir,
+    publish_dir,
+    read_pieces_obj,
+    write_visual_obj,
+)
+
+
+def load_mesh_object(
+    path: str | Path,
+    category: str,
+    *,
+    scale: float = 1.0,
+    T_canon_mesh: np.ndarray | None = None,
+    mass: float | None = None,
+    friction: float | None = None,
+    rgba: tuple[float, float, float, float] = (0.7, 0.7, 0.7, 1.0),
+    cache_dir: str | Path = DEFAULT_CACHE_DIR,
+    vhacd_resolution: int = 200_000,
+) -> ObjectInstance:
+    """Load a mesh file as an object of ``category``.
+
+    Args:
+        path: mesh file trimesh can read (OBJ, STL, GLB, PLY, ...).
+        category: a known category; the object gets its symmetry.
+        scale: multiplies the file's coordinates to give metres (0.001 for millimetres).
+        T_canon_mesh: (4, 4) rigid transform from the scaled file frame to the canonical
+            axes; identity if None. The translation part is irrelevant (the mesh is
+            re-centred on its bbox afterwards).
+        mass: kg; the middle of the category's range if None.
+        friction: lateral friction; the middle of the category's range if None.
+        rgba: render colour.
+        cache_dir: where the convex decomposition is cached.
+        vhacd_resolution: V-HACD voxel budget (finer = more faithful, slower; only the first
+            load of a file pays it).
+    Returns:
+        The object, in its canonical frame.
+    """
+    spec = get_category(category)
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"mesh file not found: {path}")
+    if not scale > 0:
+        raise ValueError(f"scale must be positive, got {scale}")
+    T = np.eye(4) if T_canon_mesh is None else np.asarray(T_canon_mesh, dtype=float)
+    R = T[:3, :3]
+    if T.shape != (4, 4) or not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+        raise ValueError("T_canon_mesh must be a (4, 4) rigid transform (a proper rotation)")
+    visual = _read_mesh(path)
+    visual.apply_scale(scale)
+    visual.apply_transform(T)
+    visual.apply_translation(-0.5 * (visual.bounds[0] + visual.bounds[1]))
+    extent = float(np.max(visual.bounds[1] - visual.bounds[0]))
+    if not 0.005 <= extent <= 1.0:
+        raise ValueError(
+            f"{path.name} is {extent:.4g} m across after scaling by {scale}; objects on the "
+            "table must be 5 mm - 1 m (is the scale right, e.g. 0.001 for millimetres?)"
+        )
+    digest = hashlib.sha1(path.read_bytes())
+    digest.update(json.dumps([category, scale, T.round(9).tolist(), vhacd_resolution]).encode())
+    key = f"mesh_{category}_{digest.hexdigest()[:16]}"
+    pieces = _cached_decomposition(visual, Path(cache_dir), key, vhacd_resolution)
+    return ObjectInstance(
+        category=category,
+        seed=-1,
+        visual=visual,
+        collision_pieces=tuple(pieces),
+        mass=float(np.mean(spec.mass) if mass is None else mass),
+        friction=float(np.mean(spec.friction) if friction is None else friction),
+        rgba=tuple(float(v) for v in rgba),
+        key=key,
+        params=dict(source=str(path), scale=scale, T_canon_mesh=T.tolist()),
+    )
+
+
+def _read_mesh(path: Path) -> trimesh.Trimesh:
+    try:
+        mesh = trimesh.load(path, force="mesh")
+    except Exception as err:
+        raise ValueError(f"cannot read mesh file {path}: {err}") from err
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise ValueError(f"cannot read mesh file {path}: it holds no triangles")
+    if not np.isfinite(mesh.vertices).all():
+        raise ValueError(f"cannot read mesh file {path}: non-finite vertex coordinates")
+    return mesh
+
+
+def _cached_decomposition(
+    visual: trimesh.Trimesh, cache_dir: Path, key: str, resolution: int
+) -> list[np.ndarray]:
+    final_dir = cache_dir / key
+    if not (final_dir / COLLISION_FILE).is_file():
+        tmp_dir = new_tmp_dir(cache_dir, key)
+        write_visual_obj(tmp_dir / VISUAL_FILE, visual)
+        with _quiet_stdout():
+            pybullet.vhacd(
+                str(tmp_dir / VISUAL_FILE),
+                str(tmp_dir / COLLISION_FILE),
+                str(tmp_dir / "vhacd.log"),
+                resolution=resolution,
+            )
+        if not (tmp_dir / COLLISION_FILE).is_file() or not read_pieces_obj(
+            tmp_dir / COLLISION_FILE
+        ):
+            raise ValueError(f"convex decomposition of {key} produced no pieces")
+        publish_dir(tmp_dir, final_dir)
+    return read_pieces_obj(final_dir / COLLISION_FILE)
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Silence C-level stdout (V-HACD prints its progress there)."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    with open(os.devnull, "wb") as devnull:
+        os.dup2(devnull.fileno(), 1)
+    try:
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)

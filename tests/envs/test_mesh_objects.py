@@ -1,0 +1,106 @@
+"""User meshes: loaded in any common format, aligned to the canonical frame, cached."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from envs.camera import look_at
+from envs.categories import make_instance
+from envs.mesh_objects import load_mesh_object
+from envs.observation import observe
+from envs.scene import TabletopScene
+from envs.transforms import apply, invert, make_T, rot_x
+
+# Coarse voxels keep V-HACD under a second per mesh here.
+RESOLUTION = 20_000
+
+
+@pytest.fixture(scope="module")
+def mug_files(tmp_path_factory):
+    """A generated mug written in millimetres with y up (as CAD exports often are), and the
+    transform that brings it back to the canonical z-up frame."""
+    folder = tmp_path_factory.mktemp("meshes")
+    reference = make_instance("mug", 4)
+    mesh = reference.visual.copy()
+    mesh.apply_scale(1000.0)
+    mesh.apply_transform(make_T(rot_x(-np.pi / 2), [40.0, -7.0, 3.0]))
+    paths = {ext: folder / f"mug.{ext}" for ext in ("obj", "stl", "glb")}
+    for path in paths.values():
+        mesh.export(path)
+    return reference, paths, make_T(rot_x(np.pi / 2), [0.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("ext", ["obj", "stl", "glb"])
+def test_loaded_mesh_is_in_the_canonical_frame(mug_files, cache_dir, ext):
+    reference, paths, T_canon_mesh = mug_files
+    obj = load_mesh_object(
+        paths[ext],
+        "mug",
+        scale=0.001,
+        T_canon_mesh=T_canon_mesh,
+        cache_dir=cache_dir,
+        vhacd_resolution=RESOLUTION,
+    )
+    np.testing.assert_allclose(obj.size, reference.size, atol=1e-6)
+    np.testing.assert_allclose(obj.visual.bounds.sum(axis=0), 0.0, atol=1e-9)
+    _, distance, _ = trimesh.proximity.closest_point(reference.visual, obj.visual.vertices)
+    assert distance.max() < 1e-5
+    assert obj.symmetry == reference.symmetry and obj.seed == -1
+    assert len(obj.collision_pieces) >= 4
+
+
+def test_decomposition_is_cached_and_keeps_the_mug_hollow(mug_files, cache_dir):
+    reference, paths, T_canon_mesh = mug_files
+    kwargs = dict(
+        scale=0.001, T_canon_mesh=T_canon_mesh, cache_dir=cache_dir, vhacd_resolution=RESOLUTION
+    )
+    first = load_mesh_object(paths["stl"], "mug", **kwargs)
+    collision_file = cache_dir / first.key / "collision.obj"
+    stamp = collision_file.stat().st_mtime_ns
+    again = load_mesh_object(paths["stl"], "mug", **kwargs)
+    assert collision_file.stat().st_mtime_ns == stamp
+    assert all(np.array_equal(a, b) for a, b in zip(first.collision_pieces, again.collision_pieces))
+    other = load_mesh_object(paths["stl"], "mug", **{**kwargs, "scale": 0.0011})
+    assert other.key != first.key
+    axis_x = -0.5 * reference.size[0] + reference.params["radius"] * (1 + reference.params["flare"])
+    cavity = np.array([[axis_x, 0.0, 0.2 * reference.size[2]]])
+    hulls = [trimesh.convex.convex_hull(v) for v in first.collision_pieces]
+    assert not any(h.contains(cavity)[0] for h in hulls)
+
+
+def test_loaded_object_behaves_like_a_generated_one(mug_files, cache_dir):
+    _, paths, T_canon_mesh = mug_files
+    obj = load_mesh_object(
+        paths["obj"],
+        "mug",
+        scale=0.001,
+        T_canon_mesh=T_canon_mesh,
+        cache_dir=cache_dir,
+        vhacd_resolution=RESOLUTION,
+    )
+    with TabletopScene(None, with_robot=False, cache_dir=cache_dir) as scene:
+        scene.reset(5, instances=[obj])
+        body = scene.objects[0].body_id
+        T_world_obj = scene.T_world_obj(body)
+        assert T_world_obj[2, 2] > 0.999  # still upright
+        view = observe(scene, look_at(T_world_obj[:3, 3] + [0.4, 0.2, 0.35], T_world_obj[:3, 3]))
+        points_obj = apply(invert(view.objects[0].T_cam_obj), view.objects[0].points_cam)
+        assert np.all(np.abs(points_obj) <= 0.5 * obj.size + 1e-3)
+
+
+def test_bad_mesh_inputs_raise(tmp_path, cache_dir, mug_files):
+    _, paths, _ = mug_files
+    with pytest.raises(FileNotFoundError, match="mesh file not found"):
+        load_mesh_object(tmp_path / "nope.obj", "mug", cache_dir=cache_dir)
+    garbage = tmp_path / "garbage.stl"
+    garbage.write_bytes(b"\x00\x01 this is not a mesh")
+    with pytest.raises(ValueError, match="cannot read mesh file"):
+        load_mesh_object(garbage, "mug", cache_dir=cache_dir)
+    with pytest.raises(ValueError, match="unknown category"):
+        load_mesh_object(paths["obj"], "teapot", cache_dir=cache_dir)
+    with pytest.raises(ValueError, match="m across after scaling"):
+        load_mesh_object(paths["obj"], "mug", scale=1.0, cache_dir=cache_dir)
+    with pytest.raises(ValueError, match="rigid transform"):
+        load_mesh_object(paths["obj"], "mug", scale=0.001, T_canon_mesh=np.diag([1, 1, -1, 1]))
