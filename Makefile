@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: pick test lint format bench clean-venv
+.PHONY: pick test lint format bench model clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -28,6 +28,13 @@ format: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/flowgrasp bench $(ARGS)
+
+# The shipped default model from scratch: render the data, then train (about an hour on
+# two CPU cores); the result lands in runs/default/, copy it to perception/assets/ to ship.
+model: $(STAMP)
+	$(VENV)/bin/flowgrasp datagen --config configs/data_train.yaml --overwrite
+	$(VENV)/bin/flowgrasp datagen --config configs/data_val.yaml --overwrite
+	$(VENV)/bin/flowgrasp train --config configs/default.yaml
 
 clean-venv:
 	rm -rf $(VENV)

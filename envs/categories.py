@@ -112,11 +112,11 @@ CATEGORIES: dict[str, CategorySpec] = {
             can_lie=True,
             generate=generators.box,
             size_min=(0.03 + 2 * generators.BOX_MIN_GAP, 0.03 + generators.BOX_MIN_GAP, 0.03),
-            size_max=(0.16, 0.09, 0.06),
-            grasp_width=(0.03, 0.06),
+            size_max=(0.15, 0.07, 0.05),
+            grasp_width=(0.03, 0.07),
             mass=(0.05, 0.5),
             friction=(0.4, 0.8),
-            grasp_note="across the narrow side (z, 3-6 cm); x > y > z by at least 1.2 cm",
+            grasp_note="across a narrow side (z 3-5 cm, or y under 7 cm from the top)",
         ),
     )
 }

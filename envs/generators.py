@@ -175,10 +175,13 @@ longest, z shortest) identifiable, so that its symmetry group really has 4 eleme
 
 
 def box(rng: np.random.Generator) -> Shape:
-    """A box with sorted extents x > y > z, each at least ``BOX_MIN_GAP`` apart."""
-    z = _u(rng, 0.03, 0.06)
-    y = _u(rng, z + BOX_MIN_GAP, 0.09)
-    x = _u(rng, y + BOX_MIN_GAP, 0.16)
+    """A box with sorted extents x > y > z, each at least ``BOX_MIN_GAP`` apart.
+
+    y stays under 7 cm so that a box lying flat (z up) can still be grasped across y from
+    the top by the 8 cm gripper; on any other face z (under 5 cm) is horizontal."""
+    z = _u(rng, 0.03, 0.05)
+    y = _u(rng, z + BOX_MIN_GAP, 0.07)
+    x = _u(rng, y + BOX_MIN_GAP, 0.15)
     shape = box_shape(np.array([x, y, z]))
     shape.params = dict(extent_x=x, extent_y=y, extent_z=z)
     return shape

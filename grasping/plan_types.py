@@ -1,0 +1,75 @@
+"""What a planner returns: a ``GraspPlan``, or a ``PlanFailure`` with its reason."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+from grasping.scoring import GraspCandidates
+
+
+class PlanFailureReason(IntEnum):
+    """Why no plan came out."""
+
+    EMPTY_ESTIMATE = 1
+    """No estimate, one without pose samples, a non-finite fused pose or an invalid size."""
+    NO_GRASP_FOUND = 2
+    """No template closes on the object, or every candidate's approach is blocked."""
+    OBJECT_UNREACHABLE = 3
+    """The object lies beyond the arm's reach."""
+    IK_FAILED = 4
+    """Candidates exist, but none has a valid pre-grasp, grasp and lift configuration."""
+
+
+@dataclass(frozen=True)
+class PlanFailure:
+    """A planning attempt that produced no grasp, and why."""
+
+    reason: PlanFailureReason
+    detail: str
+    candidates: GraspCandidates | None = None
+    """The scored candidates, where it got that far (for the UI)."""
+    timing_ms: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class GraspPlan:
+    """The chosen grasp and how to reach it; world frame, metres, radians."""
+
+    planner: str
+    T_world_grasp: np.ndarray
+    """(4, 4) grasp pose of ``panda_grasptarget``."""
+    T_world_pregrasp: np.ndarray
+    """(4, 4) the grasp moved ``approach_distance`` back along its approach."""
+    T_world_lift: np.ndarray
+    """(4, 4) the grasp moved ``lift_height`` up (world z)."""
+    width: float
+    """Expected object span between the fingers."""
+    opening: float
+    """Finger opening for the approach."""
+    score: float
+    """Ranking value of the chosen candidate."""
+    robustness: float
+    """Its weighted fraction of pose samples under which it holds."""
+    name: str
+    """Template kind ('rim', 'side', ...)."""
+    q_pregrasp: np.ndarray
+    """(7,) arm joints at the pre-grasp."""
+    q_grasp: np.ndarray
+    """(7,) arm joints at the grasp."""
+    q_approach: np.ndarray
+    """(W, 7) arm joints along the straight approach, pre-grasp first, grasp last; joint
+    interpolation between them stays on the approach line."""
+    q_lift: np.ndarray
+    """(7,) arm joints at the lift."""
+    candidates: GraspCandidates
+    """All C scored candidates (for the UI)."""
+    candidate_scores: np.ndarray
+    """(C,) ranking value of every candidate (-inf where rejected before ranking)."""
+    reachable: np.ndarray
+    """(C,) True where IK found valid joints (False where it failed or was not tried)."""
+    chosen: int
+    """Index of the chosen candidate."""
+    timing_ms: dict[str, float] = field(default_factory=dict)

@@ -1,0 +1,181 @@
+"""Planners on synthetic pose distributions: plans reach their grasps, failures are outcomes."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from grasping.frames import make_T, rot_z, rotation_angle
+from grasping.kinematics import PandaKinematics
+from grasping.planners import (
+    GraspPlan,
+    PlanFailure,
+    PlanFailureReason,
+    make_planner,
+    oracle_estimate,
+)
+from perception.symmetry import Symmetry
+
+HOME_Q = np.array([0.0, -1.7, 0.0, -3.0, 0.0, 1.6, np.pi / 4])
+CATEGORIES = {
+    "mug": ((0.11, 0.08, 0.095), Symmetry.none()),
+    "bowl": ((0.13, 0.13, 0.05), Symmetry.continuous(flip=False)),
+    "bottle": ((0.06, 0.06, 0.19), Symmetry.continuous(flip=False)),
+    "can": ((0.06, 0.06, 0.1), Symmetry.continuous(flip=True)),
+    "box": ((0.11, 0.06, 0.045), Symmetry.box()),
+}
+
+
+@pytest.fixture(scope="module")
+def kinematics() -> PandaKinematics:
+    return PandaKinematics()
+
+
+def _table() -> np.ndarray:
+    x, y = np.meshgrid(np.arange(0.2, 0.81, 0.01), np.arange(-0.35, 0.36, 0.01))
+    return np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=-1)
+
+
+def _upright(size, x: float = 0.5, y: float = 0.05, yaw: float = 0.3) -> np.ndarray:
+    return make_T(rot_z(yaw), np.array([x, y, 0.5 * size[2]]))
+
+
+def _spread_estimate(category, size, symmetry, T_world_obj, spread, rng, num=48):
+    """An estimate whose samples turn about the object's z axis by up to +-spread."""
+    yaws = rng.uniform(-spread, spread, num)
+    samples = np.stack([T_world_obj @ make_T(rot_z(a), np.zeros(3)) for a in yaws])
+    estimate = oracle_estimate(
+        category=category, symmetry=symmetry, T_world_obj=T_world_obj, size=size
+    )
+    return dataclasses.replace(
+        estimate, samples_T_cam_obj=samples, log_likelihoods=rng.normal(0.0, 10.0, num)
+    )
+
+
+@pytest.mark.parametrize("category", list(CATEGORIES))
+def test_oracle_plan_reaches_its_grasp(kinematics: PandaKinematics, category: str) -> None:
+    size, symmetry = CATEGORIES[category]
+    size = np.asarray(size)
+    rng = np.random.default_rng(0)
+    estimate = oracle_estimate(
+        category=category, symmetry=symmetry, T_world_obj=_upright(size), size=size
+    )
+    plan = make_planner("oracle", kinematics=kinematics).plan(
+        estimate, scene_points_world=_table(), q_current=HOME_Q, rng=rng
+    )
+    assert isinstance(plan, GraspPlan), plan
+    for q, T_goal in (
+        (plan.q_grasp, plan.T_world_grasp),
+        (plan.q_pregrasp, plan.T_world_pregrasp),
+        (plan.q_lift, plan.T_world_lift),
+    ):
+        T = kinematics.fk(q)
+        assert np.linalg.norm(T[:3, 3] - T_goal[:3, 3]) <= 2e-3
+        assert rotation_angle(T[:3, :3], T_goal[:3, :3]) <= np.deg2rad(1.0)
+        assert kinematics.within_limits(q)
+    back = plan.T_world_grasp[:3, 3] - plan.T_world_pregrasp[:3, 3]
+    assert back @ plan.T_world_grasp[:3, 2] >= 0.08 - 1e-9
+    assert np.allclose(plan.q_approach[0], plan.q_pregrasp) and np.allclose(
+        plan.q_approach[-1], plan.q_grasp
+    )
+    assert plan.T_world_lift[2, 3] - plan.T_world_grasp[2, 3] == pytest.approx(0.15)
+    assert plan.robustness == 1.0 and 0.0 < plan.width < plan.opening <= 0.08
+    num = len(plan.candidates)
+    assert plan.candidate_scores.shape == plan.reachable.shape == (num,)
+    assert plan.reachable[plan.chosen]
+    assert np.allclose(plan.candidates.T_world_grasp[plan.chosen], plan.T_world_grasp)
+    assert plan.candidate_scores[plan.chosen] == np.max(plan.candidate_scores[plan.reachable])
+    assert {"score", "ik", "total"} <= set(plan.timing_ms)
+
+
+def test_robust_planner_prefers_the_narrow_side_under_yaw_spread(kinematics) -> None:
+    size = np.array([0.07, 0.05, 0.035])
+    rng = np.random.default_rng(1)
+    estimate = _spread_estimate("box", size, Symmetry.box(), _upright(size), np.deg2rad(20), rng)
+    plan = make_planner("robust", kinematics=kinematics).plan(
+        estimate, scene_points_world=_table(), q_current=HOME_Q, rng=rng
+    )
+    assert isinstance(plan, GraspPlan), plan
+    assert plan.name == "box_z_across_y"
+    assert plan.robustness > 0.95
+
+
+def test_robust_planner_holds_a_mug_by_the_rim_when_the_handle_is_hidden(kinematics) -> None:
+    """Samples spread over every yaw (the handle unseen): a rim pinch survives, a handle
+    pinch holds only under the few samples that put the handle where it is."""
+    size = np.array([0.11, 0.08, 0.095])
+    rng = np.random.default_rng(2)
+    estimate = _spread_estimate("mug", size, Symmetry.none(), _upright(size), np.pi, rng)
+    plan = make_planner("robust", kinematics=kinematics).plan(
+        estimate, scene_points_world=_table(), q_current=HOME_Q, rng=rng
+    )
+    assert isinstance(plan, GraspPlan), plan
+    assert plan.name == "rim"
+    handle = np.array([n == "handle" for n in plan.candidates.name])
+    assert plan.candidates.robustness[handle].max() < 0.3 < plan.robustness
+
+
+def test_random_planner_picks_feasible_grasps_at_random(kinematics) -> None:
+    size, symmetry = CATEGORIES["can"]
+    size = np.asarray(size)
+    estimate = oracle_estimate(
+        category="can", symmetry=symmetry, T_world_obj=_upright(size), size=size
+    )
+    planner = make_planner("random", kinematics=kinematics)
+    chosen = set()
+    for seed in range(4):
+        plan = planner.plan(
+            estimate, scene_points_world=_table(), q_current=HOME_Q, rng=np.random.default_rng(seed)
+        )
+        assert isinstance(plan, GraspPlan), plan
+        assert plan.reachable[plan.chosen] and plan.candidates.collisions[plan.chosen] == 0
+        chosen.add(plan.chosen)
+    assert len(chosen) > 1
+
+
+def _failure(kinematics, estimate, points=None) -> PlanFailure:
+    result = make_planner("robust", kinematics=kinematics).plan(
+        estimate,
+        scene_points_world=_table() if points is None else points,
+        q_current=HOME_Q,
+        rng=np.random.default_rng(0),
+    )
+    assert isinstance(result, PlanFailure), result
+    return result
+
+
+def test_failures_are_outcomes(kinematics: PandaKinematics) -> None:
+    size, symmetry = CATEGORIES["can"]
+    size = np.asarray(size)
+    good = oracle_estimate(category="can", symmetry=symmetry, T_world_obj=_upright(size), size=size)
+    empty = dataclasses.replace(
+        good, samples_T_cam_obj=np.zeros((0, 4, 4)), log_likelihoods=np.zeros(0)
+    )
+    assert _failure(kinematics, None).reason == PlanFailureReason.EMPTY_ESTIMATE
+    assert _failure(kinematics, empty).reason == PlanFailureReason.EMPTY_ESTIMATE
+    bad_size = dataclasses.replace(good, size=np.array([np.nan, 0.06, 0.1]))
+    assert _failure(kinematics, bad_size).reason == PlanFailureReason.EMPTY_ESTIMATE
+
+    far = oracle_estimate(
+        category="can", symmetry=symmetry, T_world_obj=_upright(size, x=2.5), size=size
+    )
+    assert _failure(kinematics, far).reason == PlanFailureReason.OBJECT_UNREACHABLE
+    # Within the reach sphere but not with the hand pointing anywhere useful.
+    edge = oracle_estimate(
+        category="can", symmetry=symmetry, T_world_obj=_upright(size, x=0.97, y=0.0), size=size
+    )
+    assert _failure(kinematics, edge).reason == PlanFailureReason.IK_FAILED
+
+    huge = np.array([0.2, 0.15, 0.1])
+    too_wide = oracle_estimate(
+        category="box", symmetry=Symmetry.box(), T_world_obj=_upright(huge), size=huge
+    )
+    assert _failure(kinematics, too_wide).reason == PlanFailureReason.NO_GRASP_FOUND
+    # Observed points all around the can block every approach.
+    cage = np.random.default_rng(3).uniform(-0.15, 0.15, (4000, 3)) + _upright(size)[:3, 3]
+    cage = cage[np.linalg.norm((cage - _upright(size)[:3, 3])[:, :2], axis=1) > 0.05]
+    blocked = _failure(kinematics, good, points=np.concatenate([_table(), cage]))
+    assert blocked.reason == PlanFailureReason.NO_GRASP_FOUND
+    assert blocked.candidates is not None and np.all(blocked.candidates.collisions > 0)
