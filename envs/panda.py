@@ -8,6 +8,7 @@ past ``panda_hand`` between the finger pads: the grasp frame the planner reasons
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +47,8 @@ class Panda:
             client: PyBullet physics client id.
         """
         self.client = client
+        self.on_step: Callable[[], None] | None = None
+        """Called after every simulation step the arm takes (a viewer streams from it)."""
         position, quat_xyzw = pos_quat_xyzw_from_T(
             np.eye(4) if T_world_base is None else T_world_base
         )
@@ -187,9 +190,12 @@ class Panda:
         return self._move_fingers(0.0, self._finger_force, max_steps)
 
     def step(self, num_steps: int = 1) -> None:
-        """Advance the simulation ``num_steps`` steps of 1/240 s."""
+        """Advance the simulation ``num_steps`` steps of 1/240 s (calling ``on_step`` after
+        each, if set)."""
         for _ in range(num_steps):
             p.stepSimulation(physicsClientId=self.client)
+            if self.on_step is not None:
+                self.on_step()
 
     # -- helpers -------------------------------------------------------------------------
     def _set_finger_target(self, width: float, force: float) -> None:

@@ -1,0 +1,108 @@
+"""`flowgrasp bench`: latency of the estimator and of grasp planning on this machine.
+
+Medians of repeated runs, measured side by side in one process:
+- ``estimate`` of one object for 10 / 30 / 50 / 100 candidates (likelihood and fusion
+  included), and a batch of 5 objects;
+- likelihood modes at 50 candidates (none / Hutchinson / exact), to show what each costs;
+- perception + planning of one object on rendered test scenes (the pick's hot path).
+Writes JSON and a markdown table.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from flowgrasp.pipeline import DEFAULT_CHECKPOINT, Pipeline, PipelineConfig
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """Options of `flowgrasp bench`."""
+
+    checkpoint: Path = DEFAULT_CHECKPOINT
+    """Checkpoint of the estimator."""
+    repeats: int = 20
+    """Timed repetitions of each estimator measurement (after warm-up)."""
+    threads: int = 2
+    """Torch threads for the estimator."""
+    scenes: int = 10
+    """Rendered single-object scenes timed through perception + planning."""
+    planner: str = "robust"
+    """Planner of the perception + planning measurement."""
+    json: Path = Path("runs/bench/bench.json")
+    """Where to write the figures (a .md table beside it)."""
+
+
+def _pipeline_latency(cfg: BenchConfig) -> dict:
+    """Median estimate, plan and estimate + plan of one object, over ``cfg.scenes`` scenes."""
+    pipeline = Pipeline(PipelineConfig(checkpoint=cfg.checkpoint, planner=cfg.planner))
+    est, plan, total = [], [], []
+    for k in range(cfg.scenes):
+        seed = 10_000 + k
+        scene = pipeline.new_scene(seed, kind="single")
+        rng = np.random.default_rng(seed)
+        perceived = pipeline.perceive(scene, pipeline.camera_pose(seed, 0), rng)
+        body = perceived.observation.objects[0].body_id
+        tick = time.perf_counter()
+        pipeline.plan(scene, perceived, body, rng)
+        plan_ms = 1e3 * (time.perf_counter() - tick)
+        if k == 0:  # the first call pays for lazy set-up (kinematics chain, caches)
+            continue
+        est.append(perceived.timing_ms["estimate"])
+        plan.append(plan_ms)
+        total.append(perceived.timing_ms["estimate"] + plan_ms)
+    return {
+        "estimate_ms": statistics.median(est),
+        "plan_ms": statistics.median(plan),
+        "estimate_plus_plan_ms": statistics.median(total),
+        "scenes": len(total),
+        "planner": cfg.planner,
+    }
+
+
+def run(cfg: BenchConfig) -> int:
+    from perception.bench import bench_estimator
+    from perception.estimator import PoseEstimator
+
+    estimator = PoseEstimator.from_checkpoint(cfg.checkpoint)
+    common = {"num_threads": cfg.threads, "repeats": cfg.repeats}
+    main = bench_estimator(estimator, **common)
+    modes = {
+        mode: bench_estimator(estimator, candidates=(50,), likelihood=mode, **common)["single_ms"][
+            50
+        ]
+        for mode in ("none", "hutchinson", "exact")
+    }
+    pipeline = _pipeline_latency(cfg)
+    result = {"estimator": main, "likelihood_50_ms": modes, "pipeline": pipeline}
+    cfg.json.parent.mkdir(parents=True, exist_ok=True)
+    cfg.json.write_text(json.dumps(result, indent=2))
+    lines = [
+        "| measurement | median ms |",
+        "|---|---|",
+        *(
+            f"| estimate, 1 object, {m} candidates | {ms:.1f} |"
+            for m, ms in main["single_ms"].items()
+        ),
+        f"| estimate_batch, {main['batch_objects']} objects x {main['batch_candidates']} "
+        f"candidates | {main['batch_ms']:.1f} ({main['batch_per_object_ms']:.1f} per object) |",
+        *(f"| 50 candidates, likelihood '{mode}' | {ms:.1f} |" for mode, ms in modes.items()),
+        f"| pick: estimate of one object (rendered scene) | {pipeline['estimate_ms']:.1f} |",
+        f"| pick: plan one grasp ({pipeline['planner']}, IK included) "
+        f"| {pipeline['plan_ms']:.1f} |",
+        f"| pick: estimate + plan of one object | {pipeline['estimate_plus_plan_ms']:.1f} |",
+    ]
+    table = "\n".join(lines)
+    cfg.json.with_suffix(".md").write_text(
+        f"Estimator: {main['steps']} Euler steps, {main['likelihood']} likelihood, "
+        f"{cfg.threads} threads, medians of {cfg.repeats} runs.\n\n{table}\n"
+    )
+    print(table)
+    print(f"wrote {cfg.json} and {cfg.json.with_suffix('.md')}")
+    return 0

@@ -1,0 +1,268 @@
+"""`flowgrasp eval-pose`: NOCS/Omni6DPose metrics of one or several estimators on a test set.
+
+A *column* is one estimator with one setting (a checkpoint, the ICP baseline, a number of
+candidates, a fusion rule). Every column runs over the same objects; per-object scores are
+appended to ``OUT.records.jsonl`` as they come, so an interrupted run resumes where it
+stopped. The summary goes to ``OUT.json`` (single column: the documented schema; several:
+one such entry per column), a markdown table ``OUT.md`` and error-CDF plots.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from flowgrasp.pipeline import DEFAULT_CHECKPOINT, _load_estimator
+from flowgrasp.reports import append_records, read_records, write_pose_plots
+from perception.data import Split
+from perception.fusion import FusionConfig
+from perception.metrics import ObjectScore, aggregate, markdown_table, score_object
+from perception.symmetry import Symmetry
+
+SETS = ("clean", "clutter", "occluded", "noisy")
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+
+@dataclass(frozen=True)
+class EvalPoseConfig:
+    """Options of `flowgrasp eval-pose`."""
+
+    set: str = "clean"
+    """Test set: 'clean', 'clutter', 'occluded', 'noisy' (rendered from configs/test_SET.yaml
+    on first use) or the path of a split directory."""
+    checkpoint: Path = DEFAULT_CHECKPOINT
+    """The estimator's checkpoint (the first column)."""
+    method: Literal["rfm", "icp"] = "rfm"
+    """The first column's estimator: 'rfm' (the checkpoint) or 'icp' (classical baseline)."""
+    compare: tuple[str, ...] = ()
+    """Further columns: 'NAME=CHECKPOINT' for a learned model, or 'icp'."""
+    candidates: tuple[int, ...] = ()
+    """Ablation: a column of the first estimator per number of candidates."""
+    fusion_ablation: bool = False
+    """Ablation: add a column that fuses by a plain mean of all candidates."""
+    num_candidates: int = 50
+    """Pose candidates per object (every column without its own count)."""
+    max_objects: int | None = None
+    """Evaluate only the first objects of the set."""
+    batch_size: int = 16
+    """Objects per batched estimate call."""
+    nocs_mug_convention: bool = False
+    """Score a mug whose handle is hidden as symmetric about z (the NOCS convention)."""
+    seed: int = 0
+    """Seeds point subsampling and sampling."""
+    json: Path | None = None
+    """Summary file; default runs/eval_pose/SET.json (records and table beside it)."""
+
+
+@dataclass(frozen=True)
+class Column:
+    name: str
+    kind: str
+    checkpoint: str
+    num_candidates: int
+    fusion: str = "likelihood"
+
+
+def _columns(cfg: EvalPoseConfig) -> list[Column]:
+    first_name = "icp" if cfg.method == "icp" else Path(cfg.checkpoint).name
+    first = Column(first_name, cfg.method, str(cfg.checkpoint), cfg.num_candidates)
+    cols = [first]
+    for spec in cfg.compare:
+        if spec == "icp":
+            cols.append(Column("icp", "icp", "", cfg.num_candidates))
+        elif "=" in spec:
+            name, path = spec.split("=", 1)
+            cols.append(Column(name, "rfm", path, cfg.num_candidates))
+        else:
+            raise SystemExit(f"--compare entries are NAME=CHECKPOINT or 'icp', got {spec!r}")
+    for count in cfg.candidates:
+        cols.append(Column(f"{first.name} M={count}", first.kind, first.checkpoint, count))
+    if cfg.fusion_ablation:
+        cols.append(
+            Column(f"{first.name} mean", first.kind, first.checkpoint, first.num_candidates, "mean")
+        )
+    names = [c.name for c in cols]
+    if len(set(names)) != len(names):
+        raise SystemExit(f"column names must be distinct, got {names}")
+    return cols
+
+
+def resolve_set(name: str) -> Path:
+    """The split directory of a named test set, rendered first if it is missing."""
+    if name not in SETS:
+        path = Path(name)
+        if not (path / "manifest.json").is_file():
+            raise SystemExit(f"unknown test set {name!r}: expected one of {SETS} or a split dir")
+        return path
+    from envs import datagen
+    from flowgrasp.cli import load_config
+
+    data_cfg = load_config(datagen.DatagenConfig, CONFIG_DIR / f"test_{name}.yaml")
+    if not (Path(data_cfg.out) / "manifest.json").is_file():
+        print(f"rendering test set '{name}' into {data_cfg.out}")
+        datagen.run(data_cfg)
+    return Path(data_cfg.out)
+
+
+def _load_set(path: Path, max_objects: int | None) -> dict:
+    split = Split.read(path)
+    arrays: dict[str, list] = {}
+    for shard in split.shards:
+        with np.load(shard) as data:
+            for key in ("points_cam", "T_cam_obj", "size", "category", "num_visible"):
+                arrays.setdefault(key, []).append(data[key])
+    out = {k: np.concatenate(v) for k, v in arrays.items()}
+    out["category_name"] = np.array([split.categories[i] for i in out["category"]])
+    out["symmetries"] = split.symmetries
+    keep = out["num_visible"] >= 32
+    count = int(keep.sum()) if max_objects is None else min(max_objects, int(keep.sum()))
+    index = np.nonzero(keep)[0][:count]
+    return {
+        **{k: v[index] for k, v in out.items() if isinstance(v, np.ndarray)},
+        "symmetries": out["symmetries"],
+    }
+
+
+def _handle_visible(points_obj: np.ndarray, size: np.ndarray) -> bool:
+    """A mug's handle is seen when points lie beyond its body (body diameter = y extent)."""
+    body_end = -0.5 * size[0] + size[1]
+    return int((points_obj[:, 0] > body_end + 0.004).sum()) >= 10
+
+
+def _read_records(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    return read_records(path)
+
+
+def _run_column(col: Column, data: dict, done: set[int], cfg: EvalPoseConfig, sink) -> None:
+    estimator = _load_estimator(col.kind, col.checkpoint)
+    todo = [i for i in range(len(data["category"])) if i not in done]
+    bar = tqdm(total=len(data["category"]), initial=len(done), desc=col.name, unit="obj")
+    for start in range(0, len(todo), cfg.batch_size):
+        idx = todo[start : start + cfg.batch_size]
+        points = [data["points_cam"][i].astype(np.float64) for i in idx]
+        cats = [str(data["category_name"][i]) for i in idx]
+        kwargs = {}
+        if col.kind == "rfm":
+            kwargs["generator"] = torch.Generator().manual_seed(cfg.seed + idx[0])
+            kwargs["fusion"] = FusionConfig(method=col.fusion)
+        tick = time.perf_counter()
+        estimates = estimator.estimate_batch(
+            points, cats, num_candidates=col.num_candidates, **kwargs
+        )
+        per_object_ms = 1e3 * (time.perf_counter() - tick) / len(idx)
+        for i, est in zip(idx, estimates):
+            sink(_record(col, i, est, data, cfg, per_object_ms))
+        bar.update(len(idx))
+    bar.close()
+
+
+def _record(col: Column, i: int, est, data: dict, cfg: EvalPoseConfig, ms: float) -> dict:
+    T_true, size_true = data["T_cam_obj"][i].astype(np.float64), data["size"][i].astype(np.float64)
+    category = str(data["category_name"][i])
+    symmetry: Symmetry = data["symmetries"][category]
+    handle = True
+    if category == "mug":
+        T_obj_cam = np.linalg.inv(T_true)
+        pts = data["points_cam"][i] @ T_obj_cam[:3, :3].T + T_obj_cam[:3, 3]
+        handle = _handle_visible(pts, size_true)
+    score = score_object(
+        category=category,
+        T_cam_obj_true=T_true,
+        size_true=size_true,
+        T_cam_obj_pred=est.T_cam_obj,
+        size_pred=est.size,
+        symmetry=symmetry,
+        handle_visible=handle,
+        nocs_mug_convention=cfg.nocs_mug_convention,
+    )
+    return {"column": col.name, "index": i, "ms": ms, "handle_visible": handle, **score.to_dict()}
+
+
+def _score(rec: dict) -> ObjectScore:
+    return ObjectScore(**{f.name: rec[f.name] for f in fields(ObjectScore)})
+
+
+def run(cfg: EvalPoseConfig) -> int:
+    set_dir = resolve_set(cfg.set)
+    set_name = cfg.set if cfg.set in SETS else Path(cfg.set).name
+    out_json = cfg.json or Path("runs/eval_pose") / f"{set_name}.json"
+    out_json.parent.mkdir(parents=True, exist_ok=True)
+    records_path = out_json.with_suffix(".records.jsonl")
+    data = _load_set(set_dir, cfg.max_objects)
+    columns = _columns(cfg)
+    records = _read_records(records_path)
+    with append_records(records_path) as sink:
+
+        def write(rec: dict) -> None:
+            records.append(rec)
+            sink.write(json.dumps(rec) + "\n")
+            sink.flush()
+
+        for col in columns:
+            done = {r["index"] for r in records if r["column"] == col.name}
+            _run_column(col, data, done, cfg, write)
+    summaries = {}
+    for col in columns:
+        rows = sorted((r for r in records if r["column"] == col.name), key=lambda r: r["index"])
+        rows = [r for r in rows if r["index"] < len(data["category"])]
+        summary = aggregate([_score(r) for r in rows])
+        summaries[col.name] = {
+            "method": col.name,
+            "set": set_name,
+            "num_objects": summary["num_objects"],
+            "num_candidates": col.num_candidates,
+            "fusion": col.fusion,
+            "mean": summary["mean"],
+            "per_category": summary["per_category"],
+            "fps": 1e3 / float(np.median([r["ms"] for r in rows])),
+        }
+    payload = (
+        summaries[columns[0].name] if len(columns) == 1 else {"set": set_name, "columns": summaries}
+    )
+    out_json.write_text(json.dumps(payload, indent=2))
+    table = markdown_table(
+        {name: s["mean"] | {"fps": s["fps"]} for name, s in summaries.items()},
+        metrics=(*_TABLE_METRICS, "fps"),
+    )
+    md = [
+        f"# Pose benchmark, set `{set_name}` ({summaries[columns[0].name]['num_objects']} objects)",
+        "",
+        "Mean over categories.",
+        "",
+        table,
+    ]
+    for name, s in summaries.items():
+        md += [
+            "",
+            f"## {name}: per category",
+            "",
+            markdown_table(s["per_category"] | {"mean": s["mean"]}, metrics=_TABLE_METRICS),
+        ]
+    out_json.with_suffix(".md").write_text("\n".join(md) + "\n")
+    write_pose_plots(records, summaries, out_json.with_suffix(""))
+    print(table)
+    print(f"wrote {out_json}, {out_json.with_suffix('.md')} and plots")
+    return 0
+
+
+_TABLE_METRICS = (
+    "iou25",
+    "iou50",
+    "iou75",
+    "5deg2cm",
+    "5deg5cm",
+    "10deg2cm",
+    "10deg5cm",
+    "rot_err_deg",
+    "trans_err_cm",
+    "size_err_cm",
+)

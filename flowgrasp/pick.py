@@ -1,0 +1,107 @@
+"""`flowgrasp pick` / `python envs/run_pick.py`: one seeded pick, start to finish.
+
+Builds a tabletop scene of unseen test objects, renders the camera, estimates every visible
+object's pose distribution with the shipped model, plans the most robust grasp and executes
+it with the full arm; in clutter it goes on until the table is clear or two picks in a row
+fail. Prints, per pick: the category, the pose error against the truth, the grasp and its
+robustness, the outcome and the time of each stage. Exits 0 whenever it ran.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from flowgrasp.pipeline import (
+    DEFAULT_CHECKPOINT,
+    Attempt,
+    EstimatorName,
+    Pipeline,
+    PipelineConfig,
+)
+
+
+@dataclass(frozen=True)
+class PickConfig:
+    """Options of `flowgrasp pick`."""
+
+    seed: int = 0
+    """Scene seed: fixes the objects, their poses, the camera and every random draw."""
+    objects: int = 1
+    """Objects on the table: 1 for a single pick, 2-6 for a clutter that is cleared."""
+    category: str | None = None
+    """Category of the objects (default: any, drawn from the seed)."""
+    planner: str = "robust"
+    """Grasp planner: 'robust', 'mean', 'oracle' or 'random'."""
+    estimator: EstimatorName = "rfm"
+    """'rfm' (the shipped model), 'icp' (classical baseline) or 'oracle' (true poses)."""
+    checkpoint: Path = DEFAULT_CHECKPOINT
+    """Checkpoint of the 'rfm' estimator."""
+    num_candidates: int = 50
+    """Pose candidates per object."""
+    view: bool = False
+    """Serve the viser web UI while the pick runs."""
+    port: int = 8080
+    """Port of the web UI (the next free one if taken)."""
+    host: str = "127.0.0.1"
+    """Address the web UI binds to."""
+    json: Path | None = None
+    """Also write the attempts as JSON to this file."""
+
+
+def _fmt(value: float | None, unit: str, digits: int = 1) -> str:
+    return "-" if value is None else f"{value:.{digits}f}{unit}"
+
+
+def format_attempt(a: Attempt) -> str:
+    """One human-readable line per pick."""
+    t = a.timing_ms
+    stages = " ".join(
+        f"{k} {t[k]:.0f}" for k in ("render", "estimate", "plan", "execute") if k in t
+    )
+    grasp = "-" if a.grasp is None else f"{a.grasp} (robustness {a.robustness:.2f})"
+    return (
+        f"pick {a.attempt + 1}: {a.category:<6} pose error {_fmt(a.rot_err_deg, ' deg')}, "
+        f"{_fmt(a.trans_err_cm, ' cm', 2)} | grasp {grasp} | {a.outcome}"
+        f"{'' if a.success else ' (' + a.reason + ')'} | ms: {stages}"
+    )
+
+
+def run(cfg: PickConfig) -> int:
+    kind = "single" if cfg.objects == 1 else "clutter"
+    pipeline = Pipeline(
+        PipelineConfig(
+            estimator=cfg.estimator,
+            checkpoint=cfg.checkpoint,
+            planner=cfg.planner,
+            num_candidates=cfg.num_candidates,
+        )
+    )
+    viewer = None
+    if cfg.view:
+        from flowgrasp.pick_controller import live_viewer
+
+        viewer = live_viewer(pipeline, host=cfg.host, port=cfg.port)
+        print(f"web UI: {viewer.url}")
+    print(
+        f"flowgrasp pick: seed {cfg.seed}, {cfg.objects} object(s), estimator {cfg.estimator}, "
+        f"planner {cfg.planner}, {cfg.num_candidates} candidates"
+    )
+    attempts, placed = pipeline.run_episode(
+        cfg.seed,
+        kind=kind,
+        num_objects=cfg.objects,
+        category=cfg.category,
+        on_attempt=lambda a: print(format_attempt(a), flush=True),
+        observer=None if viewer is None else viewer.observer,
+    )
+    picked = sum(a.success for a in attempts)
+    print(f"picked {picked} of {placed} object(s) in {len(attempts)} attempt(s)")
+    if cfg.json is not None:
+        cfg.json.parent.mkdir(parents=True, exist_ok=True)
+        payload = {"seed": cfg.seed, "placed": placed, "attempts": [a.to_dict() for a in attempts]}
+        cfg.json.write_text(json.dumps(payload, indent=2))
+    if viewer is not None:
+        viewer.hold()
+    return 0

@@ -1,0 +1,309 @@
+"""The pick pipeline behind the web UI: snapshots of the real scene, estimates and grasps.
+
+``make_controller(cfg)`` gives the ``ViewController`` that `flowgrasp view`'s buttons drive;
+``live_viewer(pipeline)`` shows a `flowgrasp pick --view` run as it happens.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from envs.categories import CATEGORY_NAMES
+from envs.scene import TABLE_TOP_Z, TABLE_X, TABLE_Y, TabletopScene
+from flowgrasp.pipeline import Attempt, Perceived, Pipeline, PipelineConfig, pose_error
+from flowgrasp.view.snapshot import (
+    CameraView,
+    GraspCandidates,
+    ObjectView,
+    Panel,
+    PointCloud,
+    PoseCandidates,
+    PoseError,
+    RobotView,
+    Snapshot,
+    TableView,
+)
+from grasping.plan_types import GraspPlan, PlanFailure
+
+MAX_CLOUD_POINTS = 20_000
+"""The point cloud sent to browsers is thinned to at most this many points."""
+STREAM_EVERY = 8
+"""During execution, a snapshot every this many simulation steps (30 per simulated second)."""
+
+
+def _name(scene: TabletopScene, body_id: int) -> str:
+    index = [o.body_id for o in scene.objects].index(body_id)
+    return f"{scene.object(body_id).category}_{index}"
+
+
+def scene_snapshot(scene: TabletopScene, **parts) -> Snapshot:
+    """The table, the objects at their true poses and the robot's joints, plus ``parts``."""
+    x0, x1 = TABLE_X
+    y0, y1 = TABLE_Y
+    T_world_table = np.eye(4)
+    T_world_table[:3, 3] = [(x0 + x1) / 2, (y0 + y1) / 2, TABLE_TOP_Z - 0.025]
+    objects = tuple(
+        ObjectView(
+            name=_name(scene, o.body_id),
+            category=o.category,
+            mesh_vertices=np.asarray(o.instance.visual.vertices),
+            mesh_faces=np.asarray(o.instance.visual.faces),
+            T_world_obj=scene.T_world_obj(o.body_id),
+            color=tuple(int(255 * c) for c in o.instance.rgba[:3]),
+        )
+        for o in scene.objects
+    )
+    robot = RobotView.from_arm(
+        q_arm=scene.panda.joint_positions(), finger_width=scene.panda.finger_width()
+    )
+    table = TableView(T_world_table=T_world_table, size=np.array([x1 - x0, y1 - y0, 0.05]))
+    return Snapshot(table=table, objects=objects, robot=robot, **parts)
+
+
+def perception_parts(pipeline: Pipeline, scene: TabletopScene, perceived: Perceived) -> dict:
+    """Snapshot parts of an observation: camera, coloured cloud, pose distributions, errors."""
+    obs = perceived.observation
+    rgbd = obs.rgbd
+    valid = rgbd.depth > 0
+    points = rgbd.points_world(valid)
+    colors = rgbd.rgb[valid]
+    if len(points) > MAX_CLOUD_POINTS:
+        keep = np.linspace(0, len(points) - 1, MAX_CLOUD_POINTS).astype(int)
+        points, colors = points[keep], colors[keep]
+    K = pipeline.intrinsics
+    poses, errors = [], {}
+    for o in obs.objects:
+        est = perceived.estimates.get(o.body_id)
+        if est is None or o.body_id not in {s.body_id for s in scene.objects}:
+            continue
+        name = _name(scene, o.body_id)
+        world = est.transformed(obs.T_world_cam)
+        poses.append(
+            PoseCandidates(
+                object_name=name,
+                samples_T_world_obj=world.samples_T_cam_obj,
+                log_likelihoods=world.log_likelihoods,
+                T_world_fused=world.T_cam_obj,
+                size=world.size,
+                T_world_true=scene.T_world_obj(o.body_id),
+            )
+        )
+        rot, trans = pose_error(est, o.T_cam_obj)
+        errors[name] = PoseError(rotation_deg=rot, translation_cm=trans)
+    return {
+        "camera": CameraView(
+            T_world_cam=obs.T_world_cam, fx=K.fx, fy=K.fy, width=K.width, height=K.height
+        ),
+        "point_cloud": PointCloud(points_world=points, colors=colors),
+        "poses": tuple(poses),
+        "errors": errors,
+    }
+
+
+def grasp_parts(plan: GraspPlan | PlanFailure) -> tuple[GraspCandidates | None, dict]:
+    """The scored grasp candidates (chosen one marked) and panel notes of a plan."""
+    cands = plan.candidates
+    notes = {}
+    if isinstance(plan, PlanFailure):
+        notes["plan"] = f"{plan.reason.name}: {plan.detail}"
+    else:
+        notes["grasp"] = (
+            f"{plan.name}, robustness {plan.robustness:.2f}, width {100 * plan.width:.1f} cm"
+        )
+    if cands is None or len(cands) == 0:
+        return None, notes
+    chosen = None
+    if isinstance(plan, GraspPlan):
+        gap = np.abs(cands.T_world_grasp - plan.T_world_grasp).reshape(len(cands), -1).max(axis=1)
+        chosen = int(np.argmin(gap))
+    grasps = GraspCandidates(
+        T_world_grasp=cands.T_world_grasp,
+        widths=np.clip(cands.opening, 0.0, 0.08),
+        scores=cands.robustness,
+        chosen=chosen,
+    )
+    return grasps, notes
+
+
+class PickController:
+    """`flowgrasp view`'s buttons on a real pipeline (one scene, one worker thread)."""
+
+    categories = CATEGORY_NAMES
+
+    def __init__(self, pipeline: Pipeline) -> None:
+        self.pipeline = pipeline
+        self.seed = 0
+        self._perceived: Perceived | None = None
+        self._plan: GraspPlan | PlanFailure | None = None
+        self._target: int | None = None
+        self._parts: dict = {}
+        self._panel = Panel()
+
+    @property
+    def scene(self) -> TabletopScene:
+        if self.pipeline.scene is None:
+            raise RuntimeError("no scene yet: press 'New scene' first")
+        return self.pipeline.scene
+
+    def _snapshot(self) -> Snapshot:
+        parts = {k: v for k, v in self._parts.items() if k != "errors"}
+        target = None
+        if self._target is not None and self._target in {o.body_id for o in self.scene.objects}:
+            target = _name(self.scene, self._target)
+        return scene_snapshot(self.scene, target=target, panel=self._panel, **parts)
+
+    def new_scene(self, *, seed: int, category: str | None, num_objects: int) -> Snapshot:
+        kind = "single" if num_objects == 1 else "clutter"
+        self.seed = seed
+        self.pipeline.new_scene(seed, kind=kind, num_objects=num_objects, category=category)
+        self._perceived, self._plan, self._target, self._parts = None, None, None, {}
+        self._panel = Panel(stage="scene", notes={"seed": str(seed)})
+        return self._snapshot()
+
+    def run_perception(self, *, num_candidates: int) -> Snapshot:
+        self.pipeline.config = dataclasses.replace(
+            self.pipeline.config, num_candidates=num_candidates
+        )
+        rng = np.random.default_rng([self.seed, 13, 0])
+        perceived = self.pipeline.perceive(self.scene, self.pipeline.camera_pose(self.seed, 0), rng)
+        self._perceived, self._plan, self._target = perceived, None, None
+        self._parts = perception_parts(self.pipeline, self.scene, perceived)
+        self._panel = Panel(
+            stage="perception",
+            pose_errors=self._parts["errors"],
+            timings_ms=perceived.timing_ms,
+            notes={"seed": str(self.seed), "candidates": str(num_candidates)},
+        )
+        return self._snapshot()
+
+    def plan(self) -> Snapshot:
+        if self._perceived is None:
+            self.run_perception(num_candidates=self.pipeline.config.num_candidates)
+        rng = np.random.default_rng([self.seed, 17])
+        tick = time.perf_counter()
+        plans = {
+            o.body_id: self.pipeline.plan(self.scene, self._perceived, o.body_id, rng)
+            for o in self._perceived.observation.objects
+        }
+        plan_ms = 1e3 * (time.perf_counter() - tick)
+        planned = {b: p for b, p in plans.items() if isinstance(p, GraspPlan)}
+        self._target = (
+            max(planned, key=lambda b: planned[b].score) if planned else next(iter(plans))
+        )
+        self._plan = plans[self._target]
+        grasps, notes = grasp_parts(self._plan)
+        self._parts["grasps"] = grasps
+        self._panel = dataclasses.replace(
+            self._panel,
+            stage="plan",
+            timings_ms={**self._panel.timings_ms, "plan": plan_ms},
+            notes={**self._panel.notes, **notes},
+        )
+        return self._snapshot()
+
+    def execute(self, *, on_step: Callable[[Snapshot], None]) -> Snapshot:
+        if self._plan is None:
+            self.plan()
+        counter = {"n": 0}
+
+        def stream() -> None:
+            counter["n"] += 1
+            if counter["n"] % STREAM_EVERY == 0:
+                on_step(self._snapshot())
+
+        panda = self.scene.panda
+        panda.on_step = stream
+        tick = time.perf_counter()
+        try:
+            result = self.pipeline.execute(self.scene, self._plan, self._target)
+        finally:
+            panda.on_step = None
+        self._panel = dataclasses.replace(
+            self._panel,
+            stage="done",
+            outcome=result.outcome.name.lower(),
+            success=result.outcome.name == "SUCCESS",
+            timings_ms={**self._panel.timings_ms, "execute": 1e3 * (time.perf_counter() - tick)},
+            notes={**self._panel.notes, "result": result.reason},
+        )
+        return self._snapshot()
+
+
+def make_controller(cfg) -> PickController:
+    """The controller `flowgrasp view` serves (see ``flowgrasp.view.run``)."""
+    return PickController(Pipeline(PipelineConfig(num_candidates=cfg.num_candidates)))
+
+
+class LiveViewer:
+    """A viewer that follows a `flowgrasp pick` run: the pipeline's ``observer``."""
+
+    def __init__(self, pipeline: Pipeline, *, host: str, port: int) -> None:
+        from flowgrasp.view.app import ViewerApp
+        from flowgrasp.view.config import ViewConfig
+
+        self.pipeline = pipeline
+        self.app = ViewerApp(None, cfg=ViewConfig(host=host, port=port))
+        self._parts: dict = {}
+        self._panel = Panel()
+        self._lock = threading.Lock()
+
+    @property
+    def url(self) -> str:
+        return self.app.url
+
+    @property
+    def observer(self) -> LiveViewer:
+        return self
+
+    def _show(self, scene: TabletopScene, target: str | None = None) -> None:
+        parts = {k: v for k, v in self._parts.items() if k != "errors"}
+        self.app.show(scene_snapshot(scene, target=target, panel=self._panel, **parts))
+
+    def perceived(self, scene: TabletopScene, perceived: Perceived) -> None:
+        self._parts = perception_parts(self.pipeline, scene, perceived)
+        self._panel = Panel(
+            stage="perception", pose_errors=self._parts["errors"], timings_ms=perceived.timing_ms
+        )
+        self._show(scene)
+
+    def planned(self, scene: TabletopScene, perceived: Perceived, body_id: int, plan) -> None:
+        grasps, notes = grasp_parts(plan)
+        self._parts["grasps"] = grasps
+        self._panel = dataclasses.replace(self._panel, stage="plan", notes=notes)
+        target = _name(scene, body_id)
+        self._show(scene, target)
+        counter = {"n": 0}
+
+        def stream() -> None:
+            counter["n"] += 1
+            if counter["n"] % STREAM_EVERY == 0:
+                self._show(scene, target)
+
+        scene.panda.on_step = stream
+
+    def finished(self, scene: TabletopScene, attempt: Attempt) -> None:
+        scene.panda.on_step = None
+        self._panel = dataclasses.replace(
+            self._panel, stage="done", outcome=attempt.outcome.lower(), success=attempt.success
+        )
+        self._show(scene)
+
+    def hold(self) -> None:
+        """Keep serving the last state until interrupted (Ctrl-C)."""
+        print(f"serving the result on {self.url}; Ctrl-C to stop", flush=True)
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.app.close()
+
+
+def live_viewer(pipeline: Pipeline, *, host: str, port: int) -> LiveViewer:
+    return LiveViewer(pipeline, host=host, port=port)

@@ -1,0 +1,56 @@
+"""The pose evaluation front end: schema, resumption, tables and plots."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from envs import datagen
+from flowgrasp.eval_pose import EvalPoseConfig, run
+
+
+@pytest.fixture(scope="module")
+def tiny_split(tmp_path_factory):
+    out = tmp_path_factory.mktemp("pose") / "split"
+    datagen.run(
+        datagen.DatagenConfig(out=out, num=10, seed=5, split="test", clutter_fraction=0.0,
+                              views_per_scene=1, depth_noise=False, num_instances=5)
+    )
+    return out
+
+
+def test_icp_column_writes_the_documented_schema(tiny_split, tmp_path):
+    out = tmp_path / "icp.json"
+    run(EvalPoseConfig(set=str(tiny_split), method="icp", num_candidates=2, json=out))
+    report = json.loads(out.read_text())
+    assert report["method"] == "icp"
+    assert report["num_objects"] == 10
+    for key in ("iou25", "iou50", "iou75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm"):
+        assert 0.0 <= report["mean"][key] <= 100.0
+    # the thresholds nest: a looser one never counts fewer objects
+    mean = report["mean"]
+    assert mean["5deg2cm"] <= mean["5deg5cm"] <= mean["10deg5cm"]
+    assert mean["iou75"] <= mean["iou50"] <= mean["iou25"]
+    assert sum(c["num_objects"] for c in report["per_category"].values()) == 10
+    assert report["fps"] > 0
+    assert out.with_suffix(".md").read_text().count("|") > 20
+    assert (tmp_path / "icp_rotation_cdf.png").is_file()
+
+
+def test_rerun_reuses_saved_records(tiny_split, tmp_path):
+    out = tmp_path / "again.json"
+    cfg = EvalPoseConfig(set=str(tiny_split), method="icp", num_candidates=2, json=out)
+    run(cfg)
+    records = out.with_suffix(".records.jsonl")
+    before = records.read_text()
+    first = json.loads(out.read_text())
+    run(cfg)  # everything is recorded: nothing is estimated again
+    assert records.read_text() == before
+    again = json.loads(out.read_text())
+    assert again["mean"] == first["mean"]
+
+
+def test_unknown_set_is_reported(tmp_path):
+    with pytest.raises(SystemExit, match="unknown test set"):
+        run(EvalPoseConfig(set=str(tmp_path / "nowhere"), json=tmp_path / "x.json"))
