@@ -1,0 +1,114 @@
+"""Generative methods behind the estimator: what is trained, and how candidates are drawn.
+
+A method pairs a training objective with its sampler, over the same networks (point
+encoder, category embedding, velocity field). Training selects one by name
+(``TrainConfig.method``), the checkpoint records it, and the estimator asks it for
+candidates, so the ablation baselines (Euclidean flow matching, score-based diffusion) plug
+in by adding an entry to :data:`METHODS` without touching the training loop or the
+estimator.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+import torch
+
+from perception.networks import RFMPoseModel
+from perception.symmetry import Symmetry
+
+__all__ = ["Candidates", "METHODS", "Method", "ObjectiveConfig", "SamplerConfig", "get_method"]
+
+LikelihoodMode = Literal["hutchinson", "exact", "none"]
+
+
+@dataclass(frozen=True)
+class ObjectiveConfig:
+    """Training-objective options shared by the methods."""
+
+    draws: int = 16
+    """K: (time, noise) draws per object, all sharing one point feature."""
+    ot_pairing: bool = True
+    """Pair each noise sample with the symmetric-equivalent target nearest to it."""
+    late_bias: float = 0.0
+    """Time density proportional to s**late_bias (0: uniform; > 0 favours the data end)."""
+    translation_weight: float = 1.0
+    """lambda, the weight of the translation term of the loss."""
+
+
+@dataclass(frozen=True)
+class SamplerConfig:
+    """How candidates are drawn at inference."""
+
+    steps: int = 10
+    """Solver steps from noise to data."""
+    solver: Literal["euler", "midpoint"] = "euler"
+    """Integration scheme ('midpoint' costs two field evaluations per step)."""
+    likelihood: LikelihoodMode = "hutchinson"
+    """Divergence for the log-likelihoods: one-probe 'hutchinson', 'exact', or 'none'."""
+
+
+@dataclass(frozen=True)
+class Candidates:
+    """Pose candidates in the model's normalised frame."""
+
+    R: torch.Tensor
+    """(B, M, 3, 3) rotations, camera frame."""
+    t: torch.Tensor
+    """(B, M, 3) translations, normalised units relative to the points' centroid."""
+    log_likelihood: torch.Tensor | None
+    """(B, M) log densities in the normalised frame, or None when not computed."""
+
+
+class Method(Protocol):
+    """A training objective with its sampler."""
+
+    output_dims: tuple[int, int]
+    """Sizes of the velocity network's (rotation, translation) outputs."""
+
+    def loss(
+        self,
+        model: RFMPoseModel,
+        cond: torch.Tensor,
+        R1: torch.Tensor,
+        t1: torch.Tensor,
+        category_index: torch.Tensor,
+        *,
+        symmetries: Sequence[Symmetry],
+        config: ObjectiveConfig,
+        generator: torch.Generator | None,
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """cond: (B, C); R1: (B, 3, 3); t1: (B, 3) normalised; category_index: (B,)
+        -> (scalar loss, logged components)."""
+        ...
+
+    def sample(
+        self,
+        model: RFMPoseModel,
+        cond: torch.Tensor,
+        *,
+        num_candidates: int,
+        config: SamplerConfig,
+        generator: torch.Generator | None,
+    ) -> Candidates:
+        """cond: (B, C) -> M = num_candidates candidates per object."""
+        ...
+
+
+def _rfm() -> Method:
+    from perception.rfm import RiemannianFlowMatching
+
+    return RiemannianFlowMatching()
+
+
+METHODS: dict[str, Callable[[], Method]] = {"rfm": _rfm}
+"""Method name -> factory. Baselines register here under 'euclid_fm' / 'score_diffusion'."""
+
+
+def get_method(name: str) -> Method:
+    """The method registered under ``name``; ValueError naming the known ones otherwise."""
+    if name not in METHODS:
+        raise ValueError(f"unknown method {name!r}; known methods: {sorted(METHODS)}")
+    return METHODS[name]()

@@ -1,0 +1,87 @@
+"""RFMPose's method: Riemannian flow matching on SO(3) x R^3 (see :mod:`perception.flow`)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+from perception.flow import cfm_loss, pair_targets, sample_path, sample_prior, sample_times
+from perception.likelihood import solve_with_log_likelihood
+from perception.methods import Candidates, ObjectiveConfig, SamplerConfig
+from perception.networks import RFMPoseModel
+from perception.solver import solve
+from perception.symmetry import Symmetry
+
+__all__ = ["RiemannianFlowMatching"]
+
+
+class RiemannianFlowMatching:
+    """Geodesic conditional flow matching with symmetry-aware OT pairing, Euler sampling
+    on the manifold and change-of-variables log-likelihoods."""
+
+    output_dims = (3, 3)
+
+    def loss(
+        self,
+        model: RFMPoseModel,
+        cond: torch.Tensor,
+        R1: torch.Tensor,
+        t1: torch.Tensor,
+        category_index: torch.Tensor,
+        *,
+        symmetries: Sequence[Symmetry],
+        config: ObjectiveConfig,
+        generator: torch.Generator | None,
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """cond: (B, C); R1: (B, 3, 3); t1: (B, 3) normalised; category_index: (B,)
+        -> (scalar loss, {"rot", "trans"}). Each object gets K = ``config.draws`` draws."""
+        B, K = cond.shape[0], config.draws
+        R0, t0 = sample_prior((B, K), sigma=model.cfg.prior_sigma, generator=generator)
+        R1k = R1[:, None].expand(B, K, 3, 3)
+        if config.ot_pairing:
+            paired = pair_targets(
+                R0.reshape(-1, 3, 3),
+                R1k.reshape(-1, 3, 3),
+                category_index=category_index.repeat_interleave(K),
+                symmetries=symmetries,
+            )
+            R1k = paired.reshape(B, K, 3, 3)
+        s = sample_times((B, K), late_bias=config.late_bias, generator=generator)
+        path = sample_path(R0, t0, R1k, t1[:, None].expand(B, K, 3), s)
+        context = model.field.context(cond)[:, None]
+        v_R, v_t = model.field(context, s, path.R_s, path.t_s)
+        return cfm_loss(v_R, v_t, path, translation_weight=config.translation_weight)
+
+    def sample(
+        self,
+        model: RFMPoseModel,
+        cond: torch.Tensor,
+        *,
+        num_candidates: int,
+        config: SamplerConfig,
+        generator: torch.Generator | None,
+    ) -> Candidates:
+        """cond: (B, C) -> :class:`Candidates` with M = ``num_candidates`` per object, all
+        objects and candidates integrated as one batch."""
+        B = cond.shape[0]
+        context = model.field.context(cond)[:, None]  # (B, 1, H), shared by the candidates
+        R0, t0 = sample_prior((B, num_candidates), sigma=model.cfg.prior_sigma, generator=generator)
+
+        def field(R: torch.Tensor, t: torch.Tensor, s: float):
+            return model.field(context, torch.tensor(s, dtype=t.dtype), R, t)
+
+        if config.likelihood == "none":
+            solution = solve(field, R0, t0, steps=config.steps, method=config.solver)
+            return Candidates(R=solution.R, t=solution.t, log_likelihood=None)
+        solution, log_p = solve_with_log_likelihood(
+            field,
+            R0,
+            t0,
+            sigma=model.cfg.prior_sigma,
+            steps=config.steps,
+            method=config.solver,
+            divergence=config.likelihood,
+            generator=generator,
+        )
+        return Candidates(R=solution.R, t=solution.t, log_likelihood=log_p)

@@ -1,0 +1,274 @@
+"""Training of the estimator: ``flowgrasp train --config configs/default.yaml``.
+
+One step: B objects from the shard stream, one point feature per object, K (time, noise)
+draws per object through the method's loss, plus the scale network's loss on rotations
+perturbed by ~10 deg. AdamW with linear warm-up, a constant phase and a cosine decay over
+the last part; an EMA of the weights is what checkpoints hold and validation uses.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from perception.checkpoint import (
+    CheckpointMeta,
+    load_checkpoint,
+    load_train_state,
+    save_checkpoint,
+    save_train_state,
+)
+from perception.data import Augment, Batch, ShardStream, Split, load_objects, merge_categories
+from perception.estimator import PoseEstimator
+from perception.methods import ObjectiveConfig, get_method
+from perception.networks import ModelConfig, RFMPoseModel
+from perception.so3 import Exp
+from perception.validation import validate
+
+__all__ = ["TrainConfig", "run"]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Options of ``flowgrasp train`` (YAML in configs/ sets them, flags override)."""
+
+    train_dirs: tuple[str, ...] = ("data/train",)
+    """Training split directories (shard format); their categories are merged."""
+    val_dir: str | None = "data/val"
+    """Validation split directory, or None to skip validation."""
+    out_dir: str = "runs/default"
+    """Run directory: checkpoint (model.safetensors + config.json), train state, log.jsonl."""
+    method: str = "rfm"
+    """Generative method (perception.methods.METHODS): 'rfm'; baselines register more."""
+    steps: int = 15000
+    """Optimizer steps."""
+    batch_objects: int = 64
+    """B: objects per step."""
+    draws: int = 16
+    """K: (time, noise) draws per object, sharing the object's point feature."""
+    num_points: int = 512
+    """Points per object fed to the encoder."""
+    lr: float = 1e-3
+    """Peak learning rate (AdamW)."""
+    weight_decay: float = 1e-4
+    """AdamW weight decay."""
+    warmup_steps: int = 500
+    """Linear warm-up from 0 to ``lr``."""
+    decay_fraction: float = 0.3
+    """Cosine decay to 0 over this last fraction of the steps (constant before)."""
+    ema_decay: float = 0.999
+    """EMA of the weights (ramped up over the first steps so short runs are usable)."""
+    grad_clip: float = 1.0
+    """Gradient-norm clip."""
+    ot_pairing: bool = True
+    """Symmetry-aware OT pairing of the targets (off for the ablation)."""
+    late_bias: float = 0.0
+    """Training-time density proportional to s**late_bias (0: uniform)."""
+    translation_weight: float = 1.0
+    """lambda, the translation term's weight."""
+    scale_weight: float = 1.0
+    """Weight of the scale network's loss (squared log-extent error)."""
+    scale_rotation_noise_deg: float = 10.0
+    """RMS angle of the noise on the ground-truth rotation fed to the scale network."""
+    jitter: float = 0.001
+    """Point jitter std, metres."""
+    max_dropout: float = 0.3
+    """Random point dropout per object, fraction in [0, max_dropout]."""
+    encoder_dims: tuple[int, ...] = (64, 128, 256)
+    """PointNet widths."""
+    field_hidden: int = 512
+    """Velocity-field width."""
+    field_layers: int = 3
+    """Velocity-field hidden layers."""
+    metric_scale: float = 0.1
+    """Input normalisation: metres per normalised unit."""
+    prior_sigma: float = 1.0
+    """Translation prior std, normalised units."""
+    seed: int = 0
+    """Seed of the model's initialisation, the data order and the draws."""
+    num_threads: int = 2
+    """torch CPU threads."""
+    val_interval: int = 2000
+    """Steps between validations (and at the end)."""
+    val_objects: int = 96
+    """Objects of the validation split used."""
+    checkpoint_interval: int = 1000
+    """Steps between checkpoints (and at the end)."""
+    log_interval: int = 50
+    """Steps between lines of log.jsonl."""
+    resume: bool = False
+    """Continue from out_dir's train state if there is one."""
+    progress: bool = True
+    """Show a progress bar."""
+
+
+def _lr_factor(step: int, cfg: TrainConfig) -> float:
+    if step < cfg.warmup_steps:
+        return (step + 1) / cfg.warmup_steps
+    decay_start = int(cfg.steps * (1.0 - cfg.decay_fraction))
+    if step < decay_start:
+        return 1.0
+    progress = (step - decay_start) / max(1, cfg.steps - decay_start)
+    return 0.5 * (1.0 + math.cos(math.pi * min(progress, 1.0)))
+
+
+def _ema_update(ema: torch.nn.Module, model: torch.nn.Module, step: int, decay: float) -> None:
+    # The ramp (1 + n) / (10 + n) keeps the average from clinging to the initial weights.
+    d = min(decay, (1.0 + step) / (10.0 + step))
+    with torch.no_grad():
+        for p_ema, p in zip(ema.parameters(), model.parameters()):
+            p_ema.lerp_(p, 1.0 - d)
+
+
+def _scale_loss(
+    model: RFMPoseModel,
+    cond: torch.Tensor,
+    batch: Batch,
+    symmetries: list,
+    cfg: TrainConfig,
+    rng: np.random.Generator,
+    generator: torch.Generator,
+) -> torch.Tensor:
+    """Squared log-extent error on a random symmetric equivalent of the noisy GT rotation,
+    so that the scale network never depends on which equivalent it is shown."""
+    g = np.stack([symmetries[int(c)].sample(1, rng)[0] for c in batch.category])
+    R = batch.R_cam_obj @ torch.from_numpy(g).float()
+    sigma = math.radians(cfg.scale_rotation_noise_deg) / math.sqrt(3.0)
+    R_noisy = R @ Exp(sigma * torch.randn(R.shape[:-2] + (3,), generator=generator))
+    target = torch.log(batch.size / model.cfg.metric_scale)
+    return ((model.scale(cond, R_noisy) - target) ** 2).sum(-1).mean()
+
+
+def run(cfg: TrainConfig) -> dict:
+    """Trains, validates and checkpoints; returns the training summary."""
+    torch.set_num_threads(cfg.num_threads)
+    out_dir = Path(cfg.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    splits = [Split.read(d) for d in cfg.train_dirs]
+    categories, symmetries = merge_categories(splits)
+    method = get_method(cfg.method)
+    model_cfg = ModelConfig(
+        num_categories=len(categories),
+        num_points=cfg.num_points,
+        encoder_dims=tuple(cfg.encoder_dims),
+        field_hidden=cfg.field_hidden,
+        field_layers=cfg.field_layers,
+        metric_scale=cfg.metric_scale,
+        prior_sigma=cfg.prior_sigma,
+        output_dims=method.output_dims,
+    )
+    torch.manual_seed(cfg.seed)
+    model = RFMPoseModel(model_cfg)
+    ema = copy.deepcopy(model).requires_grad_(False)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    step, elapsed = 0, 0.0
+    if cfg.resume and (out_dir / "train_state.json").is_file():
+        state = load_train_state(out_dir, model=model, optimizer=optimizer)
+        ema.load_state_dict(load_checkpoint(out_dir)[0].state_dict())
+        step, elapsed = int(state["step"]), float(state["elapsed_s"])
+    rng = np.random.default_rng([cfg.seed, step])
+    generator = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
+    sym_list = [symmetries[c] for c in categories]
+    objective = ObjectiveConfig(
+        draws=cfg.draws,
+        ot_pairing=cfg.ot_pairing,
+        late_bias=cfg.late_bias,
+        translation_weight=cfg.translation_weight,
+    )
+    stream = iter(
+        ShardStream(
+            splits,
+            categories=categories,
+            batch_size=cfg.batch_objects,
+            num_points=cfg.num_points,
+            augment=Augment(jitter=cfg.jitter, max_dropout=cfg.max_dropout),
+            rng=rng,
+        )
+    )
+    val_batch = None
+    if cfg.val_dir is not None:
+        val_batch = load_objects(
+            Split.read(cfg.val_dir),
+            categories=categories,
+            max_objects=cfg.val_objects,
+            num_points=cfg.num_points,
+            rng=np.random.default_rng(cfg.seed),
+        )
+    summary: dict = {"config": asdict(cfg), "categories": list(categories)}
+
+    def meta() -> CheckpointMeta:
+        training = {**summary, "steps": step, "elapsed_s": round(elapsed, 1)}
+        return CheckpointMeta(cfg.method, model_cfg, categories, symmetries, training)
+
+    def checkpoint() -> None:
+        save_checkpoint(out_dir, model=ema, meta=meta())
+        save_train_state(
+            out_dir, model=model, optimizer=optimizer, state={"step": step, "elapsed_s": elapsed}
+        )
+
+    log = (out_dir / "log.jsonl").open("a")
+    bar = tqdm(total=cfg.steps, initial=step, disable=not cfg.progress, dynamic_ncols=True)
+    running: dict[str, float] = {}
+    model.train()
+    while step < cfg.steps:
+        tick = time.perf_counter()
+        batch = next(stream)
+        for group in optimizer.param_groups:
+            group["lr"] = cfg.lr * _lr_factor(step, cfg)
+        points, centroid = model.normalise(batch.points_cam)
+        cond = model.condition(points, batch.category)
+        t1 = model.from_camera(batch.t_cam_obj, centroid)
+        loss, parts = method.loss(
+            model,
+            cond,
+            batch.R_cam_obj,
+            t1,
+            batch.category,
+            symmetries=sym_list,
+            config=objective,
+            generator=generator,
+        )
+        scale = _scale_loss(model, cond, batch, sym_list, cfg, rng, generator)
+        total = loss + cfg.scale_weight * scale
+        optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        optimizer.step()
+        _ema_update(ema, model, step, cfg.ema_decay)
+        step += 1
+        elapsed += time.perf_counter() - tick
+        parts = {"loss": float(loss.detach()), **parts, "scale": float(scale.detach())}
+        for key, value in parts.items():
+            running[key] = running.get(key, 0.0) + value
+        bar.update(1)
+        if step % cfg.log_interval == 0 or step == cfg.steps:
+            count = cfg.log_interval if step % cfg.log_interval == 0 else step % cfg.log_interval
+            means = {k: v / count for k, v in running.items()}
+            running = {}
+            record = {"step": step, "lr": optimizer.param_groups[0]["lr"], "time_s": elapsed}
+            log.write(json.dumps({**record, **means}) + "\n")
+            log.flush()
+            bar.set_postfix(loss=f"{means['loss']:.3f}", rot=f"{means['rot']:.3f}")
+        if val_batch is not None and (step % cfg.val_interval == 0 or step == cfg.steps):
+            metrics = validate(PoseEstimator(ema, meta()), val_batch)
+            summary["val"] = {"step": step, **metrics}
+            log.write(json.dumps({"step": step, "val": metrics}) + "\n")
+            log.flush()
+            bar.write(
+                f"step {step}: 5deg2cm {metrics['5deg2cm']:.1f}  10deg5cm "
+                f"{metrics['10deg5cm']:.1f}  median rot {metrics['rot_err_deg_median']:.1f} deg"
+            )
+        if step % cfg.checkpoint_interval == 0 or step == cfg.steps:
+            checkpoint()
+    bar.close()
+    log.close()
+    summary.update(steps=step, elapsed_s=round(elapsed, 1))
+    return summary
