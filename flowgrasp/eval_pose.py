@@ -27,6 +27,8 @@ from perception.metrics import ObjectScore, aggregate, markdown_table, score_obj
 from perception.symmetry import Symmetry
 
 SETS = ("clean", "clutter", "occluded", "noisy")
+ICP_CANDIDATES = 8
+"""Hypotheses the ICP baseline refines (its own notion of candidates)."""
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 
 
@@ -72,17 +74,20 @@ class Column:
 
 def _columns(cfg: EvalPoseConfig) -> list[Column]:
     first_name = "icp" if cfg.method == "icp" else Path(cfg.checkpoint).name
-    first = Column(first_name, cfg.method, str(cfg.checkpoint), cfg.num_candidates)
+    first_count = ICP_CANDIDATES if cfg.method == "icp" else cfg.num_candidates
+    first = Column(first_name, cfg.method, str(cfg.checkpoint), first_count)
     cols = [first]
     for spec in cfg.compare:
         if spec == "icp":
-            cols.append(Column("icp", "icp", "", cfg.num_candidates))
+            cols.append(Column("icp", "icp", "", ICP_CANDIDATES))
         elif "=" in spec:
             name, path = spec.split("=", 1)
             cols.append(Column(name, "rfm", path, cfg.num_candidates))
         else:
             raise SystemExit(f"--compare entries are NAME=CHECKPOINT or 'icp', got {spec!r}")
     for count in cfg.candidates:
+        if count == first.num_candidates:  # the first column already is this point
+            continue
         cols.append(Column(f"{first.name} M={count}", first.kind, first.checkpoint, count))
     if cfg.fusion_ablation:
         cols.append(
@@ -221,6 +226,7 @@ def run(cfg: EvalPoseConfig) -> int:
             "num_objects": summary["num_objects"],
             "num_candidates": col.num_candidates,
             "fusion": col.fusion,
+            "checkpoint": col.checkpoint if col.kind == "rfm" else col.kind,
             "mean": summary["mean"],
             "per_category": summary["per_category"],
             "fps": 1e3 / float(np.median([r["ms"] for r in rows])),

@@ -76,7 +76,12 @@ def write_pose_plots(records: list[dict], summaries: dict, stem: Path) -> list[P
         fig.savefig(path, dpi=110)
         plt.close(fig)
         written.append(path)
-    sweep = {s["num_candidates"]: s for s in summaries.values() if "M=" in s["method"]}
+    first = next(iter(summaries.values()))
+    sweep = {
+        s["num_candidates"]: s
+        for s in summaries.values()
+        if s["checkpoint"] == first["checkpoint"] and s["fusion"] == first["fusion"]
+    }
     if len(sweep) >= 2:
         counts = sorted(sweep)
         fig, ax = plt.subplots(figsize=(4.5, 3.2))

@@ -14,15 +14,23 @@ from flowgrasp.eval_pose import EvalPoseConfig, run
 def tiny_split(tmp_path_factory):
     out = tmp_path_factory.mktemp("pose") / "split"
     datagen.run(
-        datagen.DatagenConfig(out=out, num=10, seed=5, split="test", clutter_fraction=0.0,
-                              views_per_scene=1, depth_noise=False, num_instances=5)
+        datagen.DatagenConfig(
+            out=out,
+            num=10,
+            seed=5,
+            split="test",
+            clutter_fraction=0.0,
+            views_per_scene=1,
+            depth_noise=False,
+            num_instances=5,
+        )
     )
     return out
 
 
 def test_icp_column_writes_the_documented_schema(tiny_split, tmp_path):
     out = tmp_path / "icp.json"
-    run(EvalPoseConfig(set=str(tiny_split), method="icp", num_candidates=2, json=out))
+    run(EvalPoseConfig(set=str(tiny_split), method="icp", json=out))
     report = json.loads(out.read_text())
     assert report["method"] == "icp"
     assert report["num_objects"] == 10
@@ -40,7 +48,7 @@ def test_icp_column_writes_the_documented_schema(tiny_split, tmp_path):
 
 def test_rerun_reuses_saved_records(tiny_split, tmp_path):
     out = tmp_path / "again.json"
-    cfg = EvalPoseConfig(set=str(tiny_split), method="icp", num_candidates=2, json=out)
+    cfg = EvalPoseConfig(set=str(tiny_split), method="icp", json=out)
     run(cfg)
     records = out.with_suffix(".records.jsonl")
     before = records.read_text()
