@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: pick test lint format bench model clean-venv
+.PHONY: pick test lint format bench model results clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -35,6 +35,14 @@ model: $(STAMP)
 	$(VENV)/bin/flowgrasp datagen --config configs/data_train.yaml --overwrite
 	$(VENV)/bin/flowgrasp datagen --config configs/data_val.yaml --overwrite
 	$(VENV)/bin/flowgrasp train --config configs/default.yaml
+
+# Every figure of the README's results section (about an hour on two CPU cores).
+results: $(STAMP)
+	$(VENV)/bin/flowgrasp bench
+	$(VENV)/bin/flowgrasp eval-pose --set clean --compare icp --candidates 10 30 100 --fusion-ablation
+	$(VENV)/bin/flowgrasp eval-pose --set occluded --max-objects 500 --compare icp
+	$(VENV)/bin/flowgrasp eval-grasp --scene single --episodes 50 --compare mean:rfm oracle:rfm robust:icp
+	$(VENV)/bin/flowgrasp eval-grasp --scene clutter --episodes 10 --compare mean:rfm oracle:rfm
 
 clean-venv:
 	rm -rf $(VENV)

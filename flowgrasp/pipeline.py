@@ -32,8 +32,10 @@ from perception.metrics import rotation_error
 EstimatorName = Literal["rfm", "icp", "oracle"]
 SceneKind = Literal["single", "clutter"]
 
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "perception" / "assets" / "default"
-"""The shipped model (``default.safetensors`` + ``default.json``)."""
+DEFAULT_CHECKPOINT = (
+    Path(__file__).resolve().parent.parent / "perception" / "assets" / "default.safetensors"
+)
+"""The shipped model: these weights and ``default.json`` beside them."""
 TEST_INSTANCES = 100
 """Test-stream instances per category the pick scenes draw from (shapes never trained on)."""
 
@@ -45,7 +47,7 @@ class PipelineConfig:
     estimator: EstimatorName = "rfm"
     """'rfm' (the learned estimator), 'icp' (the classical baseline) or 'oracle' (true poses)."""
     checkpoint: Path = DEFAULT_CHECKPOINT
-    """Checkpoint of the 'rfm' estimator (directory, or NAME for NAME.safetensors/.json)."""
+    """Checkpoint of the 'rfm' estimator: a run directory or a NAME.safetensors file."""
     planner: str = "robust"
     """Grasp planner: 'robust', 'mean', 'oracle' or 'random'."""
     num_candidates: int = 50
