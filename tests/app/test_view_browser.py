@@ -269,3 +269,44 @@ def test_exported_page_renders_from_file_without_a_server(browser, tmp_path):
     _assert_not_blank(image)
     _assert_in_region(_near(image, TARGET_POINTS_RGB), regions["points"], "point cloud")
     _assert_in_region(_near(image, CHOSEN_GRASP_RGB), regions["chosen"], "chosen grasp")
+
+
+def test_real_pipeline_in_the_browser(browser):
+    """The UI on the real pick pipeline (shipped model, PyBullet scene, planner): the
+    ready scene shows the chosen grasp, and "Run perception" re-estimates in the page."""
+    from flowgrasp.pick_controller import make_controller
+    from flowgrasp.view.app import ViewerApp
+
+    cfg = ViewConfig(port=_free_port(), seed=4, category="mug", objects=2, num_candidates=30)
+    controller = make_controller(cfg)
+    app = ViewerApp(controller, cfg=cfg)
+    try:
+        app.prepare()
+        app.wait_idle(timeout=300)
+        assert app.last_error is None, app.last_error
+        ready = app.snapshot
+        assert ready.grasps is not None and ready.point_cloud is not None
+        assert len(ready.poses) == 2
+        page = browser.new_page()
+        page.goto(app.url)
+        page.wait_for_selector("canvas", timeout=30_000)
+        page.get_by_text("Pose error").wait_for(timeout=30_000)
+        _dismiss_software_rendering_notice(page)
+        image = _wait_for(
+            page, "view_pipeline.png", lambda im: _near(im, CHOSEN_GRASP_RGB).sum() > 30
+        )
+        _assert_not_blank(image)
+        assert _near(image, CHOSEN_GRASP_RGB).sum() > 30, "the chosen grasp is not on screen"
+
+        page.get_by_role("button", name="Run perception").click()
+        deadline = time.monotonic() + 120
+        while app.snapshot is ready and time.monotonic() < deadline:
+            time.sleep(0.2)
+        app.wait_idle(timeout=120)
+        assert app.snapshot is not ready and app.last_error is None
+        assert app.snapshot.grasps is None  # a new estimate makes the old plan stale
+        page.get_by_text("stage: perception").wait_for(timeout=30_000)
+        assert "Pose error" in page.inner_text("body")
+        page.close()
+    finally:
+        app.close()
