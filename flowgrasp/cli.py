@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import os
 import sys
 import typing
 from pathlib import Path
@@ -90,7 +91,15 @@ def main(argv: list[str] | None = None) -> int:
     config_path, rest = _pop_config(rest)
     default = load_config(cls, config_path) if config_path else None
     cfg = tyro.cli(cls, args=rest, default=default, prog=f"flowgrasp {name}", description=help_)
-    result = module.run(cfg)
+    try:
+        result = module.run(cfg)
+    except (ValueError, FileNotFoundError) as err:
+        # Bad input (an unknown category, a missing checkpoint, ...) is reported, not
+        # dumped as a traceback; FLOWGRASP_DEBUG=1 shows the traceback.
+        if os.environ.get("FLOWGRASP_DEBUG"):
+            raise
+        print(f"flowgrasp {name}: error: {err}", file=sys.stderr)
+        return 2
     return int(result) if isinstance(result, int) else 0
 
 

@@ -56,5 +56,6 @@ def test_run_pick_clutter_prints_an_outcome_per_attempt(tmp_path):
 
 def test_run_pick_rejects_an_unknown_category():
     proc = _run_pick("--category", "teapot")
-    assert proc.returncode != 0
-    assert "teapot" in proc.stderr
+    assert proc.returncode == 2
+    assert "unknown category 'teapot'" in proc.stderr
+    assert "Traceback" not in proc.stderr
