@@ -42,6 +42,8 @@ class EvalGraspConfig:
     """Episodes per column."""
     objects: int = 5
     """Objects per clutter round."""
+    categories: tuple[str, ...] = ()
+    """'single': the categories the episodes cycle through (default: all)."""
     seed: int = 0
     """Episode k uses scene seed ``seed + k``."""
     checkpoint: Path = DEFAULT_CHECKPOINT
@@ -86,7 +88,8 @@ def wilson(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
 def _category_of_episode(cfg: EvalGraspConfig, k: int) -> str | None:
     from envs.categories import CATEGORY_NAMES
 
-    return CATEGORY_NAMES[k % len(CATEGORY_NAMES)] if cfg.scene == "single" else None
+    names = cfg.categories or CATEGORY_NAMES
+    return names[k % len(names)] if cfg.scene == "single" else None
 
 
 _WORKER: dict = {}
@@ -176,10 +179,13 @@ def _read(path: Path) -> list[dict]:
 
 
 def run(cfg: EvalGraspConfig) -> int:
+    from envs.categories import get_category
     from flowgrasp.reports import write_grasp_plot
 
     if cfg.episodes < 1 or cfg.workers < 1:
         raise SystemExit("--episodes and --workers must be at least 1")
+    for name in cfg.categories:
+        get_category(name)
     out_json = cfg.json or Path("runs/eval_grasp") / f"{cfg.scene}.json"
     out_json.parent.mkdir(parents=True, exist_ok=True)
     records_path = out_json.with_suffix(".records.jsonl")

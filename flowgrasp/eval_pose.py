@@ -189,7 +189,16 @@ def _record(col: Column, i: int, est, data: dict, cfg: EvalPoseConfig, ms: float
         handle_visible=handle,
         nocs_mug_convention=cfg.nocs_mug_convention,
     )
-    return {"column": col.name, "index": i, "ms": ms, "handle_visible": handle, **score.to_dict()}
+    return {
+        "column": col.name,
+        "index": i,
+        "ms": ms,
+        "handle_visible": handle,
+        # The prediction itself, so that the metrics can be recomputed from the records.
+        "T_cam_obj_pred": np.round(est.T_cam_obj, 7).tolist(),
+        "size_pred": np.round(est.size, 7).tolist(),
+        **score.to_dict(),
+    }
 
 
 def _score(rec: dict) -> ObjectScore:

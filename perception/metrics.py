@@ -83,6 +83,17 @@ def _edge_plane_points(corners: np.ndarray, normals: np.ndarray, offsets: np.nda
     return p0[ei] + u[ei, pi, None] * d[ei]
 
 
+def _rigid(T: np.ndarray) -> np.ndarray:
+    """(4, 4) float64 copy of ``T`` with its rotation projected onto SO(3) (SVD), so that
+    a pose stored in float32 describes an exact box."""
+    T = np.array(T, dtype=np.float64)
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    if np.linalg.det(U @ Vt) < 0:
+        U[:, -1] *= -1
+    T[:3, :3] = U @ Vt
+    return T
+
+
 def box_intersection_volume(
     T_a: np.ndarray, size_a: np.ndarray, T_b: np.ndarray, size_b: np.ndarray
 ) -> float:
@@ -93,7 +104,7 @@ def box_intersection_volume(
     those candidates. Disjoint, touching (face, edge or corner contact) and otherwise flat
     intersections have zero volume.
     """
-    T_a, T_b = np.asarray(T_a, np.float64), np.asarray(T_b, np.float64)
+    T_a, T_b = _rigid(T_a), _rigid(T_b)
     size_a, size_b = np.asarray(size_a, np.float64), np.asarray(size_b, np.float64)
     for s in (size_a, size_b):
         if s.shape != (3,) or not np.all(np.isfinite(s)) or np.any(s <= 0):
@@ -102,8 +113,9 @@ def box_intersection_volume(
     na, oa = _halfspaces(T_a, size_a)
     nb, ob = _halfspaces(T_b, size_b)
     cand = np.concatenate([ca, cb, _edge_plane_points(ca, nb, ob), _edge_plane_points(cb, na, oa)])
-    # Candidates lie on faces by construction: the tolerance absorbs round-off only.
-    tol = 1e-9 * max(size_a.max(), size_b.max())
+    # Candidates lie on faces by construction: the tolerance absorbs round-off only (poses
+    # that went through float32 are off by ~1e-7 relative, so 1e-9 would reject them).
+    tol = 1e-6 * max(size_a.max(), size_b.max())
     inside = np.all(cand @ na.T <= oa + tol, axis=1) & np.all(cand @ nb.T <= ob + tol, axis=1)
     pts = cand[inside]
     if len(pts) < 4:

@@ -288,3 +288,20 @@ def test_markdown_tables():
         {"ours": summary["mean"], "icp": {"iou25": 12.345}}, metrics=("iou25", "5deg2cm")
     )
     assert compare.splitlines()[2:] == ["| IoU25 | 100.0 | 12.3 |", "| 5deg2cm | 50.0 | - |"]
+
+
+def test_iou_of_poses_stored_in_float32_is_exact():
+    # Poses that went through float32 are rigid only to ~1e-7: the box must still be whole.
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(3, 3))
+    Q, _ = np.linalg.qr(A)
+    Q *= np.sign(np.linalg.det(Q))
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = Q, [0.1, -0.05, 0.7]
+    T32 = T.astype(np.float32)
+    size = np.array([0.061, 0.061, 0.119], dtype=np.float32)
+    assert box_iou(T32, size, T32, size) == pytest.approx(1.0, abs=1e-6)
+    shifted = T.copy()
+    shifted[:3, 3] += 0.002 * Q[:, 0]
+    expected = (0.061 - 0.002) / (0.061 + 0.002)
+    assert box_iou(T32, size, shifted.astype(np.float32), size) == pytest.approx(expected, abs=1e-4)
