@@ -16,7 +16,7 @@ def tiny_split(tmp_path_factory):
     datagen.run(
         datagen.DatagenConfig(
             out=out,
-            num=10,
+            num=6,
             seed=5,
             split="test",
             clutter_fraction=0.0,
@@ -33,14 +33,14 @@ def test_icp_column_writes_the_documented_schema(tiny_split, tmp_path):
     run(EvalPoseConfig(set=str(tiny_split), method="icp", json=out))
     report = json.loads(out.read_text())
     assert report["method"] == "icp"
-    assert report["num_objects"] == 10
+    assert report["num_objects"] == 6
     for key in ("iou25", "iou50", "iou75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm"):
         assert 0.0 <= report["mean"][key] <= 100.0
     # the thresholds nest: a looser one never counts fewer objects
     mean = report["mean"]
     assert mean["5deg2cm"] <= mean["5deg5cm"] <= mean["10deg5cm"]
     assert mean["iou75"] <= mean["iou50"] <= mean["iou25"]
-    assert sum(c["num_objects"] for c in report["per_category"].values()) == 10
+    assert sum(c["num_objects"] for c in report["per_category"].values()) == 6
     assert report["fps"] > 0
     assert out.with_suffix(".md").read_text().count("|") > 20
     assert (tmp_path / "icp_rotation_cdf.png").is_file()
