@@ -1,7 +1,9 @@
 # The shipped model's recipe (perception.train.TrainConfig; flags override any field).
 # PointNet 3-64-128-256 + 3x512 velocity field, 64 objects x 16 draws a step, AdamW 1e-3 with
 # warm-up, a constant phase and a cosine decay over the last 30%, EMA 0.999, metric-scale
-# input. About 140 ms a step on 2 CPU threads: 15k steps take ~35 min.
+# input. A step costs ~0.14 s of CPU on one thread (15k steps: ~35 min). Two threads are
+# faster on an idle machine but far slower when other jobs hold the cores: then pass
+# --num-threads 1.
 train_dirs: [data/train]
 val_dir: data/val
 out_dir: runs/default

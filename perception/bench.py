@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from perception.estimator import PoseEstimator
+from perception.fusion import DEFAULT_FUSION, FusionConfig
 from perception.methods import LikelihoodMode
 
 __all__ = ["bench_estimator"]
@@ -23,15 +24,17 @@ def _cloud(num_points: int, rng: np.random.Generator) -> np.ndarray:
     return d * np.array([0.03, 0.02, 0.05]) + np.array([0.02, -0.01, 0.7])
 
 
-def _median_ms(fn, repeats: int, warmup: int) -> float:
+def _median_ms(fn, repeats: int, warmup: int) -> tuple[float, float]:
+    """Median wall time and median process CPU time of ``fn()``, milliseconds."""
     for _ in range(warmup):
         fn()
-    times = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         fn()
-        times.append(1000.0 * (time.perf_counter() - start))
-    return statistics.median(times)
+        wall.append(1000.0 * (time.perf_counter() - start))
+        cpu.append(1000.0 * (time.process_time() - start_cpu))
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def bench_estimator(
@@ -42,6 +45,7 @@ def bench_estimator(
     batch_candidates: int = 50,
     steps: int = 10,
     likelihood: LikelihoodMode = "hutchinson",
+    fusion: FusionConfig | None = None,
     num_threads: int = 2,
     repeats: int = 20,
     warmup: int = 3,
@@ -51,10 +55,16 @@ def bench_estimator(
     """Median wall time of ``estimate`` for one object per candidate count, and of
     ``estimate_batch`` for ``batch_objects`` objects, likelihood and fusion included.
 
-    Runs on ``num_threads`` torch threads (restored afterwards). Returns
-    ``{"single_ms": {M: ms}, "batch_ms": ms, "batch_per_object_ms": ms, "batch_objects": B,
-    "batch_candidates": M, "steps", "likelihood", "num_threads", "repeats"}``.
+    Runs on ``num_threads`` torch threads (restored afterwards). ``fusion`` defaults to the
+    likelihood recipe, or to clustering when ``likelihood`` is 'none'. Alongside wall times
+    it reports process CPU times: on a machine shared with other jobs the wall time of a
+    multi-threaded call swings with their load, while the CPU time (the sum over threads)
+    hardly moves. Returns ``{"single_ms": {M: ms}, "single_cpu_ms": {M: ms}, "batch_ms",
+    "batch_cpu_ms", "batch_per_object_ms", "batch_objects", "batch_candidates", "steps",
+    "likelihood", "num_threads", "repeats"}``.
     """
+    if fusion is None:
+        fusion = FusionConfig(method="cluster") if likelihood == "none" else DEFAULT_FUSION
     rng = np.random.default_rng(seed)
     category = estimator.categories[0]
     cloud = _cloud(num_points, rng)
@@ -72,6 +82,7 @@ def bench_estimator(
                     num_candidates=m,
                     steps=steps,
                     likelihood=likelihood,
+                    fusion=fusion,
                     generator=generator,
                 ),
                 repeats,
@@ -79,13 +90,14 @@ def bench_estimator(
             )
             for m in candidates
         }
-        batch = _median_ms(
+        batch, batch_cpu = _median_ms(
             lambda: estimator.estimate_batch(
                 clouds,
                 names,
                 num_candidates=batch_candidates,
                 steps=steps,
                 likelihood=likelihood,
+                fusion=fusion,
                 generator=generator,
             ),
             repeats,
@@ -94,8 +106,10 @@ def bench_estimator(
     finally:
         torch.set_num_threads(previous_threads)
     return {
-        "single_ms": single,
+        "single_ms": {m: wall for m, (wall, _) in single.items()},
+        "single_cpu_ms": {m: cpu for m, (_, cpu) in single.items()},
         "batch_ms": batch,
+        "batch_cpu_ms": batch_cpu,
         "batch_per_object_ms": batch / batch_objects,
         "batch_objects": batch_objects,
         "batch_candidates": batch_candidates,

@@ -181,6 +181,8 @@ class ShardStream:
     def __iter__(self) -> Iterator[Batch]:
         pool: dict[str, np.ndarray] = {}
         while True:
+            if pool and len(pool["category"]) == 0:
+                raise ValueError("the training shards hold no usable objects")
             for i in self.rng.permutation(len(self.shards)):
                 path, remap = self.shards[i]
                 pool = _concat(pool, _load_shard(path, remap))

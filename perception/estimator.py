@@ -21,6 +21,7 @@ from perception.checkpoint import CheckpointMeta, load_checkpoint
 from perception.fusion import DEFAULT_FUSION, FusionConfig, fuse
 from perception.methods import LikelihoodMode, SamplerConfig, get_method
 from perception.networks import RFMPoseModel
+from perception.solver import SolverMethod
 from perception.symmetry import Symmetry
 
 __all__ = ["MIN_POINTS", "PoseEstimate", "PoseEstimator"]
@@ -48,8 +49,9 @@ class PoseEstimate:
     """(M,) log density of each candidate (w.r.t. Haar volume x metres^3 of the camera
     frame); NaN when the estimate was made without likelihoods."""
     timing_ms: dict[str, float] = field(default_factory=dict)
-    """Wall time of the stages of the call that produced this estimate (for a batch, the
-    whole batch's)."""
+    """Wall time of the stages of the call that produced this estimate, milliseconds:
+    'encode', 'sample' (likelihood included), 'fuse' (with the size), 'total'; for a batch,
+    the whole batch's."""
     frame: str = "cam"
     """The frame the poses are expressed in: 'cam', or the target of :meth:`transformed`."""
 
@@ -101,6 +103,7 @@ class PoseEstimator:
         *,
         num_candidates: int = 50,
         steps: int = 10,
+        solver: SolverMethod = "euler",
         likelihood: LikelihoodMode = "hutchinson",
         fusion: FusionConfig = DEFAULT_FUSION,
         generator: torch.Generator | None = None,
@@ -110,13 +113,15 @@ class PoseEstimator:
         points_cam: (N, 3) metres, camera frame, N >= 32 masked points of the object
         (subsampled at random to the model's point count). ``likelihood``: 'hutchinson'
         (one-probe divergence, the fast default), 'exact' or 'none' (then fusion must not
-        be 'likelihood'). ``generator`` seeds subsampling and sampling.
+        be 'likelihood'). ``steps`` and ``solver`` ('euler', or 'midpoint' at twice the
+        cost) set the integration. ``generator`` seeds subsampling and sampling.
         """
         return self.estimate_batch(
             [points_cam],
             [category],
             num_candidates=num_candidates,
             steps=steps,
+            solver=solver,
             likelihood=likelihood,
             fusion=fusion,
             generator=generator,
@@ -129,6 +134,7 @@ class PoseEstimator:
         *,
         num_candidates: int = 50,
         steps: int = 10,
+        solver: SolverMethod = "euler",
         likelihood: LikelihoodMode = "hutchinson",
         fusion: FusionConfig = DEFAULT_FUSION,
         generator: torch.Generator | None = None,
@@ -138,7 +144,7 @@ class PoseEstimator:
         points_cam: B arrays (N_b, 3); categories: B names -> B estimates, in order.
         """
         start = time.perf_counter()
-        self._check_options(num_candidates, steps, likelihood, fusion)
+        self._check_options(num_candidates, steps, solver, likelihood, fusion)
         if len(points_cam) != len(categories):
             raise ValueError(f"got {len(points_cam)} point clouds but {len(categories)} categories")
         if len(points_cam) == 0:
@@ -157,7 +163,7 @@ class PoseEstimator:
             cond = self.model.condition(points_n, cat_index)
             timing["encode"] = _ms(tick)
             tick = time.perf_counter()
-            config = SamplerConfig(steps=steps, likelihood=likelihood)
+            config = SamplerConfig(steps=steps, solver=solver, likelihood=likelihood)
             cand = self.method.sample(
                 self.model, cond, num_candidates=num_candidates, config=config, generator=generator
             )
@@ -210,12 +216,14 @@ class PoseEstimator:
 
     @staticmethod
     def _check_options(
-        num_candidates: int, steps: int, likelihood: str, fusion: FusionConfig
+        num_candidates: int, steps: int, solver: str, likelihood: str, fusion: FusionConfig
     ) -> None:
         if int(num_candidates) != num_candidates or num_candidates < 1:
             raise ValueError(f"num_candidates must be an integer >= 1, got {num_candidates}")
         if int(steps) != steps or steps < 1:
             raise ValueError(f"steps must be an integer >= 1, got {steps}")
+        if solver not in ("euler", "midpoint"):
+            raise ValueError(f"unknown solver {solver!r}; expected 'euler' or 'midpoint'")
         if likelihood not in ("hutchinson", "exact", "none"):
             raise ValueError(
                 f"unknown likelihood {likelihood!r}; expected 'hutchinson', 'exact' or 'none'"

@@ -9,8 +9,13 @@ SO(3) are themselves divergence-free, so no correction term appears. The derivat
 needs ``Exp`` to first order, so the perturbation is applied as ``R (I + hat(eps_R))``,
 which has the same derivative at 0 and skips the Rodrigues formula.
 
-- ``exact``: the trace of the full 6 x 6 Jacobian (one backward pass over six replicas).
-- ``hutchinson``: ``z . (J^T z)`` with one Rademacher probe per sample (unbiased, one VJP).
+- ``exact``: the trace of the full 6 x 6 Jacobian (six forward-mode tangents, or one
+  backward pass over six replicas).
+- ``hutchinson``: ``z . (J z)`` with one Rademacher probe per sample (unbiased, one JVP or
+  one VJP).
+
+A field that implements :class:`TangentField` (the estimator's network does) is
+differentiated in forward mode by its own ``jvp``; any other callable through autograd.
 
 The prior is ``p0(R, t) = 1 / (8 pi^2) * N(t; 0, sigma^2 I)``: 8 pi^2 is the volume of SO(3)
 in that metric.
@@ -19,8 +24,9 @@ in that metric.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from functools import partial
-from typing import Literal
+from typing import Literal, Protocol, runtime_checkable
 
 import torch
 
@@ -29,9 +35,12 @@ from perception.solver import Solution, SolverMethod, VelocityField, solve
 
 __all__ = [
     "DivergenceMethod",
+    "TangentField",
     "exact_divergence",
     "hutchinson_divergence",
+    "jacobian_trace",
     "log_prior",
+    "rademacher",
     "solve_with_log_likelihood",
 ]
 
@@ -50,6 +59,31 @@ def log_prior(t0: torch.Tensor, *, sigma: float) -> torch.Tensor:
     return LOG_HAAR + gauss
 
 
+@runtime_checkable
+class TangentField(Protocol):
+    """A velocity field that also computes its directional derivatives (forward mode).
+
+    Networks that can push tangents through their layers cheaply implement ``jvp``; the
+    divergences below then use it instead of autograd.
+    """
+
+    def __call__(
+        self, R: torch.Tensor, t: torch.Tensor, s: float
+    ) -> tuple[torch.Tensor, torch.Tensor]: ...
+
+    def jvp(
+        self, R: torch.Tensor, t: torch.Tensor, s: float, dR: torch.Tensor, dt: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """R: (..., 3, 3); t: (..., 3); dR: (T, ..., 3, 3); dt: (T, ..., 3)
+        -> v (..., 6), dv (T, ..., 6): the field and its derivatives along the T tangents."""
+        ...
+
+
+def _body_tangents(R: torch.Tensor, directions: torch.Tensor):
+    """Tangents ``(R hat(d_R), d_t)`` at R for directions (T, ..., 6) in the body basis."""
+    return R @ hat(directions[..., :3]), directions[..., 3:]
+
+
 def _perturbed_field(field: VelocityField, R: torch.Tensor, t: torch.Tensor, s: float):
     """The field as a function of a tangent perturbation ``eps (..., 6)`` at (R, t)."""
 
@@ -62,7 +96,7 @@ def _perturbed_field(field: VelocityField, R: torch.Tensor, t: torch.Tensor, s: 
 
 
 def _split(v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    return v[..., :3].detach(), v[..., 3:].detach()
+    return v[..., :3], v[..., 3:]
 
 
 def _grad(output: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
@@ -73,26 +107,55 @@ def _grad(output: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
     return torch.zeros_like(eps) if grad is None else grad
 
 
+def jacobian_trace(
+    f: Callable[[torch.Tensor], torch.Tensor],
+    x: torch.Tensor,
+    *,
+    probe: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``f(x)`` and the trace of its Jacobian, for a row-wise map f: (..., D) -> (..., D).
+
+    Exact (``probe`` None): x is replicated D times and copy i perturbed along e_i only, so
+    one backward pass of ``sum_i f_i(copy i)`` yields every diagonal entry (the rows do not
+    interact); on a CPU that is several times faster than D separate VJPs or than
+    ``torch.func`` forward mode. With a ``probe`` z (..., D): the Hutchinson estimate
+    ``z . (J^T z)`` from one VJP. -> f(x) (..., D), trace (...).
+    """
+    with torch.enable_grad():
+        if probe is None:
+            eps = torch.zeros((x.shape[-1], *x.shape), dtype=x.dtype, requires_grad=True)
+            y = f(x + eps)
+            grad = _grad(torch.diagonal(y, dim1=0, dim2=-1).sum(), eps)
+            return y[0].detach(), torch.diagonal(grad, dim1=0, dim2=-1).sum(-1)
+        eps = torch.zeros(x.shape, dtype=x.dtype, requires_grad=True)
+        y = f(x + eps)
+        return y.detach(), (probe * _grad((y * probe).sum(), eps)).sum(-1)
+
+
+def rademacher(
+    shape: tuple[int, ...], *, dtype: torch.dtype, generator: torch.Generator | None
+) -> torch.Tensor:
+    """Random +-1 entries (the Hutchinson probe of least variance)."""
+    return torch.randint(0, 2, shape, generator=generator).to(dtype) * 2.0 - 1.0
+
+
 def exact_divergence(
     field: VelocityField, R: torch.Tensor, t: torch.Tensor, s: float
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The field and its exact divergence on SO(3) x R^3.
 
-    The batch is replicated six times and copy i is perturbed along direction i only; one
-    backward pass of ``sum_i v_i(copy i)`` then yields every diagonal Jacobian entry
-    (the copies do not interact). On a CPU this is several times faster than six separate
-    VJPs or than forward-mode AD.
+    A :class:`TangentField` pushes the six basis tangents through in one stacked forward
+    pass; any other field goes through :func:`jacobian_trace` (autograd).
 
     R: (..., 3, 3); t: (..., 3) -> v_R (..., 3), v_t (..., 3), div (...).
     """
-    R6 = R.expand(6, *R.shape)
-    t6 = t.expand(6, *t.shape)
-    with torch.enable_grad():
-        eps = torch.zeros((6, *t.shape[:-1], 6), dtype=t.dtype, requires_grad=True)
-        v = _perturbed_field(field, R6, t6, s)(eps)
-        grad = _grad(torch.diagonal(v, dim1=0, dim2=-1).sum(), eps)
-    div = torch.diagonal(grad, dim1=0, dim2=-1).sum(-1)
-    return (*_split(v[0]), div)
+    if isinstance(field, TangentField):
+        basis = torch.eye(6, dtype=t.dtype).reshape(6, *([1] * (t.dim() - 1)), 6)
+        v, dv = field.jvp(R, t, s, *_body_tangents(R, basis.expand(6, *t.shape[:-1], 6)))
+        return (*_split(v), torch.diagonal(dv, dim1=0, dim2=-1).sum(-1))
+    zero = torch.zeros((*t.shape[:-1], 6), dtype=t.dtype)
+    v, div = jacobian_trace(_perturbed_field(field, R, t, s), zero)
+    return (*_split(v), div)
 
 
 def hutchinson_divergence(
@@ -103,17 +166,18 @@ def hutchinson_divergence(
     *,
     generator: torch.Generator | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The field and a one-probe Hutchinson estimate of its divergence, ``z . (J^T z)``.
+    """The field and a one-probe Hutchinson estimate of its divergence, ``z . (J z)``.
 
-    z is Rademacher (+-1 entries), drawn fresh at every call; one VJP per call.
+    z is Rademacher, drawn fresh at every call: one JVP (a :class:`TangentField`) or one
+    VJP (``z . J^T z``, the same number) per call.
     R: (..., 3, 3); t: (..., 3) -> v_R (..., 3), v_t (..., 3), div (...).
     """
-    z = torch.randint(0, 2, (*t.shape[:-1], 6), generator=generator).to(t.dtype) * 2.0 - 1.0
-    with torch.enable_grad():
-        eps = torch.zeros(z.shape, dtype=t.dtype, requires_grad=True)
-        v = _perturbed_field(field, R, t, s)(eps)
-        grad = _grad((v * z).sum(), eps)
-    return (*_split(v), (z * grad).sum(-1))
+    z = rademacher((*t.shape[:-1], 6), dtype=t.dtype, generator=generator)
+    if isinstance(field, TangentField):
+        v, dv = field.jvp(R, t, s, *_body_tangents(R, z[None]))
+        return (*_split(v), (z * dv[0]).sum(-1))
+    v, div = jacobian_trace(_perturbed_field(field, R, t, s), torch.zeros_like(z), probe=z)
+    return (*_split(v), div)
 
 
 def solve_with_log_likelihood(

@@ -3,9 +3,9 @@
 A method pairs a training objective with its sampler, over the same networks (point
 encoder, category embedding, velocity field). Training selects one by name
 (``TrainConfig.method``), the checkpoint records it, and the estimator asks it for
-candidates, so the ablation baselines (Euclidean flow matching, score-based diffusion) plug
-in by adding an entry to :data:`METHODS` without touching the training loop or the
-estimator.
+candidates, so an ablation baseline (Euclidean flow matching here, score-based diffusion
+later) plugs in by adding an entry to :data:`METHODS` without touching the training loop
+or the estimator.
 """
 
 from __future__ import annotations
@@ -97,14 +97,22 @@ class Method(Protocol):
         ...
 
 
+# Factories import lazily: the methods import this module for its types.
 def _rfm() -> Method:
     from perception.rfm import RiemannianFlowMatching
 
     return RiemannianFlowMatching()
 
 
-METHODS: dict[str, Callable[[], Method]] = {"rfm": _rfm}
-"""Method name -> factory. Baselines register here under 'euclid_fm' / 'score_diffusion'."""
+def _euclid_fm() -> Method:
+    from perception.euclid_fm import EuclideanFlowMatching
+
+    return EuclideanFlowMatching()
+
+
+METHODS: dict[str, Callable[[], Method]] = {"rfm": _rfm, "euclid_fm": _euclid_fm}
+"""Method name -> factory: 'rfm' (RFMPose) and the 'euclid_fm' ablation. Further baselines
+(score-based diffusion) register here."""
 
 
 def get_method(name: str) -> Method:

@@ -9,7 +9,7 @@ predicted translation maps back as ``t_cam = c + metric_scale * t``.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import torch
 from torch import nn
@@ -41,7 +41,7 @@ class ModelConfig:
     """Metres per normalised unit: points are divided by it, translations multiplied."""
     prior_sigma: float = 1.0
     """Std of the Gaussian translation prior, normalised units."""
-    output_dims: tuple[int, int] = field(default=(3, 3))
+    output_dims: tuple[int, int] = (3, 3)
     """Sizes of the field's (rotation, translation) outputs; (3, 3) for SO(3) x R^3."""
 
     def to_dict(self) -> dict:
@@ -134,6 +134,36 @@ class VelocityNet(nn.Module):
         pre = context + self.time_proj(self.time(s)) + self.pose(torch.cat((R.flatten(-2), t), -1))
         v = self.out(self.hidden(pre))
         return v[..., : self.split], v[..., self.split :]
+
+    def forward_with_tangents(
+        self,
+        context: torch.Tensor,
+        s: torch.Tensor,
+        R: torch.Tensor,
+        t: torch.Tensor,
+        dR: torch.Tensor,
+        dt: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The field and its directional derivatives along T input tangents (forward mode).
+
+        The primal and the T tangents go through each layer as one stacked matmul, which on
+        a CPU costs far less than autograd's forward or reverse mode for the same numbers.
+        Arguments as :meth:`forward`, plus dR: (T, ..., 3, 3), dt: (T, ..., 3)
+        -> v (..., O) and dv (T, ..., O), O = sum(output_dims), rotation part first.
+        """
+        pre = context + self.time_proj(self.time(s)) + self.pose(torch.cat((R.flatten(-2), t), -1))
+        d_pre = nn.functional.linear(torch.cat((dR.flatten(-2), dt), -1), self.pose.weight)
+        stack = torch.cat((pre.expand_as(d_pre[:1]), d_pre))  # (1 + T, ..., H)
+        for layer in (*self.hidden, self.out):
+            if isinstance(layer, nn.Linear):
+                stack = nn.functional.linear(stack, layer.weight)
+                stack[0] += layer.bias
+            else:  # SiLU: d/dx x sigmoid(x) = sigmoid(x) (1 + x (1 - sigmoid(x)))
+                x = stack[0]
+                sig = torch.sigmoid(x)
+                slope = sig * (1.0 + x * (1.0 - sig))
+                stack = torch.cat(((x * sig)[None], stack[1:] * slope))
+        return stack[0], stack[1:]
 
 
 class ScaleNet(nn.Module):

@@ -9,11 +9,11 @@ import torch
 from perception.flow import cfm_loss, pair_targets, sample_path, sample_prior, sample_times
 from perception.likelihood import solve_with_log_likelihood
 from perception.methods import Candidates, ObjectiveConfig, SamplerConfig
-from perception.networks import RFMPoseModel
+from perception.networks import RFMPoseModel, VelocityNet
 from perception.solver import solve
 from perception.symmetry import Symmetry
 
-__all__ = ["RiemannianFlowMatching"]
+__all__ = ["ConditionedField", "RiemannianFlowMatching"]
 
 
 class RiemannianFlowMatching:
@@ -67,10 +67,7 @@ class RiemannianFlowMatching:
         B = cond.shape[0]
         context = model.field.context(cond)[:, None]  # (B, 1, H), shared by the candidates
         R0, t0 = sample_prior((B, num_candidates), sigma=model.cfg.prior_sigma, generator=generator)
-
-        def field(R: torch.Tensor, t: torch.Tensor, s: float):
-            return model.field(context, torch.tensor(s, dtype=t.dtype), R, t)
-
+        field = ConditionedField(model.field, context)
         if config.likelihood == "none":
             solution = solve(field, R0, t0, steps=config.steps, method=config.solver)
             return Candidates(R=solution.R, t=solution.t, log_likelihood=None)
@@ -85,3 +82,19 @@ class RiemannianFlowMatching:
             generator=generator,
         )
         return Candidates(R=solution.R, t=solution.t, log_likelihood=log_p)
+
+
+class ConditionedField:
+    """The velocity network bound to its objects' contexts, as the solver and likelihood
+    see it: ``field(R, t, s)``, plus forward-mode tangents (a :class:`TangentField`)."""
+
+    def __init__(self, net: VelocityNet, context: torch.Tensor) -> None:
+        self.net, self.context = net, context
+
+    def __call__(self, R: torch.Tensor, t: torch.Tensor, s: float):
+        return self.net(self.context, torch.tensor(s, dtype=t.dtype), R, t)
+
+    def jvp(self, R: torch.Tensor, t: torch.Tensor, s: float, dR: torch.Tensor, dt: torch.Tensor):
+        return self.net.forward_with_tangents(
+            self.context, torch.tensor(s, dtype=t.dtype), R, t, dR, dt
+        )

@@ -60,6 +60,11 @@ def best_axis_angle(M: torch.Tensor, axis: torch.Tensor) -> torch.Tensor:
     return torch.atan2(tr_mk, -tr_mk2)
 
 
+def _score(reference: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
+    """``tr(reference^T R)``: larger is nearer (for rotations, cos of the angle is affine in it)."""
+    return (reference * R).sum(dim=(-1, -2))
+
+
 def _nearest_on_axis(R: torch.Tensor, reference: torch.Tensor, axis: torch.Tensor) -> torch.Tensor:
     theta = best_axis_angle(reference.transpose(-1, -2) @ R, axis)
     return R @ Exp(theta[..., None] * axis)
@@ -71,7 +76,10 @@ def nearest_equivalent(
     """The symmetric equivalent ``R g`` of ``R`` nearest to ``reference`` (geodesic distance).
 
     For the OT pairing call it with ``R = R1`` (target) and ``reference = R0`` (noise); for
-    fusion with ``R`` the candidates and ``reference`` the chosen mode.
+    fusion with ``R`` the candidates and ``reference`` the chosen mode. The equivalent is
+    found by maximising ``tr(reference^T R g)``, which for rotations is the same as
+    minimising the geodesic distance, and for any other 3 x 3 ``reference`` (a Euclidean
+    flow's noise) minimises the Frobenius distance.
 
     R: (..., 3, 3); reference: (..., 3, 3), broadcastable -> (..., 3, 3).
     """
@@ -83,17 +91,13 @@ def nearest_equivalent(
             return best
         flip = Exp(torch.pi * _vec(symmetry.flip_axis, R))
         best_flipped = _nearest_on_axis(R @ flip, reference, axis)
-        flipped_nearer = geodesic_distance(reference, best_flipped) < geodesic_distance(
-            reference, best
-        )
+        flipped_nearer = _score(reference, best_flipped) > _score(reference, best)
         return torch.where(flipped_nearer[..., None, None], best_flipped, best)
     if symmetry.kind == "none":
         return R.clone()
     G = group_matrices(symmetry, dtype=R.dtype, device=R.device)
     equivalents = R[..., None, :, :] @ G  # (..., G, 3, 3)
-    # The nearest equivalent has the largest tr(reference^T R g), a cheap proxy for distance.
-    scores = (reference[..., None, :, :] * equivalents).sum(dim=(-1, -2))
-    index = scores.argmax(dim=-1)
+    index = _score(reference[..., None, :, :], equivalents).argmax(dim=-1)
     picked = torch.take_along_dim(equivalents, index[..., None, None, None], dim=-3)
     return picked.squeeze(-3)
 

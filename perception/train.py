@@ -12,6 +12,7 @@ import copy
 import json
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -31,6 +32,7 @@ from perception.estimator import PoseEstimator
 from perception.methods import ObjectiveConfig, get_method
 from perception.networks import ModelConfig, RFMPoseModel
 from perception.so3 import Exp
+from perception.symmetry import Symmetry
 from perception.validation import validate
 
 __all__ = ["TrainConfig", "run"]
@@ -47,7 +49,7 @@ class TrainConfig:
     out_dir: str = "runs/default"
     """Run directory: checkpoint (model.safetensors + config.json), train state, log.jsonl."""
     method: str = "rfm"
-    """Generative method (perception.methods.METHODS): 'rfm'; baselines register more."""
+    """Generative method (perception.methods.METHODS): 'rfm', or the 'euclid_fm' ablation."""
     steps: int = 15000
     """Optimizer steps."""
     batch_objects: int = 64
@@ -132,7 +134,7 @@ def _scale_loss(
     model: RFMPoseModel,
     cond: torch.Tensor,
     batch: Batch,
-    symmetries: list,
+    symmetries: Sequence[Symmetry],
     cfg: TrainConfig,
     rng: np.random.Generator,
     generator: torch.Generator,
@@ -214,7 +216,8 @@ def run(cfg: TrainConfig) -> dict:
             out_dir, model=model, optimizer=optimizer, state={"step": step, "elapsed_s": elapsed}
         )
 
-    log = (out_dir / "log.jsonl").open("a")
+    # A fresh run starts a fresh log; a resumed one continues it.
+    log = (out_dir / "log.jsonl").open("a" if step > 0 else "w")
     bar = tqdm(total=cfg.steps, initial=step, disable=not cfg.progress, dynamic_ncols=True)
     running: dict[str, float] = {}
     model.train()

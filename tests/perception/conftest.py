@@ -3,8 +3,9 @@
 Until (and besides) the real generator, tests train on simple analytic shapes: a can
 (cylinder, symmetric about z with a flip), a box with three distinct extents (4-element
 group) and a mug (cylinder with a handle along +x, no symmetry), resting on a table and
-seen from above (or, optionally, under arbitrary rotations). Only surface points facing the camera are kept, a cheap stand-in for
-self-occlusion; 1024 are drawn with replacement, as the generator does.
+seen from above (or, optionally, under arbitrary rotations). Only surface points facing the
+camera are kept, a cheap stand-in for self-occlusion; 1024 are drawn with replacement, as
+the generator does.
 """
 
 from __future__ import annotations
@@ -98,9 +99,8 @@ def _tabletop_pose(category: str, size: np.ndarray, rng: np.random.Generator):
     height = np.abs(R_world_obj @ size)[2] / 2
     t_world_obj = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), height])
     elevation, azimuth = np.radians(rng.uniform(30, 75)), rng.uniform(0, 2 * np.pi)
-    direction = np.array(
-        [np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)]
-    )
+    horizontal = np.cos(elevation) * np.array([np.cos(azimuth), np.sin(azimuth), 0.0])
+    direction = horizontal + np.array([0.0, 0.0, np.sin(elevation)])
     cam_pos = rng.uniform(0.5, 0.8) * direction
     forward = -direction  # OpenCV camera: z forward, y down, x right
     down = np.array([0.0, 0.0, -1.0]) - forward * -forward[2]

@@ -88,3 +88,25 @@ def test_merge_categories(synthetic_splits, tmp_path):
 def test_missing_manifest(tmp_path):
     with pytest.raises(FileNotFoundError, match="manifest.json"):
         Split.read(tmp_path)
+
+
+def test_stream_without_usable_objects_raises(synthetic_splits, tmp_path):
+    train, _ = synthetic_splits
+    split = Split.read(train)
+    with np.load(split.shards[0]) as data:
+        arrays = dict(data)
+    arrays["num_visible"][:] = 5  # every object too occluded to use
+    np.savez(tmp_path / "shard_00000.npz", **arrays)
+    manifest = json.loads((train / "manifest.json").read_text())
+    manifest["shards"] = manifest["shards"][:1]
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+    stream = ShardStream(
+        [Split.read(tmp_path)],
+        categories=split.categories,
+        batch_size=8,
+        num_points=32,
+        augment=None,
+        rng=np.random.default_rng(0),
+    )
+    with pytest.raises(ValueError, match="no usable objects"):
+        next(iter(stream))

@@ -37,6 +37,11 @@ def test_estimate_outputs(tiny_estimator, likelihood):
     assert {"encode", "sample", "fuse", "total"} <= set(est.timing_ms)
 
 
+def test_midpoint_solver(tiny_estimator):
+    est = tiny_estimator.estimate(_points(), "mug", num_candidates=5, steps=3, solver="midpoint")
+    assert all(_is_rotation(T[:3, :3]) for T in est.samples_T_cam_obj)
+
+
 def test_without_likelihood(tiny_estimator):
     est = tiny_estimator.estimate(
         _points(), "can", num_candidates=5, likelihood="none", fusion=FusionConfig(method="cluster")
@@ -126,6 +131,7 @@ def test_from_checkpoint(tmp_path, tiny_estimator):
         (_points(), "teapot", {}, "unknown category 'teapot'"),
         (_points(), "can", {"num_candidates": 0}, "num_candidates must be"),
         (_points(), "can", {"steps": 0}, "steps must be"),
+        (_points(), "can", {"solver": "rk4"}, "unknown solver"),
         (_points(), "can", {"likelihood": "exactish"}, "unknown likelihood"),
         (_points(), "can", {"likelihood": "none"}, "needs likelihood"),
     ],
@@ -138,6 +144,7 @@ def test_from_checkpoint(tmp_path, tiny_estimator):
         "category",
         "candidates",
         "steps",
+        "solver",
         "likelihood",
         "fusion",
     ],

@@ -15,6 +15,8 @@ from perception.likelihood import (
     log_prior,
     solve_with_log_likelihood,
 )
+from perception.networks import RFMPoseModel
+from perception.rfm import ConditionedField
 from perception.so3 import Exp
 
 F64 = torch.float64
@@ -120,3 +122,25 @@ def test_unknown_divergence_is_rejected():
     R0, t0 = _prior(2, 7)
     with pytest.raises(ValueError, match="divergence"):
         solve_with_log_likelihood(_random_field(0), R0, t0, sigma=1.0, steps=2, divergence="x")
+
+
+def test_forward_mode_network_matches_autograd(tiny_config):
+    # The estimator's network pushes tangents itself; it must agree with autograd.
+    torch.manual_seed(0)
+    model = RFMPoseModel(tiny_config()).double()
+    cond = model.condition(torch.randn(2, 40, 3, dtype=F64), torch.tensor([0, 2]))
+    fast = ConditionedField(model.field, model.field.context(cond)[:, None])
+
+    def plain(R, t, s):  # the same field without the jvp method
+        return fast(R, t, s)
+
+    R, t = sample_prior((2, 5), sigma=1.0, generator=torch.Generator().manual_seed(1), dtype=F64)
+    with torch.no_grad():
+        v_fast = exact_divergence(fast, R, t, 0.3)
+    v_auto = exact_divergence(plain, R, t, 0.3)
+    for a, b in zip(v_fast, v_auto):
+        assert torch.allclose(a, b, atol=1e-10)
+    with torch.no_grad():
+        h_fast = hutchinson_divergence(fast, R, t, 0.3, generator=torch.Generator().manual_seed(2))
+    h_auto = hutchinson_divergence(plain, R, t, 0.3, generator=torch.Generator().manual_seed(2))
+    assert torch.allclose(h_fast[2], h_auto[2], atol=1e-10)

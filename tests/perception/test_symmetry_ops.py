@@ -129,3 +129,20 @@ def test_errors_by_kind():
     # A box: 180 deg about z is free, 90 deg about z is not.
     quarter = Exp(torch.tensor([0.0, 0.0, math.pi / 2], dtype=torch.float64))
     assert symmetric_rotation_error(R @ quarter, R, symmetry=BOX) == pytest.approx(math.pi / 2)
+
+
+@pytest.mark.parametrize("symmetry", [CAN, BOX], ids=["can", "box"])
+def test_pairing_to_a_matrix_reference_minimises_the_frobenius_distance(symmetry):
+    # The Euclidean baseline pairs rotations with Gaussian 3 x 3 noise.
+    gen = torch.Generator().manual_seed(14)
+    X0 = torch.randn(100, 3, 3, generator=gen, dtype=torch.float64)
+    R1 = _rotations(100, 15)
+    paired = nearest_equivalent(R1, reference=X0, symmetry=symmetry)
+    if symmetry.kind == "axis":
+        candidates = _axis_coset(R1, flip=True)
+    else:
+        candidates = R1[:, None] @ group_matrices(symmetry, dtype=torch.float64)
+    brute = (candidates - X0[:, None]).square().sum(dim=(-1, -2)).min(dim=1).values
+    found = (paired - X0).square().sum(dim=(-1, -2))
+    assert (found <= brute + 1e-9).all()
+    assert torch.allclose(found, brute, atol=1e-4)

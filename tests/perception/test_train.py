@@ -6,6 +6,7 @@ import json
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from perception.estimator import PoseEstimator
 from perception.train import TrainConfig, _lr_factor, run
@@ -70,3 +71,24 @@ def test_learning_rate_schedule():
     assert factors[0] == 0.1 and factors[9] == 1.0
     assert all(f == 1.0 for f in factors[10:70])
     assert all(a >= b for a, b in zip(factors[70:], factors[71:])) and factors[-1] < 0.01
+
+
+def test_euclidean_baseline_trains_and_estimates(synthetic_splits, tmp_path):
+    train, _ = synthetic_splits
+    run(_config(train, None, tmp_path, val_dir=None, method="euclid_fm", steps=40))
+    records = _losses(tmp_path)
+    assert records[-1]["loss"] < records[0]["loss"]
+    estimator = PoseEstimator.from_checkpoint(tmp_path)
+    assert estimator.meta.method == "euclid_fm" and estimator.model.cfg.output_dims == (9, 3)
+    points = np.random.default_rng(0).normal(size=(200, 3)) * 0.03 + [0, 0, 0.7]
+    for likelihood in ("hutchinson", "exact"):
+        est = estimator.estimate(points, "box", num_candidates=6, likelihood=likelihood)
+        R = est.samples_T_cam_obj[:, :3, :3]
+        assert np.allclose(R @ R.transpose(0, 2, 1), np.eye(3), atol=1e-5)
+        assert np.isfinite(est.log_likelihoods).all()
+
+
+def test_unknown_method_is_named(synthetic_splits, tmp_path):
+    train, _ = synthetic_splits
+    with pytest.raises(ValueError, match="unknown method 'score'"):
+        run(_config(train, None, tmp_path, val_dir=None, method="score"))
