@@ -108,8 +108,8 @@ class PandaKinematics:
         pos_tolerance: float = 2e-3,
         rot_tolerance: float = np.deg2rad(1.0),
         line_tolerance: float = 5e-3,
-        num_seeds: int = 8,
-        max_iterations: int = 60,
+        num_seeds: int = 4,
+        max_iterations: int = 30,
     ) -> None:
         """
         Args:
@@ -120,7 +120,9 @@ class PandaKinematics:
                 between its IK waypoints) from its straight line, metres. The lift is not
                 held to a line: once the object is held, a few millimetres do not matter.
             num_seeds: IK seeds per goal (the current joints, the ready pose, and
-                perturbations of the current joints).
+                perturbations of the current joints). Warm starts converge from few
+                seeds; 8 seeds and 60 iterations cost ~1.6x the planning time for no
+                plan more on the benchmark scenes.
             max_iterations: iterations of the damped least-squares solver.
         """
         self.T_world_base = np.eye(4) if T_world_base is None else np.asarray(T_world_base)

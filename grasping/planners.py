@@ -73,7 +73,7 @@ class PlannerConfig:
     """Scene points tolerated in a candidate's swept volume; more rejects it."""
     min_robustness: float = 0.05
     """Candidates below this robustness are not considered."""
-    num_ik: int = 24
+    num_ik: int = 12
     """Distinct candidates (best first) that go through one batched IK solve."""
     max_ik_batches: int = 3
     """Further batches of the next-best candidates, tried only while none was reachable."""
