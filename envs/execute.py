@@ -33,7 +33,6 @@ if TYPE_CHECKING:
 
 READY_Q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
 """Arm raised above the table, the detour when the direct joint path is blocked, rad."""
-_FINGER_SPEED = 0.1  # m/s per finger, as the Panda wrapper opens and closes them
 
 
 class Outcome(IntEnum):
@@ -177,21 +176,6 @@ def _path_collision(
         p.removeState(state, physicsClientId=client)
 
 
-def _set_fingers(panda: Panda, width: float, force: float) -> None:
-    # The wrapper opens only fully; a rim pinch needs a narrower opening so that the inner
-    # finger stays clear of the far wall.
-    for j in FINGER_JOINTS:
-        p.setJointMotorControl2(
-            panda.body_id,
-            j,
-            p.POSITION_CONTROL,
-            targetPosition=0.5 * width,
-            force=force,
-            maxVelocity=_FINGER_SPEED,
-            physicsClientId=panda.client,
-        )
-
-
 def _follow(panda: Panda, path: np.ndarray, duration: float) -> int:
     """Stream the joint path ``path`` (W, 7) as position targets over ``duration`` seconds,
     then let the arm settle on its end; returns the steps taken."""
@@ -265,7 +249,7 @@ def execute_plan(
         return ExecutionResult(Outcome.PATH_IN_COLLISION, f"approach: {blocked}")
 
     T_start = scene.T_world_obj(target_body)
-    _set_fingers(panda, opening, cfg.close_force)
+    panda.set_finger_target(opening, cfg.close_force)
     duration = float(np.abs(np.diff(path, axis=0)).sum(axis=0).max()) / cfg.joint_speed
     steps = _follow(panda, path, max(duration, 0.5))
     steps += _follow(panda, approach, cfg.approach_time)

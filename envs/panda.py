@@ -98,7 +98,7 @@ class Panda:
         for j in FINGER_JOINTS:
             p.resetJointState(self.body_id, j, 0.5 * finger_width, 0.0, physicsClientId=self.client)
         self.set_arm_targets(q)
-        self._set_finger_target(finger_width, self._finger_force)
+        self.set_finger_target(finger_width, self._finger_force)
 
     def joint_positions(self) -> np.ndarray:
         """(7,) arm joint angles, rad."""
@@ -197,8 +197,10 @@ class Panda:
             if self.on_step is not None:
                 self.on_step()
 
-    # -- helpers -------------------------------------------------------------------------
-    def _set_finger_target(self, width: float, force: float) -> None:
+    def set_finger_target(self, width: float, force: float) -> None:
+        """Command the fingers towards an opening of ``width`` metres (0 to 0.08) with
+        ``force`` newtons per finger, without stepping: they move as the simulation runs.
+        A rim pinch uses a partial opening so the inner finger clears the far wall."""
         for j in FINGER_JOINTS:
             p.setJointMotorControl2(
                 self.body_id,
@@ -210,8 +212,9 @@ class Panda:
                 physicsClientId=self.client,
             )
 
+    # -- helpers -------------------------------------------------------------------------
     def _move_fingers(self, width: float, force: float, max_steps: int) -> float:
-        self._set_finger_target(width, force)
+        self.set_finger_target(width, force)
         previous = self.finger_width()
         still = 0
         for _ in range(max_steps):
