@@ -229,8 +229,10 @@ def run(cfg: EvalPoseConfig) -> int:
         rows = sorted((r for r in records if r["column"] == col.name), key=lambda r: r["index"])
         rows = [r for r in rows if r["index"] < len(data["category"])]
         summary = aggregate([_score(r) for r in rows])
+        symmetric = [c for c in summary["per_category"] if data["symmetries"][c].is_symmetric]
         summaries[col.name] = {
             "method": col.name,
+            "model": _model_name(col),
             "set": set_name,
             "num_objects": summary["num_objects"],
             "num_candidates": col.num_candidates,
@@ -238,6 +240,7 @@ def run(cfg: EvalPoseConfig) -> int:
             "checkpoint": col.checkpoint if col.kind == "rfm" else col.kind,
             "mean": summary["mean"],
             "per_category": summary["per_category"],
+            "mean_symmetric": _mean_of(summary["per_category"], symmetric),
             "fps": 1e3 / float(np.median([r["ms"] for r in rows])),
         }
     payload = (
@@ -255,6 +258,21 @@ def run(cfg: EvalPoseConfig) -> int:
         "",
         table,
     ]
+    if any(s["mean_symmetric"] for s in summaries.values()):
+        symmetric_names = ", ".join(
+            c
+            for c in next(iter(summaries.values()))["per_category"]
+            if data["symmetries"][c].is_symmetric
+        )
+        md += [
+            "",
+            f"Mean over the symmetric categories ({symmetric_names}).",
+            "",
+            markdown_table(
+                {name: s["mean_symmetric"] for name, s in summaries.items()},
+                metrics=_TABLE_METRICS,
+            ),
+        ]
     for name, s in summaries.items():
         md += [
             "",
@@ -267,6 +285,24 @@ def run(cfg: EvalPoseConfig) -> int:
     print(table)
     print(f"wrote {out_json}, {out_json.with_suffix('.md')} and plots")
     return 0
+
+
+def _mean_of(per_category: dict, names: list[str]) -> dict:
+    """The unweighted mean over the named categories' metrics ({} for none)."""
+    if not names:
+        return {}
+    keys = [k for k in per_category[names[0]] if k != "num_objects"]
+    return {k: float(np.mean([per_category[c][k] for c in names])) for k in keys}
+
+
+def _model_name(col: Column) -> str:
+    """The generative method a learned column's checkpoint was trained with, or the kind."""
+    if col.kind != "rfm":
+        return col.kind
+    from perception.checkpoint import checkpoint_paths
+
+    meta_path = checkpoint_paths(col.checkpoint)[1]
+    return json.loads(meta_path.read_text())["method"]
 
 
 _TABLE_METRICS = (

@@ -3,9 +3,8 @@
 A method pairs a training objective with its sampler, over the same networks (point
 encoder, category embedding, velocity field). Training selects one by name
 (``TrainConfig.method``), the checkpoint records it, and the estimator asks it for
-candidates, so an ablation baseline (Euclidean flow matching here, score-based diffusion
-later) plugs in by adding an entry to :data:`METHODS` without touching the training loop
-or the estimator.
+candidates, so a baseline (Euclidean flow matching, score-based diffusion) plugs in by
+adding an entry to :data:`METHODS` without touching the training loop or the estimator.
 """
 
 from __future__ import annotations
@@ -110,9 +109,19 @@ def _euclid_fm() -> Method:
     return EuclideanFlowMatching()
 
 
-METHODS: dict[str, Callable[[], Method]] = {"rfm": _rfm, "euclid_fm": _euclid_fm}
-"""Method name -> factory: 'rfm' (RFMPose) and the 'euclid_fm' ablation. Further baselines
-(score-based diffusion) register here."""
+def _score_diffusion() -> Method:
+    from perception.score_diffusion import ScoreDiffusion
+
+    return ScoreDiffusion()
+
+
+METHODS: dict[str, Callable[[], Method]] = {
+    "rfm": _rfm,
+    "euclid_fm": _euclid_fm,
+    "score_diffusion": _score_diffusion,
+}
+"""Method name -> factory: 'rfm' (RFMPose), and the baselines 'euclid_fm' (Euclidean flow
+matching) and 'score_diffusion' (a GenPose-style VE-SDE score model)."""
 
 
 def get_method(name: str) -> Method:

@@ -49,7 +49,8 @@ class TrainConfig:
     out_dir: str = "runs/default"
     """Run directory: checkpoint (model.safetensors + config.json), train state, log.jsonl."""
     method: str = "rfm"
-    """Generative method (perception.methods.METHODS): 'rfm', or the 'euclid_fm' ablation."""
+    """Generative method (perception.methods.METHODS): 'rfm', or the baselines 'euclid_fm' and
+    'score_diffusion'."""
     steps: int = 15000
     """Optimizer steps."""
     batch_objects: int = 64

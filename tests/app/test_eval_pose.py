@@ -41,8 +41,15 @@ def test_icp_column_writes_the_documented_schema(tiny_split, tmp_path):
     assert mean["5deg2cm"] <= mean["5deg5cm"] <= mean["10deg5cm"]
     assert mean["iou75"] <= mean["iou50"] <= mean["iou25"]
     assert sum(c["num_objects"] for c in report["per_category"].values()) == 6
-    assert report["fps"] > 0
-    assert out.with_suffix(".md").read_text().count("|") > 20
+    assert report["fps"] > 0 and report["model"] == "icp"
+    # the symmetric categories' mean leaves the mug (no symmetry) out
+    symmetric = [c for c in report["per_category"] if c != "mug"]
+    assert symmetric
+    for key in ("5deg2cm", "iou50", "rot_err_deg"):
+        expected = sum(report["per_category"][c][key] for c in symmetric) / len(symmetric)
+        assert report["mean_symmetric"][key] == pytest.approx(expected)
+    md = out.with_suffix(".md").read_text()
+    assert md.count("|") > 20 and "Mean over the symmetric categories" in md
     assert (tmp_path / "icp_rotation_cdf.png").is_file()
 
 

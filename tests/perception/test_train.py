@@ -73,13 +73,14 @@ def test_learning_rate_schedule():
     assert all(a >= b for a, b in zip(factors[70:], factors[71:])) and factors[-1] < 0.01
 
 
-def test_euclidean_baseline_trains_and_estimates(synthetic_splits, tmp_path):
+@pytest.mark.parametrize("method", ["euclid_fm", "score_diffusion"])
+def test_baseline_trains_and_estimates(synthetic_splits, tmp_path, method):
     train, _ = synthetic_splits
-    run(_config(train, None, tmp_path, val_dir=None, method="euclid_fm", steps=40))
+    run(_config(train, None, tmp_path, val_dir=None, method=method, steps=40))
     records = _losses(tmp_path)
     assert records[-1]["loss"] < records[0]["loss"]
     estimator = PoseEstimator.from_checkpoint(tmp_path)
-    assert estimator.meta.method == "euclid_fm" and estimator.model.cfg.output_dims == (9, 3)
+    assert estimator.meta.method == method and estimator.model.cfg.output_dims == (9, 3)
     points = np.random.default_rng(0).normal(size=(200, 3)) * 0.03 + [0, 0, 0.7]
     for likelihood in ("hutchinson", "exact"):
         est = estimator.estimate(points, "box", num_candidates=6, likelihood=likelihood)
