@@ -51,6 +51,8 @@ class EvalPoseConfig:
     """Ablation: add a column that fuses by a plain mean of all candidates."""
     num_candidates: int = 50
     """Pose candidates per object (every column without its own count)."""
+    steps: int = 10
+    """Sampler steps of the learned columns (each method's own solver)."""
     max_objects: int | None = None
     """Evaluate only the first objects of the set."""
     batch_size: int = 16
@@ -159,6 +161,7 @@ def _run_column(col: Column, data: dict, done: set[int], cfg: EvalPoseConfig, si
         if col.kind == "rfm":
             kwargs["generator"] = torch.Generator().manual_seed(cfg.seed + idx[0])
             kwargs["fusion"] = FusionConfig(method=col.fusion)
+            kwargs["steps"] = cfg.steps
         tick = time.perf_counter()
         estimates = estimator.estimate_batch(
             points, cats, num_candidates=col.num_candidates, **kwargs
@@ -193,6 +196,8 @@ def _record(col: Column, i: int, est, data: dict, cfg: EvalPoseConfig, ms: float
         "column": col.name,
         "index": i,
         "ms": ms,
+        "num_candidates": col.num_candidates,
+        "steps": cfg.steps,
         "handle_visible": handle,
         # The prediction itself, so that the metrics can be recomputed from the records.
         "T_cam_obj_pred": np.round(est.T_cam_obj, 7).tolist(),
@@ -222,6 +227,7 @@ def run(cfg: EvalPoseConfig) -> int:
             sink.flush()
 
         for col in columns:
+            _check_settings(col, records, cfg, records_path)
             done = {r["index"] for r in records if r["column"] == col.name}
             _run_column(col, data, done, cfg, write)
     summaries = {}
@@ -237,6 +243,7 @@ def run(cfg: EvalPoseConfig) -> int:
             "num_objects": summary["num_objects"],
             "num_candidates": col.num_candidates,
             "fusion": col.fusion,
+            "steps": cfg.steps if col.kind == "rfm" else None,
             "checkpoint": col.checkpoint if col.kind == "rfm" else col.kind,
             "mean": summary["mean"],
             "per_category": summary["per_category"],
@@ -285,6 +292,21 @@ def run(cfg: EvalPoseConfig) -> int:
     print(table)
     print(f"wrote {out_json}, {out_json.with_suffix('.md')} and plots")
     return 0
+
+
+def _check_settings(col: Column, records: list[dict], cfg: EvalPoseConfig, path: Path) -> None:
+    """Refuse to resume a column from records made with other sampler settings (records
+    written before these were saved ran 10 steps and the column's candidate count)."""
+    for rec in records:
+        if rec["column"] != col.name:
+            continue
+        made = (rec.get("num_candidates", col.num_candidates), rec.get("steps", 10))
+        if col.kind == "rfm" and made != (col.num_candidates, cfg.steps):
+            raise SystemExit(
+                f"{path} holds column {col.name!r} made with {made[0]} candidates and "
+                f"{made[1]} steps, not {col.num_candidates} and {cfg.steps}: pass another --json"
+            )
+        return
 
 
 def _mean_of(per_category: dict, names: list[str]) -> dict:

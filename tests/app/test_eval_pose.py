@@ -69,3 +69,12 @@ def test_rerun_reuses_saved_records(tiny_split, tmp_path):
 def test_unknown_set_is_reported(tmp_path):
     with pytest.raises(SystemExit, match="unknown test set"):
         run(EvalPoseConfig(set=str(tmp_path / "nowhere"), json=tmp_path / "x.json"))
+
+
+def test_resume_with_other_sampler_settings_is_refused(tiny_split, tmp_path):
+    out = tmp_path / "steps.json"
+    run(EvalPoseConfig(set=str(tiny_split), max_objects=2, steps=4, json=out))
+    report = json.loads(out.read_text())
+    assert report["steps"] == 4 and report["model"] == "rfm" and report["num_objects"] == 2
+    with pytest.raises(SystemExit, match="made with 50 candidates and 4 steps"):
+        run(EvalPoseConfig(set=str(tiny_split), max_objects=2, steps=10, json=out))
