@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: pick test lint format bench model results clean-venv
+.PHONY: pick test lint format bench model baselines results clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -36,11 +36,22 @@ model: $(STAMP)
 	$(VENV)/bin/flowgrasp datagen --config configs/data_val.yaml --overwrite
 	$(VENV)/bin/flowgrasp train --config configs/default.yaml
 
-# Every figure of the README's results section (about an hour on two CPU cores).
+# The learned baselines and the OT ablation, each with the shipped model's recipe and
+# budget (same data, encoder, 15k steps; about 45 min each on two CPU cores).
+baselines: $(STAMP)
+	$(VENV)/bin/flowgrasp train --config configs/baseline_euclid_fm.yaml
+	$(VENV)/bin/flowgrasp train --config configs/baseline_score_diffusion.yaml
+	$(VENV)/bin/flowgrasp train --config configs/ablation_no_ot.yaml
+
+# Every figure of the README's results section (about an hour on two CPU cores, after
+# `make model` has rendered the data and `make baselines` trained the comparisons).
+LEARNED := euclid_fm=runs/baseline_euclid_fm score_diffusion=runs/baseline_score_diffusion \
+	no_ot=runs/ablation_no_ot
 results: $(STAMP)
 	$(VENV)/bin/flowgrasp bench
-	$(VENV)/bin/flowgrasp eval-pose --set clean --compare icp --candidates 10 30 100 --fusion-ablation
-	$(VENV)/bin/flowgrasp eval-pose --set occluded --max-objects 500 --compare icp
+	$(VENV)/bin/flowgrasp eval-pose --set clean --compare icp $(LEARNED) --candidates 10 30 100 --fusion-ablation
+	$(VENV)/bin/flowgrasp eval-pose --set clean --checkpoint runs/baseline_score_diffusion --steps 50 --json runs/eval_pose/clean_score_diffusion_50steps.json
+	$(VENV)/bin/flowgrasp eval-pose --set occluded --max-objects 500 --compare icp $(LEARNED) --candidates 10 30 100
 	$(VENV)/bin/flowgrasp eval-grasp --scene single --episodes 50 --compare mean:rfm oracle:rfm robust:icp
 	$(VENV)/bin/flowgrasp eval-grasp --scene clutter --episodes 10 --compare mean:rfm oracle:rfm
 
