@@ -84,15 +84,25 @@ def write_pose_plots(records: list[dict], summaries: dict, stem: Path) -> list[P
     }
     if len(sweep) >= 2:
         counts = sorted(sweep)
-        fig, ax = plt.subplots(figsize=(4.5, 3.2))
+        fig, (ax, ax_cat) = plt.subplots(1, 2, figsize=(9, 3.2))
         for metric in ("5deg2cm", "10deg2cm", "10deg5cm", "iou50"):
             ax.plot(counts, [sweep[c]["mean"][metric] for c in counts], marker="o", label=metric)
-        ax.set_xscale("log")
-        ax.set_xticks(counts, [str(c) for c in counts])
-        ax.set_xlabel("pose candidates per object")
         ax.set_ylabel("percent (mean over categories)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        # The mean hides a category whose modes need many candidates (the box's four).
+        for category in sweep[counts[0]]["per_category"]:
+            ax_cat.plot(
+                counts,
+                [sweep[c]["per_category"][category]["5deg2cm"] for c in counts],
+                marker="o",
+                label=category,
+            )
+        ax_cat.set_ylabel("5deg2cm per category (%)")
+        for a in (ax, ax_cat):
+            a.set_xscale("log")
+            a.set_xticks(counts, [str(c) for c in counts])
+            a.set_xlabel("pose candidates per object")
+            a.grid(alpha=0.3)
+            a.legend(fontsize=8)
         fig.tight_layout()
         path = stem.parent / f"{stem.name}_candidates.png"
         fig.savefig(path, dpi=110)

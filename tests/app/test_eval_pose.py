@@ -78,3 +78,22 @@ def test_resume_with_other_sampler_settings_is_refused(tiny_split, tmp_path):
     assert report["steps"] == 4 and report["model"] == "rfm" and report["num_objects"] == 2
     with pytest.raises(SystemExit, match="made with 50 candidates and 4 steps"):
         run(EvalPoseConfig(set=str(tiny_split), max_objects=2, steps=10, json=out))
+
+
+def test_candidates_sweep_gets_its_columns_and_curve(tiny_split, tmp_path):
+    out = tmp_path / "sweep.json"
+    run(
+        EvalPoseConfig(
+            set=str(tiny_split),
+            max_objects=3,
+            num_candidates=4,
+            candidates=(2, 4),
+            steps=2,
+            json=out,
+        )
+    )
+    columns = json.loads(out.read_text())["columns"]
+    # the first column already is the M=4 point, so the sweep adds only M=2
+    assert [c["num_candidates"] for c in columns.values()] == [4, 2]
+    assert all(c["num_objects"] == 3 for c in columns.values())
+    assert (tmp_path / "sweep_candidates.png").stat().st_size > 10_000
