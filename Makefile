@@ -45,13 +45,15 @@ baselines: $(STAMP)
 
 # Every figure of the README's results section (about an hour on two CPU cores, after
 # `make model` has rendered the data and `make baselines` trained the comparisons).
-LEARNED := euclid_fm=runs/baseline_euclid_fm score_diffusion=runs/baseline_score_diffusion \
-	no_ot=runs/ablation_no_ot
+BASELINES := euclid_fm=runs/baseline_euclid_fm score_diffusion=runs/baseline_score_diffusion
+LEARNED := $(BASELINES) no_ot=runs/ablation_no_ot
 results: $(STAMP)
 	$(VENV)/bin/flowgrasp bench
 	$(VENV)/bin/flowgrasp eval-pose --set clean --compare icp $(LEARNED) --candidates 10 30 100 --fusion-ablation
 	$(VENV)/bin/flowgrasp eval-pose --set clean --checkpoint runs/baseline_score_diffusion --steps 50 --json runs/eval_pose/clean_score_diffusion_50steps.json
+	for steps in 2 4; do $(VENV)/bin/flowgrasp eval-pose --set clean --compare $(BASELINES) --steps $$steps --json runs/eval_pose/clean_steps$$steps.json || exit 1; done
 	$(VENV)/bin/flowgrasp eval-pose --set occluded --max-objects 500 --compare icp $(LEARNED) --candidates 10 30 100
+	for set in clutter noisy; do $(VENV)/bin/flowgrasp eval-pose --set $$set --max-objects 500 --compare icp $(LEARNED) || exit 1; done
 	$(VENV)/bin/flowgrasp eval-grasp --scene single --episodes 50 --compare mean:rfm oracle:rfm robust:icp
 	$(VENV)/bin/flowgrasp eval-grasp --scene clutter --episodes 10 --compare mean:rfm oracle:rfm
 
