@@ -20,10 +20,12 @@ import torch
 from tqdm import tqdm
 
 from flowgrasp.pipeline import DEFAULT_CHECKPOINT, _load_estimator
+from flowgrasp.pose_report import PAIRED_METRICS, write_pose_markdown
 from flowgrasp.reports import append_records, read_records, write_pose_plots
 from perception.data import Split
 from perception.fusion import FusionConfig
-from perception.metrics import ObjectScore, aggregate, markdown_table, score_object
+from perception.metrics import ObjectScore, aggregate, score_object
+from perception.paired import paired_difference
 from perception.symmetry import Symmetry
 
 SETS = ("clean", "clutter", "occluded", "noisy")
@@ -230,11 +232,12 @@ def run(cfg: EvalPoseConfig) -> int:
             _check_settings(col, records, cfg, records_path)
             done = {r["index"] for r in records if r["column"] == col.name}
             _run_column(col, data, done, cfg, write)
-    summaries = {}
+    summaries, scores = {}, {}
     for col in columns:
         rows = sorted((r for r in records if r["column"] == col.name), key=lambda r: r["index"])
         rows = [r for r in rows if r["index"] < len(data["category"])]
-        summary = aggregate([_score(r) for r in rows])
+        scores[col.name] = [_score(r) for r in rows]
+        summary = aggregate(scores[col.name])
         symmetric = [c for c in summary["per_category"] if data["symmetries"][c].is_symmetric]
         summaries[col.name] = {
             "method": col.name,
@@ -250,44 +253,19 @@ def run(cfg: EvalPoseConfig) -> int:
             "mean_symmetric": _mean_of(summary["per_category"], symmetric),
             "fps": 1e3 / float(np.median([r["ms"] for r in rows])),
         }
+        if col is not columns[0]:
+            summaries[col.name]["vs_first"] = {
+                metric: paired_difference(
+                    scores[col.name], scores[columns[0].name], metric=metric, seed=cfg.seed
+                )
+                for metric in PAIRED_METRICS
+            }
     payload = (
         summaries[columns[0].name] if len(columns) == 1 else {"set": set_name, "columns": summaries}
     )
     out_json.write_text(json.dumps(payload, indent=2))
-    table = markdown_table(
-        {name: s["mean"] | {"fps": s["fps"]} for name, s in summaries.items()},
-        metrics=(*_TABLE_METRICS, "fps"),
-    )
-    md = [
-        f"# Pose benchmark, set `{set_name}` ({summaries[columns[0].name]['num_objects']} objects)",
-        "",
-        "Mean over categories.",
-        "",
-        table,
-    ]
-    if any(s["mean_symmetric"] for s in summaries.values()):
-        symmetric_names = ", ".join(
-            c
-            for c in next(iter(summaries.values()))["per_category"]
-            if data["symmetries"][c].is_symmetric
-        )
-        md += [
-            "",
-            f"Mean over the symmetric categories ({symmetric_names}).",
-            "",
-            markdown_table(
-                {name: s["mean_symmetric"] for name, s in summaries.items()},
-                metrics=_TABLE_METRICS,
-            ),
-        ]
-    for name, s in summaries.items():
-        md += [
-            "",
-            f"## {name}: per category",
-            "",
-            markdown_table(s["per_category"] | {"mean": s["mean"]}, metrics=_TABLE_METRICS),
-        ]
-    out_json.with_suffix(".md").write_text("\n".join(md) + "\n")
+    symmetric = [c for c, sym in data["symmetries"].items() if sym.is_symmetric]
+    table = write_pose_markdown(summaries, set_name, symmetric, out_json.with_suffix(".md"))
     write_pose_plots(records, summaries, out_json.with_suffix(""))
     print(table)
     print(f"wrote {out_json}, {out_json.with_suffix('.md')} and plots")
@@ -325,17 +303,3 @@ def _model_name(col: Column) -> str:
 
     meta_path = checkpoint_paths(col.checkpoint)[1]
     return json.loads(meta_path.read_text())["method"]
-
-
-_TABLE_METRICS = (
-    "iou25",
-    "iou50",
-    "iou75",
-    "5deg2cm",
-    "5deg5cm",
-    "10deg2cm",
-    "10deg5cm",
-    "rot_err_deg",
-    "trans_err_cm",
-    "size_err_cm",
-)

@@ -289,18 +289,29 @@ def score_object(
     )
 
 
-def _summarise(scores: Sequence[ObjectScore]) -> dict[str, float]:
-    iou = np.array([s.iou for s in scores])
+def per_object(scores: Sequence[ObjectScore], key: str) -> np.ndarray:
+    """(N,) per-object values whose mean is the summary metric ``key`` of METRIC_KEYS: 0 or
+    100 for a threshold metric, degrees / centimetres / percent for the mean errors."""
+    if key in _IOU_THRESHOLDS:
+        return 100.0 * (np.array([s.iou for s in scores]) >= _IOU_THRESHOLDS[key])
     rot_deg = np.degrees([s.rotation_error_rad for s in scores])
     trans_cm = 100.0 * np.array([s.translation_error_m for s in scores])
-    out = {k: 100.0 * float(np.mean(iou >= thr)) for k, thr in _IOU_THRESHOLDS.items()}
-    for k, (deg, cm) in _POSE_THRESHOLDS.items():
-        out[k] = 100.0 * float(np.mean((rot_deg <= deg) & (trans_cm <= cm)))
-    out["rot_err_deg"] = float(rot_deg.mean())
-    out["trans_err_cm"] = float(trans_cm.mean())
-    out["size_err_cm"] = 100.0 * float(np.mean([s.size_error_m for s in scores]))
-    out["size_err_pct"] = 100.0 * float(np.mean([s.size_error_rel for s in scores]))
-    return out
+    if key in _POSE_THRESHOLDS:
+        deg, cm = _POSE_THRESHOLDS[key]
+        return 100.0 * ((rot_deg <= deg) & (trans_cm <= cm))
+    values = {
+        "rot_err_deg": lambda: rot_deg,
+        "trans_err_cm": lambda: trans_cm,
+        "size_err_cm": lambda: 100.0 * np.array([s.size_error_m for s in scores]),
+        "size_err_pct": lambda: 100.0 * np.array([s.size_error_rel for s in scores]),
+    }
+    if key not in values:
+        raise ValueError(f"unknown metric {key!r}; known: {METRIC_KEYS}")
+    return values[key]()
+
+
+def _summarise(scores: Sequence[ObjectScore]) -> dict[str, float]:
+    return {k: float(np.mean(per_object(scores, k))) for k in METRIC_KEYS}
 
 
 def aggregate(scores: Sequence[ObjectScore]) -> dict:

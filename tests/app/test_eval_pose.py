@@ -96,4 +96,10 @@ def test_candidates_sweep_gets_its_columns_and_curve(tiny_split, tmp_path):
     # the first column already is the M=4 point, so the sweep adds only M=2
     assert [c["num_candidates"] for c in columns.values()] == [4, 2]
     assert all(c["num_objects"] == 3 for c in columns.values())
+    first, second = columns.values()
+    assert "vs_first" not in first
+    for metric, d in second["vs_first"].items():
+        assert d["diff"] == pytest.approx(second["mean"][metric] - first["mean"][metric])
+        assert d["ci95"][0] <= d["diff"] <= d["ci95"][1]
+    assert "stratified paired bootstrap" in out.with_suffix(".md").read_text()
     assert (tmp_path / "sweep_candidates.png").stat().st_size > 10_000
