@@ -50,7 +50,8 @@ class EvalPoseConfig:
     candidates: tuple[int, ...] = ()
     """Ablation: a column of the first estimator per number of candidates."""
     fusion_ablation: bool = False
-    """Ablation: add a column that fuses by a plain mean of all candidates."""
+    """Ablation: add columns that fuse without the likelihood ranking ('cluster': the same
+    mode-seeking clustering on all candidates) and by a plain mean of all candidates."""
     num_candidates: int = 50
     """Pose candidates per object (every column without its own count)."""
     steps: int = 10
@@ -94,9 +95,11 @@ def _columns(cfg: EvalPoseConfig) -> list[Column]:
             continue
         cols.append(Column(f"{first.name} M={count}", first.kind, first.checkpoint, count))
     if cfg.fusion_ablation:
-        cols.append(
-            Column(f"{first.name} mean", first.kind, first.checkpoint, first.num_candidates, "mean")
-        )
+        if first.kind != "rfm":
+            raise SystemExit("--fusion-ablation needs a learned first column (its candidates)")
+        for fusion in ("cluster", "mean"):
+            name = f"{first.name} {fusion}"
+            cols.append(Column(name, first.kind, first.checkpoint, first.num_candidates, fusion))
     names = [c.name for c in cols]
     if len(set(names)) != len(names):
         raise SystemExit(f"column names must be distinct, got {names}")

@@ -103,3 +103,20 @@ def test_candidates_sweep_gets_its_columns_and_curve(tiny_split, tmp_path):
         assert d["ci95"][0] <= d["diff"] <= d["ci95"][1]
     assert "stratified paired bootstrap" in out.with_suffix(".md").read_text()
     assert (tmp_path / "sweep_candidates.png").stat().st_size > 10_000
+
+
+def test_fusion_ablation_adds_the_unranked_and_the_plain_mean_columns(tiny_split, tmp_path):
+    out = tmp_path / "fusion.json"
+    cfg = EvalPoseConfig(
+        set=str(tiny_split),
+        max_objects=2,
+        num_candidates=6,
+        steps=2,
+        fusion_ablation=True,
+        json=out,
+    )
+    run(cfg)
+    columns = json.loads(out.read_text())["columns"]
+    assert [c["fusion"] for c in columns.values()] == ["likelihood", "cluster", "mean"]
+    with pytest.raises(SystemExit, match="learned first column"):
+        run(EvalPoseConfig(set=str(tiny_split), method="icp", fusion_ablation=True, json=out))
