@@ -47,7 +47,7 @@ class EvalGraspConfig:
     seed: int = 0
     """Episode k uses scene seed ``seed + k``."""
     checkpoint: Path = DEFAULT_CHECKPOINT
-    """Checkpoint of the 'rfm' estimator."""
+    """Checkpoint of the learned ('rfm') estimator: RFMPose or a trained baseline."""
     num_candidates: int = 50
     """Pose candidates per object."""
     workers: int = 2

@@ -37,7 +37,7 @@ class PickConfig:
     estimator: EstimatorName = "rfm"
     """'rfm' (the shipped model), 'icp' (classical baseline) or 'oracle' (true poses)."""
     checkpoint: Path = DEFAULT_CHECKPOINT
-    """Checkpoint of the 'rfm' estimator."""
+    """Checkpoint of the learned ('rfm') estimator: RFMPose or a trained baseline."""
     num_candidates: int = 50
     """Pose candidates per object."""
     view: bool = False

@@ -47,7 +47,8 @@ class PipelineConfig:
     estimator: EstimatorName = "rfm"
     """'rfm' (the learned estimator), 'icp' (the classical baseline) or 'oracle' (true poses)."""
     checkpoint: Path = DEFAULT_CHECKPOINT
-    """Checkpoint of the 'rfm' estimator: a run directory or a NAME.safetensors file."""
+    """Checkpoint of the learned ('rfm') estimator, RFMPose or a trained baseline (its method
+    is read from the checkpoint): a run directory or a NAME.safetensors file."""
     planner: str = "robust"
     """Grasp planner: 'robust', 'mean', 'oracle' or 'random'."""
     num_candidates: int = 50
