@@ -235,13 +235,13 @@ def run(cfg: EvalPoseConfig) -> int:
             _check_settings(col, records, cfg, records_path)
             done = {r["index"] for r in records if r["column"] == col.name}
             _run_column(col, data, done, cfg, write)
+    symmetric = [c for c, sym in data["symmetries"].items() if sym.is_symmetric]
     summaries, scores = {}, {}
     for col in columns:
         rows = sorted((r for r in records if r["column"] == col.name), key=lambda r: r["index"])
         rows = [r for r in rows if r["index"] < len(data["category"])]
         scores[col.name] = [_score(r) for r in rows]
         summary = aggregate(scores[col.name])
-        symmetric = [c for c in summary["per_category"] if data["symmetries"][c].is_symmetric]
         summaries[col.name] = {
             "method": col.name,
             "model": _model_name(col),
@@ -253,7 +253,9 @@ def run(cfg: EvalPoseConfig) -> int:
             "checkpoint": col.checkpoint if col.kind == "rfm" else col.kind,
             "mean": summary["mean"],
             "per_category": summary["per_category"],
-            "mean_symmetric": _mean_of(summary["per_category"], symmetric),
+            "mean_symmetric": _mean_of(
+                summary["per_category"], [c for c in symmetric if c in summary["per_category"]]
+            ),
             "fps": 1e3 / float(np.median([r["ms"] for r in rows])),
         }
         if col is not columns[0]:
@@ -267,7 +269,6 @@ def run(cfg: EvalPoseConfig) -> int:
         summaries[columns[0].name] if len(columns) == 1 else {"set": set_name, "columns": summaries}
     )
     out_json.write_text(json.dumps(payload, indent=2))
-    symmetric = [c for c, sym in data["symmetries"].items() if sym.is_symmetric]
     table = write_pose_markdown(summaries, set_name, symmetric, out_json.with_suffix(".md"))
     write_pose_plots(records, summaries, out_json.with_suffix(""))
     print(table)

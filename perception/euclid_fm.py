@@ -14,13 +14,12 @@ SO(3) (nearest rotation) only after integration:
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import torch
 
 from perception.flow import sample_times
-from perception.likelihood import jacobian_trace, rademacher
+from perception.likelihood import jacobian_trace, log_gaussian, rademacher
 from perception.methods import Candidates, ObjectiveConfig, SamplerConfig
 from perception.networks import RFMPoseModel
 from perception.so3 import project_to_so3
@@ -28,12 +27,6 @@ from perception.symmetry import Symmetry
 from perception.symmetry_ops import nearest_equivalent_by_category
 
 __all__ = ["EuclideanFlowMatching"]
-
-
-def _log_gaussian(x: torch.Tensor, sigma: float) -> torch.Tensor:
-    """Log density of N(0, sigma^2 I) at x (..., D) -> (...)."""
-    dim = x.shape[-1]
-    return -0.5 * (x * x).sum(-1) / sigma**2 - 0.5 * dim * math.log(2 * math.pi * sigma**2)
 
 
 class EuclideanFlowMatching:
@@ -100,7 +93,7 @@ class EuclideanFlowMatching:
             ),
             dim=-1,
         )
-        log_p0 = _log_gaussian(x[..., :9], 1.0) + _log_gaussian(x[..., 9:], sigma)
+        log_p0 = log_gaussian(x[..., :9], 1.0) + log_gaussian(x[..., 9:], sigma)
         integral = torch.zeros((B, M))
         ds = 1.0 / config.steps
         for k in range(config.steps):

@@ -39,6 +39,7 @@ __all__ = [
     "exact_divergence",
     "hutchinson_divergence",
     "jacobian_trace",
+    "log_gaussian",
     "log_prior",
     "rademacher",
     "solve_with_log_likelihood",
@@ -50,13 +51,18 @@ LOG_HAAR = -math.log(8.0 * math.pi**2)
 """Log density of the uniform distribution on SO(3) (volume 8 pi^2)."""
 
 
+def log_gaussian(x: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Log density of the isotropic N(0, sigma^2 I) at x (..., D) -> (...)."""
+    dim = x.shape[-1]
+    return -0.5 * (x * x).sum(-1) / sigma**2 - 0.5 * dim * math.log(2.0 * math.pi * sigma**2)
+
+
 def log_prior(t0: torch.Tensor, *, sigma: float) -> torch.Tensor:
     """``log p0(R0, t0)``: the Haar term plus an isotropic Gaussian on t0.
 
     t0: (..., 3) normalised frame -> (...).
     """
-    gauss = -0.5 * (t0 * t0).sum(-1) / sigma**2 - 1.5 * math.log(2.0 * math.pi * sigma**2)
-    return LOG_HAAR + gauss
+    return LOG_HAAR + log_gaussian(t0, sigma)
 
 
 @runtime_checkable

@@ -299,15 +299,15 @@ def per_object(scores: Sequence[ObjectScore], key: str) -> np.ndarray:
     if key in _POSE_THRESHOLDS:
         deg, cm = _POSE_THRESHOLDS[key]
         return 100.0 * ((rot_deg <= deg) & (trans_cm <= cm))
-    values = {
-        "rot_err_deg": lambda: rot_deg,
-        "trans_err_cm": lambda: trans_cm,
-        "size_err_cm": lambda: 100.0 * np.array([s.size_error_m for s in scores]),
-        "size_err_pct": lambda: 100.0 * np.array([s.size_error_rel for s in scores]),
-    }
-    if key not in values:
-        raise ValueError(f"unknown metric {key!r}; known: {METRIC_KEYS}")
-    return values[key]()
+    if key == "rot_err_deg":
+        return rot_deg
+    if key == "trans_err_cm":
+        return trans_cm
+    if key == "size_err_cm":
+        return 100.0 * np.array([s.size_error_m for s in scores])
+    if key == "size_err_pct":
+        return 100.0 * np.array([s.size_error_rel for s in scores])
+    raise ValueError(f"unknown metric {key!r}; known: {METRIC_KEYS}")
 
 
 def _summarise(scores: Sequence[ObjectScore]) -> dict[str, float]:

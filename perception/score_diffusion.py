@@ -30,7 +30,7 @@ from collections.abc import Callable, Sequence
 
 import torch
 
-from perception.likelihood import jacobian_trace, rademacher
+from perception.likelihood import jacobian_trace, log_gaussian, rademacher
 from perception.methods import Candidates, LikelihoodMode, ObjectiveConfig, SamplerConfig
 from perception.networks import RFMPoseModel
 from perception.so3 import project_to_so3
@@ -83,11 +83,7 @@ def integrate_pf_ode(
     x: (..., D) drawn at sigmas[0] from N(0, sigmas[0]^2 I). -> (x at sigmas[-1] (..., D),
     log density (...) by the change of variables, or None for likelihood 'none').
     """
-    sigma0 = sigmas[0]
-    dim = x.shape[-1]
-    log_p = None
-    if likelihood != "none":
-        log_p = -0.5 * (x * x).sum(-1) / sigma0**2 - 0.5 * dim * math.log(2 * math.pi * sigma0**2)
+    log_p = None if likelihood == "none" else log_gaussian(x, sigmas[0])
     for sigma, sigma_next in zip(sigmas[:-1], sigmas[1:]):
         d_sigma = sigma_next - sigma
         if log_p is None:
@@ -115,7 +111,11 @@ class ScoreDiffusion:
         rotations, normalised translations less), for the input scaling."""
 
     def _predict(
-        self, model: RFMPoseModel, context: torch.Tensor, x: torch.Tensor, sigma: torch.Tensor
+        self,
+        model: RFMPoseModel,
+        context: torch.Tensor,
+        x: torch.Tensor,
+        sigma: torch.Tensor | float,
     ) -> torch.Tensor:
         """x (..., 12) at levels sigma (broadcastable to x[..., 0]) -> n (..., 12)."""
         sigma = torch.as_tensor(sigma, dtype=x.dtype)
@@ -174,7 +174,7 @@ class ScoreDiffusion:
         sigmas = self.schedule.grid(config.steps)
         x = sigmas[0] * torch.randn((B, M, 12), generator=generator)
         x, log_p = integrate_pf_ode(
-            lambda y, sigma: self._predict(model, context, y, torch.tensor(sigma)),
+            lambda y, sigma: self._predict(model, context, y, sigma),
             x,
             sigmas,
             likelihood=config.likelihood,
