@@ -1,12 +1,14 @@
-# Pose benchmark set 'clean': one object per scene, exact depth.
-# Unseen (test-stream) instances; fixed by seed. Written by `flowgrasp eval-pose --set clean`
-# on first use (or `flowgrasp datagen --config configs/test_clean.yaml`).
-out: data/test_clean
+# Published pose set 'clean': one object per scene, exact depth.
+# Held-out (envs.heldout): scenes from seeds no tuning run uses, and test-stream
+# instances 1000-1099, which no development set, validation split or example draws.
+# Written by `flowgrasp eval-pose --set clean` on first use.
+out: data/heldout_clean
 num: 1250
-seed: 2000
+seed: 7000
 split: test
 workers: 2
 num_instances: 100
+instance_offset: 1000
 clutter_fraction: 0.0
 occlusion_fraction: 0.0
 occlusion_area: 0.1

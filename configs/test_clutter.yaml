@@ -1,12 +1,14 @@
-# Pose benchmark set 'clutter': clutter of 2-6 objects (mutual occlusion), exact depth.
-# Unseen (test-stream) instances; fixed by seed. Written by `flowgrasp eval-pose --set clutter`
-# on first use (or `flowgrasp datagen --config configs/test_clutter.yaml`).
-out: data/test_clutter
+# Published pose set 'clutter': clutter of 2-6 objects (mutual occlusion), exact depth.
+# Held-out (envs.heldout): scenes from seeds no tuning run uses, and test-stream
+# instances 1000-1099, which no development set, validation split or example draws.
+# Written by `flowgrasp eval-pose --set clutter` on first use.
+out: data/heldout_clutter
 num: 1250
-seed: 2001
+seed: 7001
 split: test
 workers: 2
 num_instances: 100
+instance_offset: 1000
 clutter_fraction: 1.0
 occlusion_fraction: 0.0
 occlusion_area: 0.1

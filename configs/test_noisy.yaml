@@ -1,12 +1,14 @@
-# Pose benchmark set 'noisy': the clean scenes with the depth noise model.
-# Unseen (test-stream) instances; fixed by seed. Written by `flowgrasp eval-pose --set noisy`
-# on first use (or `flowgrasp datagen --config configs/test_noisy.yaml`).
-out: data/test_noisy
+# Published pose set 'noisy': the clean scenes with the depth noise model.
+# Held-out (envs.heldout): scenes from seeds no tuning run uses, and test-stream
+# instances 1000-1099, which no development set, validation split or example draws.
+# Written by `flowgrasp eval-pose --set noisy` on first use.
+out: data/heldout_noisy
 num: 1250
-seed: 2000
+seed: 7000
 split: test
 workers: 2
 num_instances: 100
+instance_offset: 1000
 clutter_fraction: 0.0
 occlusion_fraction: 0.0
 occlusion_area: 0.1

@@ -50,6 +50,9 @@ class DatagenConfig:
     """Categories to draw objects from."""
     num_instances: int = 100
     """Distinct instances per category the scenes draw from."""
+    instance_offset: int = 0
+    """First instance index of that pool (held-out sets start at
+    ``envs.heldout.HELDOUT_INSTANCE_OFFSET``)."""
     clutter_fraction: float = 0.5
     """Fraction of scenes that are clutter (2..max_objects objects) rather than one object."""
     max_objects: int = 6
@@ -95,6 +98,7 @@ class DatagenConfig:
             categories=tuple(self.categories),
             split=self.split,
             num_instances=self.num_instances,
+            instance_offset=self.instance_offset,
             clutter_fraction=self.clutter_fraction,
             max_objects=self.max_objects,
             lying_fraction=self.lying_fraction,

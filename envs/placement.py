@@ -32,7 +32,10 @@ class SceneConfig:
     split: Split = "train"
     """Instance seed stream: 'train' or 'test' objects."""
     num_instances: int = 100
-    """Instances per category in the pool a scene draws from (instance indices 0..n-1)."""
+    """Instances per category in the pool a scene draws from (instance indices
+    ``instance_offset`` .. ``instance_offset + num_instances - 1``)."""
+    instance_offset: int = 0
+    """First instance index of the pool (``envs.heldout``: held-out pools start at 1000)."""
     clutter_fraction: float = 0.5
     """Probability that a scene is clutter rather than a single object."""
     max_objects: int = 6
@@ -49,6 +52,11 @@ class SceneConfig:
     def __post_init__(self) -> None:
         for name in self.categories:
             get_category(name)
+        if self.num_instances < 1 or self.instance_offset < 0:
+            raise ValueError(
+                f"need num_instances >= 1 and instance_offset >= 0, got {self.num_instances} "
+                f"and {self.instance_offset}"
+            )
         if not 1 <= self.max_objects <= 6:
             raise ValueError(f"max_objects must be 1-6, got {self.max_objects}")
 
@@ -88,7 +96,7 @@ def draw_layout(
         instances = []
         for _ in range(count):
             category = config.categories[int(rng.integers(len(config.categories)))]
-            index = int(rng.integers(config.num_instances))
+            index = config.instance_offset + int(rng.integers(config.num_instances))
             instances.append(_cached_instance(category, instance_seed(config.split, index)))
     lying = [
         get_category(i.category).can_lie and rng.random() < config.lying_fraction for i in instances

@@ -145,7 +145,11 @@ def _scene_is_drawn(regions: dict[str, tuple[slice, slice]]) -> Callable[[np.nda
 @pytest.fixture(scope="module")
 def browser(tmp_path_factory):
     if not Path(CHROMIUM).exists():
-        pytest.skip("Debian's chromium is not installed")
+        # A failure, not a skip: a browser test that did not run must never read as a pass.
+        pytest.fail(
+            "Debian's chromium is not installed: `make browser-deps` installs it "
+            "(apt-get install chromium), or deselect these tests with -m 'not browser'"
+        )
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as playwright:
