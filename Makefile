@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: pick test lint format bench model baselines results clean-venv
+.PHONY: pick test browser-deps docs lint format bench model ship baselines results soak clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -17,8 +17,29 @@ $(STAMP): pyproject.toml
 pick: $(STAMP)
 	$(PY) envs/run_pick.py $(ARGS)
 
-test: $(STAMP)
+# The browser tests drive Debian's chromium: installed here when missing (as root, the way
+# CI does), otherwise the target stops and names the command. Deselecting them
+# (ARGS="-m 'not browser'" or "... and not browser") needs no browser.
+NEEDS_BROWSER := $(if $(findstring not browser,$(ARGS)),,browser-deps)
+
+test: $(STAMP) $(NEEDS_BROWSER)
 	$(PY) -m pytest $(ARGS)
+
+browser-deps:
+	@command -v chromium >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "installing Debian's chromium for the browser tests"; \
+	    DEBIAN_FRONTEND=noninteractive apt-get update -qq && \
+	    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; \
+	  else \
+	    echo "the browser tests need Debian's chromium: run 'sudo apt-get install chromium'," \
+	         "or deselect them with make test ARGS=\"-m 'not browser'\"" >&2; exit 1; \
+	  fi; }
+	@command -v chromium >/dev/null 2>&1 || { echo "chromium is still missing" >&2; exit 1; }
+
+# The docs' example outputs, rerun by the commands they show (tests check they stay current).
+docs: $(STAMP)
+	$(PY) -m flowgrasp.doc_examples --write README.md
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check .
@@ -29,12 +50,20 @@ format: $(STAMP)
 bench: $(STAMP)
 	$(VENV)/bin/flowgrasp bench $(ARGS)
 
-# The shipped default model from scratch: render the data, then train (about an hour on
-# two CPU cores); the result lands in runs/default/, copy it to perception/assets/ to ship.
+# The shipped default model from scratch: render the data (about 4 min), train 15k steps
+# (about 45 min on two idle CPU cores), then ship it: runs/default/ is re-scored on the
+# validation split and copied to perception/assets/, where `make pick` loads it from.
 model: $(STAMP)
 	$(VENV)/bin/flowgrasp datagen --config configs/data_train.yaml --overwrite
 	$(VENV)/bin/flowgrasp datagen --config configs/data_val.yaml --overwrite
 	$(VENV)/bin/flowgrasp train --config configs/default.yaml
+	$(MAKE) ship
+
+# Copy a finished run (RUN=runs/default) to perception/assets/default.* after checking it
+# loads, finished its steps and scores >= 90 on 10deg5cm of the validation split.
+RUN ?= runs/default
+ship: $(STAMP)
+	$(PY) -m flowgrasp.ship $(RUN)
 
 # The learned baselines and the OT ablation, each with the shipped model's recipe and
 # budget (same data, encoder, 15k steps; about 45 min each on two CPU cores).
@@ -42,6 +71,11 @@ baselines: $(STAMP)
 	$(VENV)/bin/flowgrasp train --config configs/baseline_euclid_fm.yaml
 	$(VENV)/bin/flowgrasp train --config configs/baseline_score_diffusion.yaml
 	$(VENV)/bin/flowgrasp train --config configs/ablation_no_ot.yaml
+
+# Published figures come from held-out seeds and instances (envs/heldout.py): the pose sets
+# clean / clutter / occluded / noisy, and grasp episodes from seed 1,000,000 on. Tune on the
+# dev_* sets and on seeds below that.
+HELDOUT_SEED := 1000000
 
 # Every figure of the README's results section (about an hour on two CPU cores, after
 # `make model` has rendered the data and `make baselines` trained the comparisons).
@@ -55,8 +89,13 @@ results: $(STAMP)
 	for steps in 2 4; do $(VENV)/bin/flowgrasp eval-pose --set clean --compare $(BASELINES) --steps $$steps --json runs/eval_pose/clean_steps$$steps.json || exit 1; done
 	$(VENV)/bin/flowgrasp eval-pose --set occluded --max-objects 500 --compare icp $(LEARNED) --candidates 10 30 100
 	for set in clutter noisy; do $(VENV)/bin/flowgrasp eval-pose --set $$set --max-objects 500 --compare icp $(LEARNED) || exit 1; done
-	$(VENV)/bin/flowgrasp eval-grasp --scene single --episodes 50 --compare mean:rfm oracle:rfm robust:icp
-	$(VENV)/bin/flowgrasp eval-grasp --scene clutter --episodes 10 --compare mean:rfm oracle:rfm
+	$(VENV)/bin/flowgrasp eval-grasp --scene single --episodes 50 --seed $(HELDOUT_SEED) --compare mean:rfm oracle:rfm robust:icp
+	$(VENV)/bin/flowgrasp eval-grasp --scene clutter --episodes 10 --seed $(HELDOUT_SEED) --compare mean:rfm oracle:rfm
+
+# The soak: 1000 seeded episodes of the real pipeline (3 single : 1 clutter of 2-4 objects)
+# on 2 workers, 2 of them SIGKILLed mid-run; fails if any episode crashed (~30 min).
+soak: $(STAMP)
+	$(VENV)/bin/flowgrasp soak --episodes 1000 --kill-workers 2 $(ARGS)
 
 clean-venv:
 	rm -rf $(VENV)

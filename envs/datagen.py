@@ -91,6 +91,19 @@ class DatagenConfig:
             raise ValueError(f"unknown split {self.split!r}; expected 'train' or 'test'")
         for name in self.categories:
             get_category(name)
+        # A view count or pixel threshold below 1 would loop over scenes that never yield a
+        # sample; a fraction outside [0, 1] silently acts as 0 or 1.
+        if self.views_per_scene < 1 or self.min_visible_pixels < 1:
+            raise ValueError(
+                f"views_per_scene and min_visible_pixels must be >= 1, got "
+                f"{self.views_per_scene} and {self.min_visible_pixels}"
+            )
+        for name in ("clutter_fraction", "lying_fraction", "occlusion_fraction"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if not 0.0 <= self.occlusion_area < 1.0:
+            raise ValueError(f"occlusion_area must be in [0, 1), got {self.occlusion_area}")
+        self.scene_config()  # its own checks: instance counts, max_objects
 
     def scene_config(self) -> SceneConfig:
         """The ``SceneConfig`` the scenes of this split are drawn with."""

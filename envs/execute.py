@@ -50,6 +50,9 @@ class Outcome(IntEnum):
     """The object tipped over (or was pushed away) and was not picked."""
     EMPTY_ESTIMATE = 7
     OBJECT_UNREACHABLE = 8
+    ERROR = 9
+    """The episode raised (or its worker process died); the reason names the error. Never
+    an outcome of ``execute_plan``: the evaluations record it instead of crashing."""
 
 
 @dataclass(frozen=True)

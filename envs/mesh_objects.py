@@ -12,6 +12,8 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import math
+import numbers
 import os
 import sys
 from pathlib import Path
@@ -64,14 +66,14 @@ def load_mesh_object(
     """
     spec = get_category(category)
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path} is a directory, not a mesh file")
     if not path.is_file():
         raise FileNotFoundError(f"mesh file not found: {path}")
-    if not scale > 0:
-        raise ValueError(f"scale must be positive, got {scale}")
-    T = np.eye(4) if T_canon_mesh is None else np.asarray(T_canon_mesh, dtype=float)
-    R = T[:3, :3]
-    if T.shape != (4, 4) or not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
-        raise ValueError("T_canon_mesh must be a (4, 4) rigid transform (a proper rotation)")
+    if not (isinstance(scale, numbers.Real) and 0 < scale < math.inf):
+        raise ValueError(f"scale must be a positive finite number, got {scale!r}")
+    T = _checked_transform(T_canon_mesh)
+    _check_physics(mass, friction, rgba, vhacd_resolution)
     visual = _read_mesh(path)
     visual.apply_scale(scale)
     visual.apply_transform(T)
@@ -97,6 +99,42 @@ def load_mesh_object(
         key=key,
         params=dict(source=str(path), scale=scale, T_canon_mesh=T.tolist()),
     )
+
+
+def _checked_transform(T_canon_mesh: np.ndarray | None) -> np.ndarray:
+    """(4, 4) float rigid transform, or a ValueError."""
+    message = "T_canon_mesh must be a (4, 4) rigid transform (a proper rotation)"
+    try:
+        T = np.eye(4) if T_canon_mesh is None else np.asarray(T_canon_mesh, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{message}: {err}") from err
+    if T.shape != (4, 4):
+        raise ValueError(f"{message}, got shape {T.shape}")
+    R = T[:3, :3]
+    rigid = np.allclose(R.T @ R, np.eye(3), atol=1e-6) and np.linalg.det(R) > 0
+    if not (rigid and np.isfinite(T).all() and np.allclose(T[3], [0, 0, 0, 1])):
+        raise ValueError(message)
+    return T
+
+
+def _check_physics(mass, friction, rgba, vhacd_resolution) -> None:
+    # PyBullet takes a negative mass or friction without complaint and simulates nonsense.
+    if mass is not None and not (isinstance(mass, numbers.Real) and 0 < mass < math.inf):
+        raise ValueError(f"mass must be a positive number of kg, got {mass!r}")
+    if friction is not None and not (
+        isinstance(friction, numbers.Real) and 0 <= friction < math.inf
+    ):
+        raise ValueError(f"friction must be a non-negative number, got {friction!r}")
+    colour = np.asarray(rgba, dtype=object)
+    if colour.shape != (4,) or not all(isinstance(v, numbers.Real) and 0 <= v <= 1 for v in colour):
+        raise ValueError(f"rgba must be 4 numbers in [0, 1], got {rgba!r}")
+    # V-HACD's documented voxel range.
+    if not (
+        isinstance(vhacd_resolution, numbers.Integral) and 10_000 <= vhacd_resolution <= 64_000_000
+    ):
+        raise ValueError(
+            f"vhacd_resolution must be an integer in 10000-64000000, got {vhacd_resolution!r}"
+        )
 
 
 def _read_mesh(path: Path) -> trimesh.Trimesh:

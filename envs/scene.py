@@ -38,6 +38,14 @@ TIME_STEP = 1.0 / 240.0
 SOLVER_ITERATIONS = 150
 
 
+class OffTableError(RuntimeError):
+    """Objects left the table top while the scene settled (``body_ids``: which)."""
+
+    def __init__(self, message: str, *, body_ids: list[int]) -> None:
+        super().__init__(message)
+        self.body_ids = list(body_ids)
+
+
 @dataclass(frozen=True, eq=False)
 class SceneObject:
     """An object in the scene: its PyBullet body and what it is."""
@@ -199,10 +207,11 @@ class TabletopScene:
         for _ in range(num_steps):
             p.stepSimulation(physicsClientId=self.client)
 
-    def settle(self, max_steps: int | None = None) -> int:
+    def settle(self, max_steps: int | None = None, *, check: bool = True) -> int:
         """Step until every object is still (speed < 2 mm/s and < 0.005 rad/s for 1/12 s),
         at most ``max_steps`` (default ``config.settle_steps``); returns the steps taken.
-        Raises ``RuntimeError`` if an object fell off the table."""
+        Raises ``OffTableError`` if an object fell off the table, unless ``check`` is False
+        (then ask ``off_table()`` which did)."""
         max_steps = self.config.settle_steps if max_steps is None else max_steps
         still = 0
         steps = 0
@@ -214,15 +223,27 @@ class TabletopScene:
                 linear, angular = p.getBaseVelocity(body, physicsClientId=self.client)
                 moving |= np.linalg.norm(linear) > 2e-3 or np.linalg.norm(angular) > 5e-3
             still = 0 if moving else still + 1
+        off = self.off_table()
+        if check and off:
+            where = ", ".join(
+                "{} (body {}) at ({:.3f}, {:.3f}, {:.3f}) m".format(
+                    self.object(b).category, b, *self.T_world_obj(b)[:3, 3]
+                )
+                for b in off
+            )
+            raise OffTableError(f"fell off the table while settling: {where}", body_ids=off)
+        return steps
+
+    def off_table(self) -> list[int]:
+        """Body ids of the objects whose centre is outside the table top's (x, y) range or
+        below its surface, in the order they were added."""
+        off = []
         for obj in self._objects.values():
             x, y, z = self.T_world_obj(obj.body_id)[:3, 3]
             inside = TABLE_X[0] <= x <= TABLE_X[1] and TABLE_Y[0] <= y <= TABLE_Y[1]
             if not inside or z < TABLE_TOP_Z:
-                raise RuntimeError(
-                    f"{obj.category} (body {obj.body_id}) fell off the table while settling "
-                    f"(now at {x:.3f}, {y:.3f}, {z:.3f}) m"
-                )
-        return steps
+                off.append(obj.body_id)
+        return off
 
     # -- ground truth --------------------------------------------------------------------
     @property

@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from flowgrasp.pipeline import DEFAULT_CHECKPOINT, Pipeline, PipelineConfig
+from grasping.plan_types import GraspPlan
+from grasping.planners import PLANNERS
 
 
 @dataclass(frozen=True)
@@ -38,11 +40,28 @@ class BenchConfig:
     json: Path = Path("runs/bench/bench.json")
     """Where to write the figures (a .md table beside it)."""
 
+    def __post_init__(self) -> None:
+        # Checked here, not after minutes of timing: a median of nothing, 0 threads or an
+        # unknown planner would only fail at the end.
+        if self.repeats < 1 or self.threads < 1:
+            raise ValueError(
+                f"repeats and threads must be >= 1, got {self.repeats}, {self.threads}"
+            )
+        if self.scenes < 2:
+            raise ValueError(f"scenes must be >= 2 (the first one warms up), got {self.scenes}")
+        if self.planner not in PLANNERS:
+            known = sorted(PLANNERS)
+            raise ValueError(f"unknown planner {self.planner!r}; expected one of {known}")
+        if Path(self.json).is_dir():
+            raise ValueError(f"json {self.json} is a directory; give a file name")
+
 
 def _pipeline_latency(cfg: BenchConfig) -> dict:
-    """Median estimate, plan and estimate + plan of one object, over ``cfg.scenes`` scenes."""
+    """Median estimate, plan and estimate + plan of one object over ``cfg.scenes`` scenes
+    (the first untimed), and how many of the timed plans found a grasp ('planned'): a
+    failed plan returns early, so its time is not that of a grasp."""
     pipeline = Pipeline(PipelineConfig(checkpoint=cfg.checkpoint, planner=cfg.planner))
-    est, plan, total = [], [], []
+    est, plan, total, planned = [], [], [], 0
     for k in range(cfg.scenes):
         seed = 10_000 + k
         scene = pipeline.new_scene(seed, kind="single")
@@ -50,10 +69,11 @@ def _pipeline_latency(cfg: BenchConfig) -> dict:
         perceived = pipeline.perceive(scene, pipeline.camera_pose(seed, 0), rng)
         body = perceived.observation.objects[0].body_id
         tick = time.perf_counter()
-        pipeline.plan(scene, perceived, body, rng)
+        result = pipeline.plan(scene, perceived, body, rng)
         plan_ms = 1e3 * (time.perf_counter() - tick)
         if k == 0:  # the first call pays for lazy set-up (kinematics chain, caches)
             continue
+        planned += isinstance(result, GraspPlan)
         est.append(perceived.timing_ms["estimate"])
         plan.append(plan_ms)
         total.append(perceived.timing_ms["estimate"] + plan_ms)
@@ -62,6 +82,7 @@ def _pipeline_latency(cfg: BenchConfig) -> dict:
         "plan_ms": statistics.median(plan),
         "estimate_plus_plan_ms": statistics.median(total),
         "scenes": len(total),
+        "planned": planned,
         "planner": cfg.planner,
     }
 
@@ -73,14 +94,18 @@ def run(cfg: BenchConfig) -> int:
     estimator = PoseEstimator.from_checkpoint(cfg.checkpoint)
     common = {"num_threads": cfg.threads, "repeats": cfg.repeats}
     main = bench_estimator(estimator, **common)
-    modes = {
-        mode: bench_estimator(estimator, candidates=(50,), likelihood=mode, **common)["single_ms"][
-            50
-        ]
+    by_mode = {
+        mode: bench_estimator(estimator, candidates=(50,), likelihood=mode, **common)
         for mode in ("none", "hutchinson", "exact")
     }
+    modes = {mode: r["single_ms"][50] for mode, r in by_mode.items()}
     pipeline = _pipeline_latency(cfg)
-    result = {"estimator": main, "likelihood_50_ms": modes, "pipeline": pipeline}
+    result = {
+        "estimator": main,
+        "likelihood_50_ms": modes,
+        "likelihood_50_output": {mode: r["single_output"][50] for mode, r in by_mode.items()},
+        "pipeline": pipeline,
+    }
     cfg.json.parent.mkdir(parents=True, exist_ok=True)
     cfg.json.write_text(json.dumps(result, indent=2))
     lines = [

@@ -24,12 +24,12 @@ import contextlib
 import io
 import re
 import shlex
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 _BLOCK = re.compile(
-    r"(?P<open><!-- example: (?P<args>[^>]*?) -->\n)```\n(?P<body>.*?)```\n(?P<close><!-- /example -->)",
+    r"(?P<open><!-- example: (?P<args>[^>]*?) -->\n)```\n"
+    r"(?P<body>.*?)```\n(?P<close><!-- /example -->)",
     re.DOTALL,
 )
 _NUMBER = re.compile(r"-?\d+(?:\.\d+)?")
@@ -54,9 +54,7 @@ def prompt(args: tuple[str, ...]) -> str:
 def find_examples(path: Path) -> list[Example]:
     """The marked examples of a Markdown file, in order."""
     text = path.read_text()
-    return [
-        Example(path, tuple(shlex.split(m["args"])), m["body"]) for m in _BLOCK.finditer(text)
-    ]
+    return [Example(path, tuple(shlex.split(m["args"])), m["body"]) for m in _BLOCK.finditer(text)]
 
 
 def run_example(args: tuple[str, ...]) -> str:

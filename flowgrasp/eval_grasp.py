@@ -5,13 +5,18 @@
 row fail (as in VGN / GIGA). Every finished episode is appended to ``OUT.records.jsonl``; a
 rerun skips the episodes already there, so an interrupted evaluation resumes and loses
 nothing, and the same seeds give the same results.
+
+Each record carries the fingerprint of its column (``flowgrasp.fingerprint``: scene,
+planner, estimator, the checkpoint's content hash, candidates, objects or categories, the
+seed base and the pipeline's code-level settings); a rerun whose settings differ from the
+records' refuses and names the difference (``--overwrite`` starts afresh). An episode that
+raises, or whose worker dies twice, is recorded with an ``ERROR`` outcome and the run goes
+on (``flowgrasp.workers``).
 """
 
 from __future__ import annotations
 
 import json
-import math
-import multiprocessing as mp
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,8 +25,13 @@ from typing import Literal
 import numpy as np
 from tqdm import tqdm
 
-from flowgrasp.pipeline import DEFAULT_CHECKPOINT, Attempt, Pipeline, PipelineConfig
+from envs.heldout import seed_range_name
+from flowgrasp import fingerprint
+from flowgrasp.episodes import EpisodeJob, error_record, is_error, pipeline_fingerprint, run_job
+from flowgrasp.pipeline import DEFAULT_CHECKPOINT, Attempt, PipelineConfig
 from flowgrasp.reports import append_records, read_records
+from flowgrasp.stats import paired_rate_difference, wilson
+from flowgrasp.workers import WorkerPool
 
 STAGES = ("render", "estimate", "plan", "execute")
 
@@ -54,6 +64,31 @@ class EvalGraspConfig:
     """Worker processes (one PyBullet client and one estimator each)."""
     json: Path | None = None
     """Summary file; default runs/eval_grasp/SCENE.json (records, table, plot beside it)."""
+    overwrite: bool = False
+    """Discard the records, summary, table and plot already at that place and start afresh
+    (needed to rerun into it with other settings)."""
+
+    def __post_init__(self) -> None:
+        # Checked before any worker starts, so bad options fail in a second, not per episode.
+        from grasping.planners import PLANNERS
+
+        if self.episodes < 1 or self.workers < 1:
+            raise ValueError("--episodes and --workers must be at least 1")
+        if not 1 <= self.objects <= 6:
+            raise ValueError(f"objects must be 1 to 6 (a clutter round), got {self.objects}")
+        if self.num_candidates < 1:
+            raise ValueError(f"num_candidates must be >= 1, got {self.num_candidates}")
+        for spec in self.compare:
+            planner, sep, estimator = spec.partition(":")
+            if not sep or estimator not in ("rfm", "icp", "oracle"):
+                raise ValueError(
+                    f"--compare entries are PLANNER:ESTIMATOR (rfm|icp|oracle), got {spec!r}"
+                )
+        for name in [self.planner] + [spec.partition(":")[0] for spec in self.compare]:
+            if name not in PLANNERS:
+                raise ValueError(f"unknown planner {name!r}; expected one of {sorted(PLANNERS)}")
+        if self.json is not None and Path(self.json).is_dir():
+            raise ValueError(f"--json {self.json} is a directory; name the summary file")
 
 
 def _columns(cfg: EvalGraspConfig) -> list[tuple[str, str]]:
@@ -74,58 +109,61 @@ def _name(col: tuple[str, str]) -> str:
     return f"{col[0]}:{col[1]}"
 
 
-def wilson(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
-    """95% Wilson score interval of a rate, in percent."""
-    if trials == 0:
-        return (0.0, 100.0)
-    phat = successes / trials
-    denom = 1 + z * z / trials
-    centre = (phat + z * z / (2 * trials)) / denom
-    half = z * math.sqrt(phat * (1 - phat) / trials + z * z / (4 * trials * trials)) / denom
-    return (100 * max(0.0, centre - half), 100 * min(1.0, centre + half))
-
-
 def _category_of_episode(cfg: EvalGraspConfig, k: int) -> str | None:
-    from envs.categories import CATEGORY_NAMES
-
-    names = cfg.categories or CATEGORY_NAMES
+    names = _categories(cfg)
     return names[k % len(names)] if cfg.scene == "single" else None
 
 
-_WORKER: dict = {}
+def _categories(cfg: EvalGraspConfig) -> tuple[str, ...]:
+    from envs.categories import CATEGORY_NAMES
+
+    return tuple(cfg.categories or CATEGORY_NAMES)
 
 
-def _episode(job: tuple[EvalGraspConfig, tuple[str, str], int]) -> dict:
-    """Run one episode in a worker; the pipeline (estimator, kinematics) is built once."""
-    import torch
-
-    cfg, col, k = job
-    torch.set_num_threads(1)
-    if _WORKER.get("col") != col:
-        _WORKER["col"] = col
-        _WORKER["pipeline"] = Pipeline(
-            PipelineConfig(
-                estimator=col[1],
-                checkpoint=cfg.checkpoint,
-                planner=col[0],
-                num_candidates=cfg.num_candidates,
-            )
-        )
-    pipeline: Pipeline = _WORKER["pipeline"]
-    seed = cfg.seed + k
-    attempts, placed = pipeline.run_episode(
-        seed,
-        kind=cfg.scene,
-        num_objects=cfg.objects,
-        category=_category_of_episode(cfg, k),
+def _pipeline_config(cfg: EvalGraspConfig, col: tuple[str, str]) -> PipelineConfig:
+    return PipelineConfig(
+        estimator=col[1],
+        checkpoint=cfg.checkpoint,
+        planner=col[0],
+        num_candidates=cfg.num_candidates,
     )
+
+
+def column_fingerprint(
+    cfg: EvalGraspConfig, col: tuple[str, str], checkpoint_sha256: str | None
+) -> dict:
+    """Every setting that decides the records of column ``col``: the scene, the seed base
+    (episode k is seed+k), the objects (clutter) or the categories (single) and the
+    pipeline's settings (``flowgrasp.episodes.pipeline_fingerprint``)."""
+    pipeline = _pipeline_config(cfg, col)
+    scene = {"objects": cfg.objects} if cfg.scene == "clutter" else {}
+    if cfg.scene == "single":
+        scene["categories"] = list(_categories(cfg))
     return {
-        "column": _name(col),
-        "episode": k,
-        "seed": seed,
-        "placed": placed,
-        "attempts": [a.to_dict() for a in attempts],
+        "scene": cfg.scene,
+        "seed": cfg.seed,
+        **scene,
+        **pipeline_fingerprint(pipeline, checkpoint_sha256),
     }
+
+
+def _jobs(cfg: EvalGraspConfig, col: tuple[str, str], fp: dict, done: set[int]) -> list:
+    pipeline = _pipeline_config(cfg, col)
+    extra = {"fingerprint": fp, "fingerprint_hash": fingerprint.digest(fp)}
+    return [
+        EpisodeJob(
+            column=_name(col),
+            episode=k,
+            seed=cfg.seed + k,
+            kind=cfg.scene,
+            objects=1 if cfg.scene == "single" else cfg.objects,
+            category=_category_of_episode(cfg, k),
+            pipeline=pipeline,
+            extra=extra,
+        )
+        for k in range(cfg.episodes)
+        if cfg.seed + k not in done
+    ]
 
 
 def summarise(episodes: list[dict], *, scene: str, planner: str, estimator: str) -> dict:
@@ -134,7 +172,9 @@ def summarise(episodes: list[dict], *, scene: str, planner: str, estimator: str)
     successes = sum(a.success for a in attempts)
     placed = sum(e["placed"] for e in episodes)
     per_category = {}
-    for category in sorted({a.category for a in attempts}):
+    # An error in a clutter episode has no known target ('' category): it counts in the
+    # totals and the failures, not in a category.
+    for category in sorted({a.category for a in attempts if a.category}):
         mine = [a for a in attempts if a.category == category]
         ok = sum(a.success for a in mine)
         per_category[category] = {
@@ -157,6 +197,7 @@ def summarise(episodes: list[dict], *, scene: str, planner: str, estimator: str)
         "scene": scene,
         "planner": planner,
         "estimator": estimator,
+        "seeds": _seed_span(episodes),
         "episodes": len(episodes),
         "attempts": len(attempts),
         "successes": successes,
@@ -168,14 +209,38 @@ def summarise(episodes: list[dict], *, scene: str, planner: str, estimator: str)
         "per_category": per_category,
         "failures": dict(Counter(a.outcome for a in attempts if not a.success)),
         "outcomes": dict(Counter(a.outcome for a in attempts)),
+        "knocked_off": sum(len(a.knocked_off) for a in attempts),
+        "errors": [{"seed": e["seed"], "error": e["error"]} for e in episodes if is_error(e)],
         "timing_ms": timing,
     }
 
 
-def _read(path: Path) -> list[dict]:
-    if not path.is_file():
-        return []
-    return read_records(path)
+def _seed_span(episodes: list[dict]) -> dict:
+    """Which episode seeds a report covers and whether they are held out (envs.heldout)."""
+    seeds = [e["seed"] for e in episodes]
+    if not seeds:
+        return {"range": "none", "first": None, "last": None}
+    return {"range": seed_range_name(seeds), "first": min(seeds), "last": max(seeds)}
+
+
+def paired_vs_first(mine: list[dict], first: list[dict]) -> dict:
+    """Success (and declutter) rate of one column minus the first's over the episodes both
+    ran, with a paired bootstrap 95% interval (``flowgrasp.stats``)."""
+    by_seed = {e["seed"]: e for e in first}
+    both = [(e, by_seed[e["seed"]]) for e in mine if e["seed"] in by_seed]
+    if not both:
+        return {}
+
+    def counts(e: dict) -> tuple[int, int, int]:
+        ok = sum(a["outcome"] == "SUCCESS" for a in e["attempts"])
+        return ok, len(e["attempts"]), e["placed"]
+
+    a = np.array([counts(x) for x, _ in both])
+    b = np.array([counts(y) for _, y in both])
+    return {
+        "success_rate": paired_rate_difference(a[:, 0], a[:, 1], b[:, 0], b[:, 1]),
+        "declutter_rate": paired_rate_difference(a[:, 0], a[:, 2], b[:, 0], b[:, 2]),
+    }
 
 
 def run(cfg: EvalGraspConfig) -> int:
@@ -189,28 +254,48 @@ def run(cfg: EvalGraspConfig) -> int:
     out_json = cfg.json or Path("runs/eval_grasp") / f"{cfg.scene}.json"
     out_json.parent.mkdir(parents=True, exist_ok=True)
     records_path = out_json.with_suffix(".records.jsonl")
-    records = _read(records_path)
+    outputs = (records_path, out_json, out_json.with_suffix(".md"), out_json.with_suffix(".png"))
+    if cfg.overwrite:
+        fingerprint.discard(*outputs)
+    records = read_records(records_path)
     columns = _columns(cfg)
+    # The checkpoint is hashed once (it is the same file for every learned column).
+    learned = any(col[1] == "rfm" for col in columns)
+    digest = fingerprint.checkpoint_sha256(cfg.checkpoint) if learned else None
+    prints = {col: column_fingerprint(cfg, col, digest) for col in columns}
+    for col in columns:  # every column is checked before any episode runs
+        fingerprint.check_resume(
+            records, column=_name(col), fingerprint=prints[col], path=records_path
+        )
     with append_records(records_path) as sink:
         for col in columns:
-            done = {r["episode"] for r in records if r["column"] == _name(col)}
-            jobs = [(cfg, col, k) for k in range(cfg.episodes) if k not in done]
-            bar = tqdm(total=cfg.episodes, initial=len(done), desc=_name(col), unit="ep")
-            ctx = mp.get_context("spawn")
-            with ctx.Pool(min(cfg.workers, max(len(jobs), 1))) as pool:
-                for rec in pool.imap_unordered(_episode, jobs):
+            done = {r["seed"] for r in records if r["column"] == _name(col)}
+            jobs = _jobs(cfg, col, prints[col], done)
+            bar = tqdm(
+                total=cfg.episodes, initial=cfg.episodes - len(jobs), desc=_name(col), unit="ep"
+            )
+            with WorkerPool(
+                run_job, workers=min(cfg.workers, max(len(jobs), 1)), describe=EpisodeJob.describe
+            ) as pool:
+                for result in pool.imap(jobs):
+                    rec = result.value if result.ok else error_record(result.job, result.error)
                     records.append(rec)
                     sink.write(json.dumps(rec) + "\n")
                     sink.flush()
                     bar.update(1)
             bar.close()
-    reports = {}
+    reports, per_column = {}, {}
+    seeds = range(cfg.seed, cfg.seed + cfg.episodes)
     for col in columns:
-        mine = sorted(
-            (r for r in records if r["column"] == _name(col) and r["episode"] < cfg.episodes),
-            key=lambda r: r["episode"],
+        mine = {r["seed"]: r for r in records if r["column"] == _name(col) and r["seed"] in seeds}
+        per_column[col] = [mine[s] for s in sorted(mine)]
+        reports[_name(col)] = summarise(
+            per_column[col], scene=cfg.scene, planner=col[0], estimator=col[1]
         )
-        reports[_name(col)] = summarise(mine, scene=cfg.scene, planner=col[0], estimator=col[1])
+        if col != columns[0]:
+            reports[_name(col)]["vs_first"] = paired_vs_first(
+                per_column[col], per_column[columns[0]]
+            )
     payload = reports[_name(columns[0])] if len(columns) == 1 else {"columns": reports}
     out_json.write_text(json.dumps(payload, indent=2))
     table = grasp_table(reports, scene=cfg.scene)
@@ -233,7 +318,15 @@ def grasp_table(reports: dict[str, dict], *, scene: str) -> str:
             ["declutter rate (%)"]
             + [_rate(r["declutter_rate"], r["declutter_ci95"]) for r in reports.values()]
         )
+    if len(reports) > 1:
+        metrics = ["success_rate"] + (["declutter_rate"] if scene == "clutter" else [])
+        for metric in metrics:
+            rows.append(
+                [f"{metric.split('_')[0]} minus first (paired 95%)"]
+                + [_paired(r.get("vs_first", {}).get(metric)) for r in reports.values()]
+            )
     rows.append(["attempts"] + [str(r["attempts"]) for r in reports.values()])
+    rows.append(["episode seeds"] + [_seeds(r.get("seeds")) for r in reports.values()])
     categories = sorted({c for r in reports.values() for c in r["per_category"]})
     for c in categories:
         cells = []
@@ -246,6 +339,11 @@ def grasp_table(reports: dict[str, dict], *, scene: str) -> str:
     outcomes = sorted({o for r in reports.values() for o in r["failures"]})
     for o in outcomes:
         rows.append([f"failures: {o}"] + [str(r["failures"].get(o, 0)) for r in reports.values()])
+    if any(r.get("knocked_off") for r in reports.values()):
+        rows.append(
+            ["objects knocked off the table"]
+            + [str(r.get("knocked_off", 0)) for r in reports.values()]
+        )
     stages = [
         s
         for s in (*STAGES, "estimate_plus_plan")
@@ -259,6 +357,16 @@ def grasp_table(reports: dict[str, dict], *, scene: str) -> str:
     header = f"| {scene} | " + " | ".join(names) + " |"
     sep = "|---|" + "---|" * len(names)
     return "\n".join([header, sep] + ["| " + " | ".join(row) + " |" for row in rows])
+
+
+def _paired(d: dict | None) -> str:
+    return "-" if not d else f"{d['diff']:+.1f} [{d['ci95'][0]:+.1f}, {d['ci95'][1]:+.1f}]"
+
+
+def _seeds(span: dict | None) -> str:
+    if not span or span["first"] is None:
+        return "-"
+    return f"{span['range']} {span['first']}-{span['last']}"
 
 
 def _rate(rate: float, ci: tuple[float, float]) -> str:

@@ -5,12 +5,20 @@ candidates, a fusion rule). Every column runs over the same objects; per-object 
 appended to ``OUT.records.jsonl`` as they come, so an interrupted run resumes where it
 stopped. The summary goes to ``OUT.json`` (single column: the documented schema; several:
 one such entry per column), a markdown table ``OUT.md`` and error-CDF plots.
+
+Every record carries its column's fingerprint (``flowgrasp.fingerprint``): the estimator
+kind, the checkpoint's and the test set manifest's content hashes, the sampler settings
+(candidates, steps, fusion, seed, batch size) and the scoring convention. A rerun whose
+settings differ refuses and names them (``--overwrite`` starts afresh). Objects are
+estimated in fixed blocks of ``batch_size`` consecutive objects, each seeded by its first
+index, so an object's result never depends on ``max_objects`` or on where a run was cut.
 """
 
 from __future__ import annotations
 
 import json
 import time
+import zipfile
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Literal
@@ -19,6 +27,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from flowgrasp import fingerprint
 from flowgrasp.pipeline import DEFAULT_CHECKPOINT, _load_estimator
 from flowgrasp.pose_report import PAIRED_METRICS, write_pose_markdown
 from flowgrasp.reports import append_records, read_records, write_pose_plots
@@ -28,7 +37,11 @@ from perception.metrics import ObjectScore, aggregate, score_object
 from perception.paired import paired_difference
 from perception.symmetry import Symmetry
 
-SETS = ("clean", "clutter", "occluded", "noisy")
+PUBLISHED_SETS = ("clean", "clutter", "occluded", "noisy")
+"""The held-out sets (``envs.heldout``) the published figures come from: never tune on them."""
+DEV_SETS = tuple(f"dev_{name}" for name in PUBLISHED_SETS)
+"""The same kinds of scenes from development seeds and instances: tune and ablate on these."""
+SETS = PUBLISHED_SETS + DEV_SETS
 ICP_CANDIDATES = 8
 """Hypotheses the ICP baseline refines (its own notion of candidates)."""
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
@@ -38,9 +51,10 @@ CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 class EvalPoseConfig:
     """Options of `flowgrasp eval-pose`."""
 
-    set: str = "clean"
-    """Test set: 'clean', 'clutter', 'occluded', 'noisy' (rendered from configs/test_SET.yaml
-    on first use) or the path of a split directory."""
+    set: str = "dev_clean"
+    """Test set: 'clean', 'clutter', 'occluded', 'noisy' (held-out, for published figures;
+    rendered from configs/test_SET.yaml on first use), their development twins 'dev_clean',
+    ... (configs/dev_SET.yaml; tune on these) or the path of a split directory."""
     checkpoint: Path = DEFAULT_CHECKPOINT
     """The estimator's checkpoint (the first column)."""
     method: Literal["rfm", "icp"] = "rfm"
@@ -66,6 +80,21 @@ class EvalPoseConfig:
     """Seeds point subsampling and sampling."""
     json: Path | None = None
     """Summary file; default runs/eval_pose/SET.json (records and table beside it)."""
+    overwrite: bool = False
+    """Discard the records, summary, table and plots already at that place and start
+    afresh (needed to rerun into it with other settings)."""
+
+    def __post_init__(self) -> None:
+        # Checked before any column runs, so bad options never cost an evaluation.
+        if self.max_objects is not None and self.max_objects < 1:
+            raise ValueError(f"max_objects must be >= 1 (or left out), got {self.max_objects}")
+        for name in ("batch_size", "num_candidates", "steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if any(count < 1 for count in self.candidates):
+            raise ValueError(f"every --candidates entry must be >= 1, got {list(self.candidates)}")
+        if self.json is not None and Path(self.json).is_dir():
+            raise ValueError(f"--json {self.json} is a directory; name the summary file")
 
 
 @dataclass(frozen=True)
@@ -116,26 +145,29 @@ def resolve_set(name: str) -> Path:
     from envs import datagen
     from flowgrasp.cli import load_config
 
-    data_cfg = load_config(datagen.DatagenConfig, CONFIG_DIR / f"test_{name}.yaml")
+    config_name = f"{name}.yaml" if name in DEV_SETS else f"test_{name}.yaml"
+    data_cfg = load_config(datagen.DatagenConfig, CONFIG_DIR / config_name)
     if not (Path(data_cfg.out) / "manifest.json").is_file():
         print(f"rendering test set '{name}' into {data_cfg.out}")
         datagen.run(data_cfg)
     return Path(data_cfg.out)
 
 
-def _load_set(path: Path, max_objects: int | None) -> dict:
+def _load_set(path: Path) -> dict:
+    """The set's objects with enough visible points (at least 32), in the set's order."""
     split = Split.read(path)
     arrays: dict[str, list] = {}
     for shard in split.shards:
-        with np.load(shard) as data:
-            for key in ("points_cam", "T_cam_obj", "size", "category", "num_visible"):
-                arrays.setdefault(key, []).append(data[key])
+        try:
+            with np.load(shard) as data:
+                for key in ("points_cam", "T_cam_obj", "size", "category", "num_visible"):
+                    arrays.setdefault(key, []).append(data[key])
+        except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as err:
+            raise ValueError(f"{shard}: not a readable data shard ({err})") from err
     out = {k: np.concatenate(v) for k, v in arrays.items()}
     out["category_name"] = np.array([split.categories[i] for i in out["category"]])
     out["symmetries"] = split.symmetries
-    keep = out["num_visible"] >= 32
-    count = int(keep.sum()) if max_objects is None else min(max_objects, int(keep.sum()))
-    index = np.nonzero(keep)[0][:count]
+    index = np.nonzero(out["num_visible"] >= 32)[0]
     return {
         **{k: v[index] for k, v in out.items() if isinstance(v, np.ndarray)},
         "symmetries": out["symmetries"],
@@ -148,34 +180,57 @@ def _handle_visible(points_obj: np.ndarray, size: np.ndarray) -> bool:
     return int((points_obj[:, 0] > body_end + 0.004).sum()) >= 10
 
 
-def _read_records(path: Path) -> list[dict]:
-    if not path.is_file():
-        return []
-    return read_records(path)
-
-
-def _run_column(col: Column, data: dict, done: set[int], cfg: EvalPoseConfig, sink) -> None:
+def _run_column(
+    col: Column, data: dict, count: int, done: set[int], cfg: EvalPoseConfig, sink
+) -> None:
+    """Estimate the objects below ``count`` that are not ``done``, a whole block at a time
+    (blocks of ``batch_size`` from index 0; the sampler draws for a block jointly, so a
+    block is always estimated complete and only its missing records are written)."""
     estimator = _load_estimator(col.kind, col.checkpoint)
-    todo = [i for i in range(len(data["category"])) if i not in done]
-    bar = tqdm(total=len(data["category"]), initial=len(done), desc=col.name, unit="obj")
-    for start in range(0, len(todo), cfg.batch_size):
-        idx = todo[start : start + cfg.batch_size]
-        points = [data["points_cam"][i].astype(np.float64) for i in idx]
-        cats = [str(data["category_name"][i]) for i in idx]
+    total = len(data["category"])
+    bar = tqdm(total=count, initial=len(done & set(range(count))), desc=col.name, unit="obj")
+    for start in range(0, count, cfg.batch_size):
+        block = list(range(start, min(start + cfg.batch_size, total)))
+        missing = [i for i in block if i not in done]
+        if not missing:
+            continue
+        points = [data["points_cam"][i].astype(np.float64) for i in block]
+        cats = [str(data["category_name"][i]) for i in block]
         kwargs = {}
         if col.kind == "rfm":
-            kwargs["generator"] = torch.Generator().manual_seed(cfg.seed + idx[0])
+            kwargs["generator"] = torch.Generator().manual_seed(cfg.seed + start)
             kwargs["fusion"] = FusionConfig(method=col.fusion)
             kwargs["steps"] = cfg.steps
         tick = time.perf_counter()
         estimates = estimator.estimate_batch(
             points, cats, num_candidates=col.num_candidates, **kwargs
         )
-        per_object_ms = 1e3 * (time.perf_counter() - tick) / len(idx)
-        for i, est in zip(idx, estimates):
-            sink(_record(col, i, est, data, cfg, per_object_ms))
-        bar.update(len(idx))
+        per_object_ms = 1e3 * (time.perf_counter() - tick) / len(block)
+        for i, est in zip(block, estimates):
+            if i not in done:
+                sink(_record(col, i, est, data, cfg, per_object_ms))
+        bar.update(sum(i < count for i in missing))
     bar.close()
+
+
+def column_fingerprint(col: Column, cfg: EvalPoseConfig, set_sha256: str, hashes: dict) -> dict:
+    """Every setting that decides a record of column ``col``, by name (a setting the
+    column's estimator ignores is None). ``hashes``: checkpoint -> content hash, so each
+    checkpoint is hashed once."""
+    learned = col.kind == "rfm"
+    if learned and col.checkpoint not in hashes:
+        hashes[col.checkpoint] = fingerprint.checkpoint_sha256(col.checkpoint)
+    return {
+        "kind": col.kind,
+        "checkpoint_sha256": hashes[col.checkpoint] if learned else None,
+        "set_sha256": set_sha256,
+        "num_candidates": col.num_candidates,
+        "steps": cfg.steps if learned else None,
+        "fusion": col.fusion if learned else None,
+        "seed": cfg.seed if learned else None,
+        "batch_size": cfg.batch_size if learned else None,
+        "nocs_mug_convention": cfg.nocs_mug_convention,
+    }
 
 
 def _record(col: Column, i: int, est, data: dict, cfg: EvalPoseConfig, ms: float) -> dict:
@@ -221,25 +276,40 @@ def run(cfg: EvalPoseConfig) -> int:
     out_json = cfg.json or Path("runs/eval_pose") / f"{set_name}.json"
     out_json.parent.mkdir(parents=True, exist_ok=True)
     records_path = out_json.with_suffix(".records.jsonl")
-    data = _load_set(set_dir, cfg.max_objects)
+    if cfg.overwrite:
+        stem = out_json.with_suffix("")
+        plots = [stem.parent / f"{stem.name}_{k}.png" for k in ("rotation_cdf", "translation_cdf")]
+        plots.append(stem.parent / f"{stem.name}_candidates.png")
+        fingerprint.discard(records_path, out_json, out_json.with_suffix(".md"), *plots)
+    data = _load_set(set_dir)
+    count = len(data["category"])
+    count = count if cfg.max_objects is None else min(cfg.max_objects, count)
     columns = _columns(cfg)
-    records = _read_records(records_path)
+    set_sha256 = fingerprint.sha256_of_files(set_dir / "manifest.json")
+    hashes: dict = {}
+    prints = {c.name: column_fingerprint(c, cfg, set_sha256, hashes) for c in columns}
+    records = read_records(records_path)
+    for col in columns:  # every column is checked before any object is estimated
+        fingerprint.check_resume(
+            records, column=col.name, fingerprint=prints[col.name], path=records_path
+        )
     with append_records(records_path) as sink:
 
         def write(rec: dict) -> None:
+            rec = fingerprint.stamp(rec, prints[rec["column"]])
             records.append(rec)
             sink.write(json.dumps(rec) + "\n")
             sink.flush()
 
         for col in columns:
-            _check_settings(col, records, cfg, records_path)
             done = {r["index"] for r in records if r["column"] == col.name}
-            _run_column(col, data, done, cfg, write)
+            _run_column(col, data, count, done, cfg, write)
     symmetric = [c for c, sym in data["symmetries"].items() if sym.is_symmetric]
-    summaries, scores = {}, {}
+    summaries, scores, used = {}, {}, []
     for col in columns:
-        rows = sorted((r for r in records if r["column"] == col.name), key=lambda r: r["index"])
-        rows = [r for r in rows if r["index"] < len(data["category"])]
+        mine = {r["index"]: r for r in records if r["column"] == col.name and r["index"] < count}
+        rows = [mine[i] for i in sorted(mine)]
+        used += rows
         scores[col.name] = [_score(r) for r in rows]
         summary = aggregate(scores[col.name])
         summaries[col.name] = {
@@ -270,25 +340,10 @@ def run(cfg: EvalPoseConfig) -> int:
     )
     out_json.write_text(json.dumps(payload, indent=2))
     table = write_pose_markdown(summaries, set_name, symmetric, out_json.with_suffix(".md"))
-    write_pose_plots(records, summaries, out_json.with_suffix(""))
+    write_pose_plots(used, summaries, out_json.with_suffix(""))
     print(table)
     print(f"wrote {out_json}, {out_json.with_suffix('.md')} and plots")
     return 0
-
-
-def _check_settings(col: Column, records: list[dict], cfg: EvalPoseConfig, path: Path) -> None:
-    """Refuse to resume a column from records made with other sampler settings (records
-    written before these were saved ran 10 steps and the column's candidate count)."""
-    for rec in records:
-        if rec["column"] != col.name:
-            continue
-        made = (rec.get("num_candidates", col.num_candidates), rec.get("steps", 10))
-        if col.kind == "rfm" and made != (col.num_candidates, cfg.steps):
-            raise SystemExit(
-                f"{path} holds column {col.name!r} made with {made[0]} candidates and "
-                f"{made[1]} steps, not {col.num_candidates} and {cfg.steps}: pass another --json"
-            )
-        return
 
 
 def _mean_of(per_category: dict, names: list[str]) -> dict:

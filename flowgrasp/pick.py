@@ -13,6 +13,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from envs.categories import get_category
 from flowgrasp.pipeline import (
     DEFAULT_CHECKPOINT,
     Attempt,
@@ -20,6 +21,8 @@ from flowgrasp.pipeline import (
     Pipeline,
     PipelineConfig,
 )
+from flowgrasp.view.config import MAX_OBJECTS, check_port
+from grasping.planners import PLANNERS
 
 
 @dataclass(frozen=True)
@@ -48,6 +51,20 @@ class PickConfig:
     """Address the web UI binds to."""
     json: Path | None = None
     """Also write the attempts as JSON to this file."""
+
+    def __post_init__(self) -> None:
+        check_port(self.port)
+        if not 1 <= self.objects <= MAX_OBJECTS:
+            raise ValueError(f"objects must be 1-{MAX_OBJECTS}, got {self.objects}")
+        if self.num_candidates < 1:
+            raise ValueError(f"num_candidates must be >= 1, got {self.num_candidates}")
+        if self.category is not None:
+            get_category(self.category)
+        if self.planner not in PLANNERS:
+            known = sorted(PLANNERS)
+            raise ValueError(f"unknown planner {self.planner!r}; expected one of {known}")
+        if self.json is not None and Path(self.json).is_dir():
+            raise ValueError(f"json {self.json} is a directory; give a file name")
 
 
 def _fmt(value: float | None, unit: str, digits: int = 1) -> str:
@@ -78,6 +95,8 @@ def run(cfg: PickConfig) -> int:
             num_candidates=cfg.num_candidates,
         )
     )
+    # Load the estimator before the scene is built, so that a bad checkpoint fails at once.
+    _ = pipeline.estimator
     viewer = None
     if cfg.view:
         from flowgrasp.pick_controller import live_viewer

@@ -86,9 +86,9 @@ def perception_parts(pipeline: Pipeline, scene: TabletopScene, perceived: Percei
         poses.append(
             PoseCandidates(
                 object_name=name,
-                samples_T_world_obj=world.samples_T_cam_obj,
+                samples_T_world_obj=world.samples_T_world_obj,
                 log_likelihoods=world.log_likelihoods,
-                T_world_fused=world.T_cam_obj,
+                T_world_fused=world.T_world_obj,
                 size=world.size,
                 T_world_true=scene.T_world_obj(o.body_id),
             )

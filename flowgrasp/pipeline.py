@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import functools
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal
 
@@ -20,10 +20,10 @@ import torch
 from envs.camera import CameraIntrinsics, DepthNoise, ViewpointSampler
 from envs.categories import CATEGORIES, CATEGORY_NAMES, instance_seed, make_instance
 from envs.execute import ExecutionResult, Outcome, execute_plan, result_of_failure
+from envs.heldout import EPISODE_INSTANCES, episode_instance_offset
 from envs.observation import NothingVisibleError, Observation, observe
 from envs.panda import HOME_Q
-from envs.scene import SceneConfig, TabletopScene
-from envs.transforms import invert
+from envs.scene import OffTableError, SceneConfig, TabletopScene
 from grasping.plan_types import GraspPlan, PlanFailure
 from grasping.planners import make_planner, oracle_estimate
 from perception.estimator import PoseEstimate
@@ -36,8 +36,6 @@ DEFAULT_CHECKPOINT = (
     Path(__file__).resolve().parent.parent / "perception" / "assets" / "default.safetensors"
 )
 """The shipped model: these weights and ``default.json`` beside them."""
-TEST_INSTANCES = 100
-"""Test-stream instances per category the pick scenes draw from (shapes never trained on)."""
 
 
 @dataclass(frozen=True)
@@ -75,6 +73,9 @@ class Attempt:
     """Template kind of the executed grasp."""
     robustness: float | None = None
     timing_ms: dict[str, float] = field(default_factory=dict)
+    knocked_off: list[str] = field(default_factory=list)
+    """Categories of the objects that left the table during this pick (taken out of the
+    scene; the episode goes on without them)."""
 
     @property
     def success(self) -> bool:
@@ -96,7 +97,8 @@ class Perceived:
 
 def scene_instances(seed: int, *, kind: SceneKind, num_objects: int, category: str | None):
     """The test-stream objects of episode ``seed``: one (of ``category``, or any) or a clutter
-    of ``num_objects`` of mixed categories."""
+    of ``num_objects`` of mixed categories, drawn from the 100 instances per category of the
+    seed's range (development or held-out, see ``envs.heldout``): shapes never trained on."""
     if category is not None and category not in CATEGORIES:
         raise ValueError(f"unknown category {category!r}; expected one of {CATEGORY_NAMES}")
     count = 1 if kind == "single" else num_objects
@@ -105,8 +107,10 @@ def scene_instances(seed: int, *, kind: SceneKind, num_objects: int, category: s
     rng = np.random.default_rng([seed, 7])
     pool = (category,) if category else CATEGORY_NAMES
     picks = [pool[int(rng.integers(len(pool)))] for _ in range(count)]
+    offset = episode_instance_offset(seed)
     return [
-        make_instance(c, instance_seed("test", int(rng.integers(TEST_INSTANCES)))) for c in picks
+        make_instance(c, instance_seed("test", offset + int(rng.integers(EPISODE_INSTANCES))))
+        for c in picks
     ]
 
 
@@ -181,16 +185,24 @@ class Pipeline:
     ) -> GraspPlan | PlanFailure:
         """Plan a grasp of object ``body_id`` from what was perceived."""
         obs = perceived.observation
-        T_world_cam = obs.T_world_cam
         estimate = perceived.estimates.get(body_id)
-        if estimate is not None and self.config.planner == "oracle":
+        if estimate is None:
+            estimate_world = None
+        elif self.config.planner == "oracle":
             obj = scene.object(body_id)
-            T_cam_obj = invert(T_world_cam) @ scene.T_world_obj(body_id)
-            estimate = _truth(obj.category, obj.symmetry, T_cam_obj, obj.size)
+            estimate_world = oracle_estimate(
+                category=obj.category,
+                symmetry=obj.symmetry,
+                T_frame_obj=scene.T_world_obj(body_id),
+                frame="world",
+                size=obj.size,
+            )
+        else:
+            estimate_world = estimate.transformed(obs.T_world_cam)
         others = (obs.rgbd.seg != body_id) & (obs.rgbd.depth > 0)
         points_world = obs.rgbd.points_world(others)
         return self.planner.plan(
-            None if estimate is None else estimate.transformed(T_world_cam),
+            estimate_world,
             scene_points_world=points_world,
             q_current=scene.panda.joint_positions(),
             rng=rng,
@@ -202,14 +214,25 @@ class Pipeline:
             return result_of_failure(plan)
         return execute_plan(scene, plan, target_body=body_id)
 
-    def clear_after(self, scene: TabletopScene, body_id: int, result: ExecutionResult) -> None:
+    def clear_after(self, scene: TabletopScene, body_id: int, result: ExecutionResult) -> list[str]:
         """After an attempt: a picked object leaves the scene, the arm goes home, the rest
-        settles (so the next view sees the table as it now is)."""
+        settles (so the next view sees the table as it now is). Objects that the pick
+        knocked off the table are taken out of the scene; returns their categories."""
         if result.outcome == Outcome.SUCCESS:
             scene.remove_object(body_id)
         scene.panda.open_gripper()
         scene.panda.reset_joints(HOME_Q)
-        scene.settle()
+        scene.settle(check=False)
+        return self._remove_off_table(scene)
+
+    @staticmethod
+    def _remove_off_table(scene: TabletopScene) -> list[str]:
+        """Take the objects that are off the table out of ``scene``; their categories."""
+        gone = []
+        for body in scene.off_table():
+            gone.append(scene.object(body).category)
+            scene.remove_object(body)
+        return gone
 
     # -- whole episodes --------------------------------------------------------------------
     def run_episode(
@@ -228,8 +251,15 @@ class Pipeline:
         ``on_attempt(attempt)`` is called after each pick; ``observer`` (optional) gets the
         intermediate results: ``observer.perceived(scene, perceived)``,
         ``observer.planned(scene, perceived, body_id, plan)`` and ``observer.finished(scene,
-        attempt)``."""
-        scene = self.new_scene(seed, kind=kind, num_objects=num_objects, category=category)
+        attempt)``. An object that falls off the table while the scene first settles is
+        taken out and not counted as placed."""
+        try:
+            scene = self.new_scene(seed, kind=kind, num_objects=num_objects, category=category)
+        except OffTableError:
+            # The layout is complete and settled; only the check objected. The objects
+            # still on the table make the episode.
+            scene = self.scene
+        self._remove_off_table(scene)
         placed = len(scene.objects)
         attempts: list[Attempt] = []
         failures = 0
@@ -276,7 +306,7 @@ class Pipeline:
         record.timing_ms.update(perceived.timing_ms, plan=plan_ms, execute=execute_ms)
         if observer is not None:
             observer.finished(scene, record)
-        self.clear_after(scene, body_id, result)
+        record.knocked_off = self.clear_after(scene, body_id, result)
         return record
 
     def describe(self, scene, perceived, body_id, plan, result, *, seed: int, index: int):
@@ -294,18 +324,18 @@ class Pipeline:
 
 
 def pose_error(estimate: PoseEstimate, T_cam_obj_true: np.ndarray) -> tuple[float, float]:
-    """Symmetry-aware rotation error (deg) and translation error (cm) of the fused pose."""
+    """Symmetry-aware rotation error (deg) and translation error (cm) of the fused pose of a
+    camera-frame estimate against the true ``T_cam_obj_true`` (4, 4)."""
     rot = rotation_error(T_cam_obj_true[:3, :3], estimate.T_cam_obj[:3, :3], estimate.symmetry)
     trans = np.linalg.norm(T_cam_obj_true[:3, 3] - estimate.T_cam_obj[:3, 3])
     return float(np.degrees(rot)), float(100.0 * trans)
 
 
 def _truth(category: str, symmetry, T_cam_obj: np.ndarray, size: np.ndarray) -> PoseEstimate:
-    """A one-sample camera-frame estimate at the true pose (the oracle's)."""
-    estimate = oracle_estimate(
-        category=category, symmetry=symmetry, T_world_obj=T_cam_obj, size=size
+    """A one-sample camera-frame estimate at the true pose (the oracle estimator's)."""
+    return oracle_estimate(
+        category=category, symmetry=symmetry, T_frame_obj=T_cam_obj, frame="cam", size=size
     )
-    return replace(estimate, frame="cam")
 
 
 def _best_target(plans: dict[int, GraspPlan | PlanFailure]) -> int:

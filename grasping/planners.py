@@ -92,18 +92,24 @@ class PlannerConfig:
 
 
 def oracle_estimate(
-    *, category: str, symmetry: Symmetry, T_world_obj: np.ndarray, size: np.ndarray
+    *,
+    category: str,
+    symmetry: Symmetry,
+    T_frame_obj: np.ndarray,
+    frame: str,
+    size: np.ndarray,
 ) -> PoseEstimate:
-    """A one-sample estimate at the true pose (world frame) for the oracle planner."""
-    T_world_obj = np.asarray(T_world_obj, dtype=np.float64)
+    """A one-sample estimate at the true pose ``T_frame_obj`` (4, 4), expressed in
+    ``frame`` ('world' for planning, 'cam' to stand in for the estimator)."""
+    T_frame_obj = np.asarray(T_frame_obj, dtype=np.float64)
     return PoseEstimate(
         category=category,
         symmetry=symmetry,
-        T_cam_obj=T_world_obj,
+        T_frame_obj=T_frame_obj,
         size=np.asarray(size, dtype=np.float64),
-        samples_T_cam_obj=T_world_obj[None],
+        samples_T_frame_obj=T_frame_obj[None],
         log_likelihoods=np.zeros(1),
-        frame="world",
+        frame=frame,
     )
 
 
@@ -143,7 +149,7 @@ class GraspPlanner:
 
     def _poses(self, estimate: PoseEstimate) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Generating poses (K, 4, 4), evaluation samples (M, 4, 4), weights (M,)."""
-        fused = estimate.T_cam_obj[None]
+        fused = estimate.T_world_obj[None]
         return fused, fused, np.ones(1)
 
     def _pick(self, order: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -152,7 +158,7 @@ class GraspPlanner:
 
     def plan(
         self,
-        estimate_world: PoseEstimate,
+        estimate_world: PoseEstimate | None,
         *,
         scene_points_world: np.ndarray,
         q_current: np.ndarray,
@@ -161,14 +167,19 @@ class GraspPlanner:
         """Plan a grasp of one object.
 
         Args:
-            estimate_world: the object's pose estimate moved to the world frame (its
-                ``T_cam_obj`` fields hold ``T_world_obj``): any object with the fields of
-                ``perception.estimator.PoseEstimate``.
+            estimate_world: the object's pose estimate in the world frame (``frame``
+                'world', e.g. ``estimate.transformed(T_world_cam)``); None gives an
+                ``EMPTY_ESTIMATE`` failure, an estimate in another frame a ``ValueError``.
             scene_points_world: (N, 3) observed points of everything except this object
                 (table, other objects), world frame, metres.
             q_current: (7,) current arm joints, radians (IK seeds start there).
             rng: randomness (IK seeds; the random planner's pick).
         """
+        if estimate_world is not None and estimate_world.frame != "world":
+            raise ValueError(
+                f"plan needs a world-frame estimate, got one in the {estimate_world.frame} "
+                "frame; move it with estimate.transformed(T_world_cam)"
+            )
         with single_threaded():
             return self._plan(estimate_world, scene_points_world, q_current, rng)
 
@@ -185,7 +196,7 @@ class GraspPlanner:
         problem = _check_estimate(estimate_world)
         if problem:
             return PlanFailure(PlanFailureReason.EMPTY_ESTIMATE, problem)
-        fused = np.asarray(estimate_world.T_cam_obj, dtype=float)
+        fused = np.asarray(estimate_world.T_world_obj, dtype=float)
         shoulder = self.kinematics.T_world_base[:3, 3] + [0.0, 0.0, SHOULDER_HEIGHT]
         distance = float(np.linalg.norm(fused[:3, 3] - shoulder))
         if distance > MAX_REACH + 0.5 * float(np.linalg.norm(estimate_world.size)):
@@ -302,12 +313,12 @@ def _check_estimate(estimate: PoseEstimate | None) -> str:
     """Why the estimate cannot be planned on ('' if it can)."""
     if estimate is None:
         return "no estimate"
-    if len(np.asarray(estimate.samples_T_cam_obj).reshape(-1, 16)) == 0:
+    if len(estimate.samples_T_world_obj) == 0:
         return "the estimate holds no pose samples"
     size = np.asarray(estimate.size, dtype=float)
     if size.shape != (3,) or not np.all(np.isfinite(size)) or np.any(size <= 0):
         return f"invalid size {size}"
-    if not np.all(np.isfinite(estimate.T_cam_obj)):
+    if not np.all(np.isfinite(estimate.T_world_obj)):
         return "the fused pose is not finite"
     return ""
 
@@ -331,11 +342,11 @@ class RobustPlanner(GraspPlanner):
     name = "robust"
 
     def _poses(self, estimate: PoseEstimate) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        samples = np.asarray(estimate.samples_T_cam_obj, dtype=float).reshape(-1, 4, 4)
+        samples = np.asarray(estimate.samples_T_world_obj, dtype=float)
         finite = np.all(np.isfinite(samples), axis=(1, 2))
         samples = samples[finite]
         log_likelihoods = np.asarray(estimate.log_likelihoods, dtype=float).reshape(-1)[finite]
-        fused = np.asarray(estimate.T_cam_obj, dtype=float)[None]
+        fused = np.asarray(estimate.T_world_obj, dtype=float)[None]
         if len(samples) == 0:
             return fused, fused, np.ones(1)
         weights = sample_weights(log_likelihoods, scheme=self.config.weight_scheme)

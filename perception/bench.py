@@ -9,7 +9,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from perception.estimator import PoseEstimator
+from perception.estimator import PoseEstimate, PoseEstimator
 from perception.fusion import DEFAULT_FUSION, FusionConfig
 from perception.methods import LikelihoodMode
 
@@ -24,17 +24,29 @@ def _cloud(num_points: int, rng: np.random.Generator) -> np.ndarray:
     return d * np.array([0.03, 0.02, 0.05]) + np.array([0.02, -0.01, 0.7])
 
 
-def _median_ms(fn, repeats: int, warmup: int) -> tuple[float, float]:
-    """Median wall time and median process CPU time of ``fn()``, milliseconds."""
+def _median_ms(fn, repeats: int, warmup: int) -> tuple[float, float, list[PoseEstimate]]:
+    """Median wall time and median process CPU time of ``fn()``, milliseconds, and the
+    estimates its last call returned (the work that was timed, to report what it produced)."""
+    if repeats < 1:
+        raise ValueError(f"repeats must be >= 1, got {repeats}")
     for _ in range(warmup):
         fn()
     wall, cpu = [], []
     for _ in range(repeats):
         start, start_cpu = time.perf_counter(), time.process_time()
-        fn()
+        out = fn()
         wall.append(1000.0 * (time.perf_counter() - start))
         cpu.append(1000.0 * (time.process_time() - start_cpu))
-    return statistics.median(wall), statistics.median(cpu)
+    return statistics.median(wall), statistics.median(cpu), out
+
+
+def _output(estimates: list[PoseEstimate]) -> dict:
+    """What a timed call produced: candidates per object, and whether they carry
+    likelihoods (so a row that skipped work it claims to time shows)."""
+    return {
+        "samples": [len(e.samples_T_cam_obj) for e in estimates],
+        "finite_likelihoods": bool(all(np.isfinite(e.log_likelihoods).all() for e in estimates)),
+    }
 
 
 def bench_estimator(
@@ -59,9 +71,11 @@ def bench_estimator(
     likelihood recipe, or to clustering when ``likelihood`` is 'none'. Alongside wall times
     it reports process CPU times: on a machine shared with other jobs the wall time of a
     multi-threaded call swings with their load, while the CPU time (the sum over threads)
-    hardly moves. Returns ``{"single_ms": {M: ms}, "single_cpu_ms": {M: ms}, "batch_ms",
-    "batch_cpu_ms", "batch_per_object_ms", "batch_objects", "batch_candidates", "steps",
-    "likelihood", "num_threads", "repeats"}``.
+    hardly moves. Returns ``{"single_ms": {M: ms}, "single_cpu_ms": {M: ms},
+    "single_output": {M: output}, "batch_ms", "batch_cpu_ms", "batch_output",
+    "batch_per_object_ms", "batch_objects", "batch_candidates", "steps", "likelihood",
+    "num_threads", "repeats"}``, where an output is what the last timed call returned:
+    ``{"samples": [candidates per object], "finite_likelihoods": bool}``.
     """
     if fusion is None:
         fusion = FusionConfig(method="cluster") if likelihood == "none" else DEFAULT_FUSION
@@ -76,21 +90,23 @@ def bench_estimator(
     try:
         single = {
             int(m): _median_ms(
-                lambda m=m: estimator.estimate(
-                    cloud,
-                    category,
-                    num_candidates=m,
-                    steps=steps,
-                    likelihood=likelihood,
-                    fusion=fusion,
-                    generator=generator,
-                ),
+                lambda m=m: [
+                    estimator.estimate(
+                        cloud,
+                        category,
+                        num_candidates=m,
+                        steps=steps,
+                        likelihood=likelihood,
+                        fusion=fusion,
+                        generator=generator,
+                    )
+                ],
                 repeats,
                 warmup,
             )
             for m in candidates
         }
-        batch, batch_cpu = _median_ms(
+        batch, batch_cpu, batch_out = _median_ms(
             lambda: estimator.estimate_batch(
                 clouds,
                 names,
@@ -106,10 +122,12 @@ def bench_estimator(
     finally:
         torch.set_num_threads(previous_threads)
     return {
-        "single_ms": {m: wall for m, (wall, _) in single.items()},
-        "single_cpu_ms": {m: cpu for m, (_, cpu) in single.items()},
+        "single_ms": {m: wall for m, (wall, _, _) in single.items()},
+        "single_cpu_ms": {m: cpu for m, (_, cpu, _) in single.items()},
+        "single_output": {m: _output(out) for m, (_, _, out) in single.items()},
         "batch_ms": batch,
         "batch_cpu_ms": batch_cpu,
+        "batch_output": _output(batch_out),
         "batch_per_object_ms": batch / batch_objects,
         "batch_objects": batch_objects,
         "batch_candidates": batch_candidates,

@@ -9,6 +9,7 @@ subsampled per object and augmented (jitter, random dropout).
 from __future__ import annotations
 
 import json
+import zipfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,17 +41,26 @@ class Split:
         manifest_path = path / "manifest.json"
         if not manifest_path.is_file():
             raise FileNotFoundError(f"no manifest.json in split directory {path}")
-        manifest = json.loads(manifest_path.read_text())
-        if manifest.get("format_version") != 1:
+        try:
+            manifest = json.loads(manifest_path.read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise ValueError(f"{manifest_path}: not valid JSON ({err})") from err
+        if not isinstance(manifest, dict) or manifest.get("format_version") != 1:
             raise ValueError(f"{manifest_path}: unsupported format_version")
-        categories = tuple(manifest["categories"])
-        return Split(
-            path=path,
-            categories=categories,
-            symmetries={c: Symmetry.from_dict(manifest["symmetries"][c]) for c in categories},
-            shards=tuple(path / s["file"] for s in manifest["shards"]),
-            num_objects=int(manifest["num_objects"]),
-        )
+        try:
+            categories = tuple(manifest["categories"])
+            return Split(
+                path=path,
+                categories=categories,
+                symmetries={c: Symmetry.from_dict(manifest["symmetries"][c]) for c in categories},
+                shards=tuple(path / s["file"] for s in manifest["shards"]),
+                num_objects=int(manifest["num_objects"]),
+            )
+        except (KeyError, TypeError, ValueError) as err:
+            # A hand-edited or foreign manifest: name the file rather than a bare KeyError.
+            raise ValueError(
+                f"{manifest_path}: malformed manifest ({type(err).__name__}: {err})"
+            ) from err
 
 
 def merge_categories(splits: Sequence[Split]) -> tuple[tuple[str, ...], dict[str, Symmetry]]:
@@ -99,14 +109,18 @@ class Batch:
 
 
 def _load_shard(path: Path, remap: np.ndarray) -> dict[str, np.ndarray]:
-    with np.load(path, allow_pickle=False) as data:
-        keep = data["num_visible"] >= MIN_VISIBLE
-        return {
-            "points_cam": data["points_cam"][keep].astype(np.float32),
-            "T_cam_obj": data["T_cam_obj"][keep].astype(np.float32),
-            "size": data["size"][keep].astype(np.float32),
-            "category": remap[data["category"][keep].astype(np.int64)],
-        }
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            keep = data["num_visible"] >= MIN_VISIBLE
+            return {
+                "points_cam": data["points_cam"][keep].astype(np.float32),
+                "T_cam_obj": data["T_cam_obj"][keep].astype(np.float32),
+                "size": data["size"][keep].astype(np.float32),
+                "category": remap[data["category"][keep].astype(np.int64)],
+            }
+    except (KeyError, IndexError, ValueError, zipfile.BadZipFile) as err:
+        # A truncated shard, a foreign .npz, a category index beyond the manifest's list.
+        raise ValueError(f"{path}: not a readable shard ({type(err).__name__}: {err})") from err
 
 
 def _remap(split: Split, categories: Sequence[str]) -> np.ndarray:

@@ -9,6 +9,7 @@ every object of a scene in one batched solve.
 from __future__ import annotations
 
 import math
+import numbers
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -28,44 +29,103 @@ __all__ = ["MIN_POINTS", "PoseEstimate", "PoseEstimator"]
 
 MIN_POINTS = 32
 """Fewer masked points than this carry too little shape to estimate a pose from."""
+MAX_COORDINATE_M = 10.0
+"""A tabletop object's points lie within this distance of the camera (per coordinate)."""
+MAX_EXTENT_M = 2.0
+"""...and span less than this; beyond either, the points are most likely millimetres."""
+MIN_EXTENT_M = 0.001
+"""Points spanning less than this are (nearly) one point: no shape to estimate from."""
+MAX_CANDIDATES = 10_000
+"""More candidates per object than any use needs; far more would exhaust memory, not fail."""
+MAX_STEPS = 1_000
+"""More integration steps than any solver setting needs."""
 
 
 @dataclass(frozen=True)
 class PoseEstimate:
-    """One object's estimate; numpy float64, metres. Frames as named, unless ``frame`` says
-    the estimate was moved to another frame by :meth:`transformed`."""
+    """One object's estimate; numpy float64, metres.
+
+    The poses are stored frame-neutrally, ``T_frame_obj`` with ``frame`` naming the frame
+    ('cam' as the estimator returns them, 'world' after :meth:`transformed`). Read them
+    through the frame-named accessors (``T_cam_obj``, ``T_world_obj`` and their
+    ``samples_``), which raise unless the estimate is in that frame, so a name never holds
+    a pose of another frame.
+    """
 
     category: str
     """Category name."""
     symmetry: Symmetry
     """The category's symmetry: poses differing by it are the same estimate."""
-    T_cam_obj: np.ndarray
-    """(4, 4) fused pose, canonical object frame -> camera (or ``frame``)."""
+    T_frame_obj: np.ndarray
+    """(4, 4) fused pose, canonical object frame -> ``frame``."""
     size: np.ndarray
     """(3,) bounding-box extents (x, y, z) of the canonical frame, metres."""
-    samples_T_cam_obj: np.ndarray  # noqa: N815 (frame-named, as the contract spells it)
-    """(M, 4, 4) every sampled candidate pose."""
+    samples_T_frame_obj: np.ndarray  # noqa: N815 (frame-named, as the contract spells it)
+    """(M, 4, 4) every sampled candidate pose, canonical object frame -> ``frame``."""
     log_likelihoods: np.ndarray
-    """(M,) log density of each candidate (w.r.t. Haar volume x metres^3 of the camera
-    frame); NaN when the estimate was made without likelihoods."""
+    """(M,) log density of each candidate (w.r.t. Haar volume x metres^3; a rigid change
+    of frame leaves it unchanged); NaN when the estimate was made without likelihoods."""
+    frame: str
+    """The frame the poses are expressed in: 'cam' or 'world'."""
     timing_ms: dict[str, float] = field(default_factory=dict)
     """Wall time of the stages of the call that produced this estimate, milliseconds:
     'encode', 'sample' (likelihood included), 'fuse' (with the size), 'total'; for a batch,
     the whole batch's."""
-    frame: str = "cam"
-    """The frame the poses are expressed in: 'cam', or the target of :meth:`transformed`."""
 
-    def transformed(self, T_world_cam: np.ndarray, *, frame: str = "world") -> PoseEstimate:
-        """The same estimate with every pose premultiplied by ``T_world_cam`` (4, 4), so
-        that ``T_cam_obj`` and ``samples_T_cam_obj`` hold ``T_world_obj``."""
+    def __post_init__(self) -> None:
+        if not isinstance(self.frame, str) or not self.frame:
+            raise ValueError(f"frame must name a frame ('cam', 'world'), got {self.frame!r}")
+        if np.shape(self.T_frame_obj) != (4, 4):
+            raise ValueError(f"T_frame_obj must be (4, 4), got {np.shape(self.T_frame_obj)}")
+        shape = np.shape(self.samples_T_frame_obj)
+        if len(shape) != 3 or shape[1:] != (4, 4):
+            raise ValueError(f"samples_T_frame_obj must be (M, 4, 4), got {shape}")
+
+    @property
+    def T_cam_obj(self) -> np.ndarray:
+        """(4, 4) fused pose in the camera frame; raises unless ``frame`` is 'cam'."""
+        return self._in("cam", "T", self.T_frame_obj)
+
+    @property
+    def samples_T_cam_obj(self) -> np.ndarray:
+        """(M, 4, 4) candidate poses in the camera frame; raises unless ``frame`` is 'cam'."""
+        return self._in("cam", "samples_T", self.samples_T_frame_obj)
+
+    @property
+    def T_world_obj(self) -> np.ndarray:
+        """(4, 4) fused pose in the world frame; raises unless ``frame`` is 'world'."""
+        return self._in("world", "T", self.T_frame_obj)
+
+    @property
+    def samples_T_world_obj(self) -> np.ndarray:
+        """(M, 4, 4) candidate poses in the world frame; raises unless ``frame`` is 'world'."""
+        return self._in("world", "samples_T", self.samples_T_frame_obj)
+
+    def _in(self, frame: str, prefix: str, value: np.ndarray) -> np.ndarray:
+        if self.frame != frame:
+            named = f"{prefix}_{self.frame}_obj or " if self.frame in ("cam", "world") else ""
+            raise ValueError(
+                f"this estimate is in the {self.frame} frame; use {named}{prefix}_frame_obj"
+            )
+        return value
+
+    def transformed(self, T_world_cam: np.ndarray) -> PoseEstimate:
+        """The same estimate in the world frame: every camera-frame pose premultiplied by
+        ``T_world_cam`` (4, 4). The estimate must be in the camera frame ('cam'), so that
+        the subscripts cancel: ``T_world_cam @ T_cam_obj = T_world_obj``."""
         T_world_cam = np.asarray(T_world_cam, dtype=np.float64)
         if T_world_cam.shape != (4, 4):
             raise ValueError(f"T_world_cam must be (4, 4), got {T_world_cam.shape}")
+        if self.frame != "cam":
+            raise ValueError(
+                f"transformed(T_world_cam) moves a camera-frame estimate; this one is in "
+                f"the {self.frame} frame"
+            )
         return replace(
             self,
-            T_cam_obj=T_world_cam @ self.T_cam_obj,
-            samples_T_cam_obj=T_world_cam @ self.samples_T_cam_obj,
-            frame=frame,
+            T_frame_obj=T_world_cam @ self.T_cam_obj,
+            samples_T_frame_obj=T_world_cam @ self.samples_T_cam_obj,
+            frame="world",
         )
 
 
@@ -144,11 +204,8 @@ class PoseEstimator:
         points_cam: B arrays (N_b, 3); categories: B names -> B estimates, in order.
         """
         start = time.perf_counter()
-        self._check_options(num_candidates, steps, solver, likelihood, fusion)
-        if len(points_cam) != len(categories):
-            raise ValueError(f"got {len(points_cam)} point clouds but {len(categories)} categories")
-        if len(points_cam) == 0:
-            raise ValueError("estimate_batch needs at least one object")
+        self._check_options(num_candidates, steps, solver, likelihood, fusion, generator)
+        self._check_batch(points_cam, categories)
         cat_index = torch.tensor([self._index_of(c) for c in categories])
         points = torch.stack(
             [
@@ -197,10 +254,11 @@ class PoseEstimator:
             PoseEstimate(
                 category=name,
                 symmetry=self.meta.symmetries[name],
-                T_cam_obj=T_fused[b],
+                T_frame_obj=T_fused[b],
                 size=sizes[b].double().numpy(),
-                samples_T_cam_obj=T_samples[b],
+                samples_T_frame_obj=T_samples[b],
                 log_likelihoods=log_lik[b],
+                frame="cam",
                 timing_ms=dict(timing),
             )
             for b, name in enumerate(categories)
@@ -208,6 +266,10 @@ class PoseEstimator:
 
     # -- input checks -------------------------------------------------------------------
     def _index_of(self, category: str) -> int:
+        if not isinstance(category, str):
+            raise ValueError(
+                f"a category is a name (str), got {category!r} ({type(category).__name__})"
+            )
         if category not in self._category_index:
             raise ValueError(
                 f"unknown category {category!r}; this model knows {list(self.categories)}"
@@ -216,34 +278,95 @@ class PoseEstimator:
 
     @staticmethod
     def _check_options(
-        num_candidates: int, steps: int, solver: str, likelihood: str, fusion: FusionConfig
+        num_candidates: int,
+        steps: int,
+        solver: str,
+        likelihood: str,
+        fusion: FusionConfig,
+        generator: torch.Generator | None = None,
     ) -> None:
-        if int(num_candidates) != num_candidates or num_candidates < 1:
-            raise ValueError(f"num_candidates must be an integer >= 1, got {num_candidates}")
-        if int(steps) != steps or steps < 1:
-            raise ValueError(f"steps must be an integer >= 1, got {steps}")
+        for name, value, most in (
+            ("num_candidates", num_candidates, MAX_CANDIDATES),
+            ("steps", steps, MAX_STEPS),
+        ):
+            # bool is an int and 5.0 compares equal to 5: neither is a count.
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+            if not 1 <= value <= most:
+                raise ValueError(f"{name} must be an integer >= 1 (at most {most}), got {value}")
         if solver not in ("euler", "midpoint"):
             raise ValueError(f"unknown solver {solver!r}; expected 'euler' or 'midpoint'")
         if likelihood not in ("hutchinson", "exact", "none"):
             raise ValueError(
                 f"unknown likelihood {likelihood!r}; expected 'hutchinson', 'exact' or 'none'"
             )
+        if not isinstance(fusion, FusionConfig):
+            raise ValueError(f"fusion must be a FusionConfig, got {type(fusion).__name__}")
         if likelihood == "none" and fusion.method == "likelihood":
             raise ValueError("fusion 'likelihood' needs likelihood 'hutchinson' or 'exact'")
+        if generator is not None and not isinstance(generator, torch.Generator):
+            raise ValueError(
+                f"generator must be a torch.Generator or None, got {type(generator).__name__}"
+            )
+
+    @staticmethod
+    def _check_batch(points_cam: Sequence[np.ndarray], categories: Sequence[str]) -> None:
+        if isinstance(categories, str):
+            raise ValueError(
+                f"categories must be a sequence of names, got the string {categories!r} "
+                "(estimate() takes one object and one name)"
+            )
+        if isinstance(points_cam, np.ndarray) and points_cam.ndim == 2:
+            raise ValueError(
+                f"points_cam must be one (N, 3) array per object, got a single array of shape "
+                f"{points_cam.shape} (estimate() takes one object)"
+            )
+        try:
+            num_clouds, num_names = len(points_cam), len(categories)
+        except TypeError as err:
+            raise ValueError(f"points_cam and categories must be sequences ({err})") from err
+        if num_clouds != num_names:
+            raise ValueError(f"got {num_clouds} point clouds but {num_names} categories")
+        if num_clouds == 0:
+            raise ValueError("estimate_batch needs at least one object")
 
     @staticmethod
     def _checked_points(points_cam: np.ndarray, index: int) -> np.ndarray:
-        points = np.asarray(points_cam, dtype=np.float64)
+        """(N, 3) float64 copy of one object's points, or a ValueError saying what is wrong:
+        not numbers, not (N, 3), too few, not finite, or not metres of a tabletop object."""
+        where = f"object {index}"
+        if isinstance(points_cam, torch.Tensor):
+            points_cam = points_cam.detach().cpu().numpy()
+        try:
+            raw = np.asarray(points_cam)
+            # Integers are accepted (the range check below catches millimetres); booleans,
+            # complex numbers, strings and dates are not coordinates.
+            if raw.dtype.kind not in "iufO":
+                raise TypeError(f"dtype {raw.dtype}")
+            points = raw.astype(np.float64)
+        except (TypeError, ValueError) as err:
+            raise ValueError(
+                f"{where}: points_cam must be an (N, 3) array of real numbers (metres): {err}"
+            ) from err
         if points.ndim != 2 or points.shape[1] != 3:
-            raise ValueError(
-                f"object {index}: points_cam must have shape (N, 3), got {points.shape}"
-            )
+            raise ValueError(f"{where}: points_cam must have shape (N, 3), got {points.shape}")
         if len(points) < MIN_POINTS:
-            raise ValueError(
-                f"object {index}: {len(points)} points; at least {MIN_POINTS} are needed"
-            )
+            raise ValueError(f"{where}: {len(points)} points; at least {MIN_POINTS} are needed")
         if not np.isfinite(points).all():
-            raise ValueError(f"object {index}: points_cam contains NaN or infinite coordinates")
+            raise ValueError(f"{where}: points_cam contains NaN or infinite coordinates")
+        reach = float(np.abs(points).max())
+        extent = float((points.max(axis=0) - points.min(axis=0)).max())
+        if reach > MAX_COORDINATE_M or extent > MAX_EXTENT_M:
+            raise ValueError(
+                f"{where}: points_cam reach {reach:.4g} m from the camera and span {extent:.4g} "
+                f"m; a tabletop object lies within {MAX_COORDINATE_M:g} m and spans under "
+                f"{MAX_EXTENT_M:g} m. Are they in millimetres? points_cam is in metres"
+            )
+        if extent < MIN_EXTENT_M:
+            raise ValueError(
+                f"{where}: points_cam span {extent:.2g} m, under {1e3 * MIN_EXTENT_M:g} mm: the "
+                "points are (nearly) one point"
+            )
         return points
 
     def _subsample(self, points: np.ndarray, generator: torch.Generator | None) -> torch.Tensor:

@@ -112,6 +112,50 @@ class TrainConfig:
     progress: bool = True
     """Show a progress bar."""
 
+    def __post_init__(self) -> None:
+        # A count below 1 would end "successfully" with no step run and no checkpoint; a
+        # negative rate or a decay of 1 would train on garbage without any error.
+        get_method(self.method)
+        counts = (
+            "steps", "batch_objects", "draws", "num_points", "field_hidden", "field_layers",
+            "num_threads", "val_interval", "val_objects", "checkpoint_interval", "log_interval",
+        )  # fmt: skip
+        bad = {name: getattr(self, name) for name in counts if getattr(self, name) < 1}
+        if bad:
+            raise ValueError(f"these options must be >= 1: {bad}")
+        if not self.train_dirs:
+            raise ValueError("train_dirs needs at least one split directory")
+        if not self.encoder_dims or min(self.encoder_dims) < 1:
+            raise ValueError(f"encoder_dims must be positive widths, got {self.encoder_dims}")
+        if self.warmup_steps < 0:
+            raise ValueError(f"warmup_steps must be >= 0, got {self.warmup_steps}")
+        # name -> (lowest, highest, whether lowest is allowed, whether highest is allowed)
+        ranges = {
+            "lr": (0.0, math.inf, False, False),
+            "grad_clip": (0.0, math.inf, False, False),
+            "metric_scale": (0.0, math.inf, False, False),
+            "prior_sigma": (0.0, math.inf, False, False),
+            "weight_decay": (0.0, math.inf, True, False),
+            "translation_weight": (0.0, math.inf, True, False),
+            "scale_weight": (0.0, math.inf, True, False),
+            "scale_rotation_noise_deg": (0.0, 180.0, True, True),
+            "jitter": (0.0, math.inf, True, False),
+            "decay_fraction": (0.0, 1.0, True, True),
+            "ema_decay": (0.0, 1.0, True, False),
+            "max_dropout": (0.0, 1.0, True, False),
+        }
+        for name, (low, high, low_ok, high_ok) in ranges.items():
+            value = getattr(self, name)
+            above = value >= low if low_ok else value > low
+            below = value <= high if high_ok else value < high
+            if not (above and below):  # NaN fails both
+                interval = f"{'[' if low_ok else '('}{low:g}, {high:g}{']' if high_ok else ')'}"
+                raise ValueError(f"{name} must be in {interval}, got {value}")
+        if not math.isfinite(self.late_bias) or self.late_bias <= -1:
+            raise ValueError(
+                f"late_bias must be > -1 (s**late_bias must integrate), got {self.late_bias}"
+            )
+
 
 def _lr_factor(step: int, cfg: TrainConfig) -> float:
     if step < cfg.warmup_steps:

@@ -14,7 +14,7 @@ import importlib
 import time
 from collections.abc import Callable
 
-from flowgrasp.view.config import ViewConfig
+from flowgrasp.view.config import ViewConfig, check_host
 from flowgrasp.view.controller import ViewController
 
 __all__ = ["ViewConfig", "ViewController", "run"]
@@ -43,8 +43,13 @@ def run(
     ``controller_factory(cfg)`` builds the pipeline behind the buttons; None uses
     ``flowgrasp.pick_controller.make_controller``.
     """
+    from envs.categories import get_category
     from flowgrasp.view.app import ViewerApp
 
+    # Before the controller loads a model and builds a scene: fail in a second, not a minute.
+    check_host(cfg.host)
+    if cfg.category is not None:
+        get_category(cfg.category)
     factory = controller_factory or _default_controller_factory()
     app = ViewerApp(factory(cfg), cfg=cfg)
     try:

@@ -20,7 +20,7 @@ import numpy as np
 import viser
 
 from flowgrasp.view import stage
-from flowgrasp.view.config import ViewConfig
+from flowgrasp.view.config import ViewConfig, check_host
 from flowgrasp.view.controller import ViewController
 from flowgrasp.view.gui import ANY_CATEGORY, NO_OBJECT, Controls, build_controls
 from flowgrasp.view.layers import SceneLayers
@@ -59,6 +59,7 @@ class ViewerApp:
     ) -> None:
         self._controller = controller
         self._cfg = cfg or ViewConfig()
+        check_host(self._cfg.host)
         self.server = viser.ViserServer(host=self._cfg.host, port=self._cfg.port, verbose=verbose)
         stage.set_up(self.server, fov_deg=camera_fov_deg)
         self._camera_aimed = camera_position_world is not None

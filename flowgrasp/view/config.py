@@ -1,9 +1,45 @@
-"""Options of ``flowgrasp view``."""
+"""Options of ``flowgrasp view``, and the checks of the address a web UI listens on."""
 
 from __future__ import annotations
 
+import socket
 from dataclasses import dataclass
 from pathlib import Path
+
+MAX_OBJECTS = 6
+"""Most objects a scene holds (``flowgrasp.pipeline.scene_instances``)."""
+
+
+def check_port(port: int, *, name: str = "port") -> None:
+    """A ValueError unless ``port`` is a TCP port number, 1-65535.
+
+    viser's server thread dies on a number outside that range and never says so: the
+    command would wait for it forever.
+    """
+    if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
+        raise ValueError(f"{name} must be an integer in 1-65535, got {port!r}")
+
+
+def check_host(host: str, *, name: str = "host") -> None:
+    """A ValueError unless this machine can listen on ``host`` (an address or a name).
+
+    viser retries a host it cannot bind on 1000 ports and then waits forever; binding a
+    throw-away socket first turns that into an error.
+    """
+    if not isinstance(host, str) or not host:
+        raise ValueError(f"{name} must be an address or a host name, got {host!r}")
+    try:
+        family, kind, _, _, address = socket.getaddrinfo(host, None, type=socket.SOCK_STREAM)[0]
+    except (OSError, UnicodeError) as err:
+        raise ValueError(f"{name} {host!r} is not an address or a known host name") from err
+    try:
+        with socket.socket(family, kind) as probe:
+            probe.bind((address[0], 0))
+    except OSError as err:
+        raise ValueError(
+            f"cannot listen on {name} {host!r} ({err.strerror}): it is not an address of this "
+            "computer; use 127.0.0.1, or 0.0.0.0 for every interface"
+        ) from err
 
 
 @dataclass
@@ -28,3 +64,14 @@ class ViewConfig:
     """Folder where the page's Export button writes standalone HTML files."""
     serve: bool = True
     """Serve until interrupted; --no-serve exits once the scene is ready (and exported)."""
+
+    def __post_init__(self) -> None:
+        check_port(self.port)
+        if not 1 <= self.objects <= MAX_OBJECTS:
+            raise ValueError(f"objects must be 1-{MAX_OBJECTS}, got {self.objects}")
+        if self.num_candidates < 1:
+            raise ValueError(f"num_candidates must be >= 1, got {self.num_candidates}")
+        if self.export is not None and Path(self.export).is_dir():
+            raise ValueError(f"export {self.export} is a directory; give an .html file name")
+        if Path(self.export_dir).is_file():
+            raise ValueError(f"export_dir {self.export_dir} is a file, not a folder")

@@ -181,7 +181,7 @@ class PoseCandidates:
     """The estimator's pose distribution for one object, in the world frame."""
 
     object_name: str
-    # Named like PoseEstimate.samples_T_cam_obj: frame names keep their capital T.
+    # Named like PoseEstimate.samples_T_world_obj: frame names keep their capital T.
     samples_T_world_obj: np.ndarray  # noqa: N815
     """(M, 4, 4) pose samples."""
     log_likelihoods: np.ndarray

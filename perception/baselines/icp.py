@@ -186,10 +186,11 @@ class IcpEstimator:
         return PoseEstimate(
             category=category,
             symmetry=ctx.tpl.symmetry,
-            T_cam_obj=samples[0].copy(),
+            T_frame_obj=samples[0].copy(),
             size=fits[0].scale * ctx.tpl.size,
-            samples_T_cam_obj=samples,
+            samples_T_frame_obj=samples,
             log_likelihoods=-0.5 * costs / cfg.noise_std**2,
+            frame="cam",
             timing_ms={**timing, "total": 1e3 * (time.perf_counter() - start)},
         )
 

@@ -52,12 +52,12 @@ def test_yaml_sets_nested_fields_and_tuples(tmp_path):
 def test_yaml_with_unknown_key_names_it(tmp_path):
     path = tmp_path / "bad.yaml"
     path.write_text("stepz: 1\n")
-    with pytest.raises(SystemExit, match="stepz"):
+    with pytest.raises(ValueError, match="stepz"):
         cli.load_config(_Demo, path)
 
 
 def test_missing_config_file_is_reported(tmp_path):
-    with pytest.raises(SystemExit, match="config file not found"):
+    with pytest.raises(FileNotFoundError, match="config file not found"):
         cli.load_config(_Demo, tmp_path / "nope.yaml")
 
 

@@ -1,4 +1,5 @@
-"""The grasp evaluation: counts that add up, resumption that loses nothing."""
+"""The grasp evaluation: oracle picks that hold, counts that add up, paired columns,
+resumption that loses nothing."""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from flowgrasp.eval_grasp import EvalGraspConfig, run, summarise, wilson
+from flowgrasp.eval_grasp import EvalGraspConfig, run, summarise
+from flowgrasp.stats import wilson
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -33,8 +35,8 @@ def test_summary_counts_add_up():
         {"episode_seed": 1, "attempt": 0, "category": "can", "outcome": "SUCCESS", "reason": ""},
     ]
     episodes = [
-        {"episode": 0, "placed": 3, "attempts": attempts[:2]},
-        {"episode": 1, "placed": 2, "attempts": attempts[2:]},
+        {"episode": 0, "seed": 0, "placed": 3, "attempts": attempts[:2]},
+        {"episode": 1, "seed": 1, "placed": 2, "attempts": attempts[2:]},
     ]
     report = summarise(episodes, scene="clutter", planner="robust", estimator="rfm")
     assert report["attempts"] == 3 == sum(report["outcomes"].values())
@@ -42,23 +44,43 @@ def test_summary_counts_add_up():
     assert report["declutter_rate"] == pytest.approx(40.0)
     assert report["failures"] == {"SLIPPED": 1}
     assert report["per_category"]["can"]["attempts"] == 2
+    assert report["seeds"] == {"range": "development", "first": 0, "last": 1}
 
 
 @pytest.mark.slow
-def test_tiny_single_eval_writes_consistent_json(tmp_path):
+def test_oracle_episodes_succeed_and_columns_are_paired(tmp_path):
     out = tmp_path / "single.json"
     run(
         EvalGraspConfig(
-            scene="single", planner="oracle", estimator="oracle", episodes=5, workers=2, json=out
+            scene="single",
+            planner="oracle",
+            estimator="oracle",
+            compare=("random:oracle",),
+            episodes=5,
+            workers=2,
+            json=out,
         )
     )
-    report = json.loads(out.read_text())
-    assert report["episodes"] == 5
-    assert report["attempts"] == sum(report["outcomes"].values()) == 5
-    assert report["successes"] == report["outcomes"].get("SUCCESS", 0)
-    assert sum(c["attempts"] for c in report["per_category"].values()) == 5
-    assert set(report["per_category"]) == {"mug", "bowl", "bottle", "can", "box"}
-    assert out.with_suffix(".md").is_file() and out.with_suffix(".png").is_file()
+    reports = json.loads(out.read_text())["columns"]
+    oracle, random_ = reports["oracle:oracle"], reports["random:oracle"]
+    # True poses and the oracle planner on these fixed seeds: every pick holds.
+    assert oracle["successes"] == oracle["attempts"] == 5, oracle["outcomes"]
+    assert set(oracle["per_category"]) == {"mug", "bowl", "bottle", "can", "box"}
+    assert oracle["seeds"] == {"range": "development", "first": 0, "last": 4}
+    for report in (oracle, random_):
+        assert report["attempts"] == sum(report["outcomes"].values()) == 5
+        assert report["successes"] == report["outcomes"].get("SUCCESS", 0)
+        assert sum(c["successes"] for c in report["per_category"].values()) == report["successes"]
+        lo, hi = report["success_ci95"]
+        assert lo <= report["success_rate"] <= hi
+    # The paired difference is over the same five seeds and matches the two rates.
+    paired = random_["vs_first"]["success_rate"]
+    assert paired["episodes"] == 5
+    assert paired["diff"] == pytest.approx(random_["success_rate"] - oracle["success_rate"])
+    assert paired["ci95"][0] <= paired["diff"] <= paired["ci95"][1] <= 0.0
+    table = out.with_suffix(".md").read_text()
+    assert "development 0-4" in table and "minus first (paired 95%)" in table
+    assert out.with_suffix(".png").is_file()
 
 
 @pytest.mark.slow

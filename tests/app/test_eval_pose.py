@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 
@@ -76,7 +77,7 @@ def test_resume_with_other_sampler_settings_is_refused(tiny_split, tmp_path):
     run(EvalPoseConfig(set=str(tiny_split), max_objects=2, steps=4, json=out))
     report = json.loads(out.read_text())
     assert report["steps"] == 4 and report["model"] == "rfm" and report["num_objects"] == 2
-    with pytest.raises(SystemExit, match="made with 50 candidates and 4 steps"):
+    with pytest.raises(SystemExit, match="steps: 4 -> 10"):
         run(EvalPoseConfig(set=str(tiny_split), max_objects=2, steps=10, json=out))
 
 
@@ -120,3 +121,29 @@ def test_fusion_ablation_adds_the_unranked_and_the_plain_mean_columns(tiny_split
     assert [c["fusion"] for c in columns.values()] == ["likelihood", "cluster", "mean"]
     with pytest.raises(SystemExit, match="learned first column"):
         run(EvalPoseConfig(set=str(tiny_split), method="icp", fusion_ablation=True, json=out))
+
+
+def test_shipped_model_column_scores_unseen_objects_and_matches_its_records(tiny_split, tmp_path):
+    out = tmp_path / "rfm.json"
+    run(EvalPoseConfig(set=str(tiny_split), json=out))
+    report = json.loads(out.read_text())
+    records = [
+        json.loads(line) for line in out.with_suffix(".records.jsonl").read_text().splitlines()
+    ]
+    assert report["num_objects"] == len(records) == 6
+    # The shipped model on unseen instances: centimetre-accurate everywhere, and the mean is
+    # the unweighted mean of the per-category means computed from the records themselves.
+    assert max(r["translation_error_m"] for r in records) < 0.01
+    assert report["mean"]["10deg5cm"] >= 80.0 and report["mean"]["iou50"] >= 80.0
+    categories = sorted({r["category"] for r in records})
+
+    def hit(r: dict) -> bool:
+        return math.degrees(r["rotation_error_rad"]) <= 10 and r["translation_error_m"] <= 0.05
+
+    per_category = [
+        100.0
+        * sum(hit(r) for r in records if r["category"] == c)
+        / sum(r["category"] == c for r in records)
+        for c in categories
+    ]
+    assert report["mean"]["10deg5cm"] == pytest.approx(sum(per_category) / len(categories))

@@ -1,7 +1,12 @@
-"""The main job end to end: `python envs/run_pick.py` on the shipped model."""
+"""The main job end to end: `python envs/run_pick.py`, on true poses and on the shipped model.
+
+Seeds are fixed development seeds (see ``envs.heldout``); the simulation and the estimator
+are seeded, so each run repeats exactly and the bounds below leave a wide margin over what
+these seeds reach (shipped model: about 1 deg and 0.1-0.4 cm)."""
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -11,6 +16,10 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
+LINE = re.compile(
+    r"pick (\d+): (\w+)\s+pose error ([\d.]+) deg, ([\d.]+) cm \| grasp (.+?) \| (\w+)"
+)
+SUMMARY = re.compile(r"picked (\d+) of (\d+) object\(s\) in (\d+) attempt")
 
 
 def _run_pick(*args: str) -> subprocess.CompletedProcess:
@@ -25,33 +34,71 @@ def _run_pick(*args: str) -> subprocess.CompletedProcess:
     )
 
 
-@pytest.mark.slow
-def test_run_pick_clutter_prints_an_outcome_per_attempt(tmp_path):
+def _picks(tmp_path: Path, *args: str) -> tuple[list[dict], tuple[int, int, int], dict]:
+    """Runs a pick; (printed picks, (picked, placed, attempts), the JSON it wrote). Every
+    printed line must agree with the JSON record of the same attempt."""
     out = tmp_path / "pick.json"
-    proc = _run_pick("--seed", "3", "--objects", "3", "--json", str(out))
+    proc = _run_pick(*args, "--json", str(out))
     assert proc.returncode == 0, proc.stderr[-2000:]
     lines = [line for line in proc.stdout.splitlines() if line.startswith("pick ")]
-    summary = re.search(r"picked (\d+) of (\d+) object\(s\) in (\d+) attempt", proc.stdout)
-    assert summary, proc.stdout
-    picked, placed, attempts = map(int, summary.groups())
-    assert placed == 3
-    assert len(lines) == attempts >= 1
-    outcomes = {
-        "SUCCESS",
-        "NO_GRASP_FOUND",
-        "IK_FAILED",
-        "PATH_IN_COLLISION",
-        "SLIPPED",
-        "MISSED",
-        "KNOCKED_OVER",
-        "EMPTY_ESTIMATE",
-        "OBJECT_UNREACHABLE",
-    }
+    printed = []
     for line in lines:
-        assert any(f"| {o}" in line for o in outcomes), line
-        assert "pose error" in line and "estimate" in line and "plan" in line
-    assert picked == sum("| SUCCESS" in line for line in lines)
-    assert out.is_file()
+        match = LINE.match(line)
+        assert match, line
+        index, category, rot, trans, grasp, outcome = match.groups()
+        printed.append(
+            {
+                "index": int(index),
+                "category": category,
+                "rot_deg": float(rot),
+                "trans_cm": float(trans),
+                "grasp": grasp,
+                "outcome": outcome,
+            }
+        )
+    summary = SUMMARY.search(proc.stdout)
+    assert summary, proc.stdout
+    counts = tuple(map(int, summary.groups()))
+    record = json.loads(out.read_text())
+    assert len(record["attempts"]) == len(printed) == counts[2]
+    for shown, attempt in zip(printed, record["attempts"]):
+        assert shown["index"] == attempt["attempt"] + 1
+        assert shown["category"] == attempt["category"]
+        assert shown["outcome"] == attempt["outcome"]
+        assert shown["rot_deg"] == pytest.approx(attempt["rot_err_deg"], abs=0.051)
+        assert shown["trans_cm"] == pytest.approx(attempt["trans_err_cm"], abs=0.0051)
+    assert counts[0] == sum(p["outcome"] == "SUCCESS" for p in printed)
+    assert counts[1] == record["placed"]
+    return printed, counts, record
+
+
+def test_oracle_pick_succeeds_with_zero_pose_error(tmp_path):
+    printed, counts, record = _picks(tmp_path, "--seed", "0", "--estimator", "oracle")
+    assert counts == (1, 1, 1)
+    (pick,) = printed
+    assert pick["outcome"] == "SUCCESS"
+    assert pick["rot_deg"] == 0.0 and pick["trans_cm"] == 0.0
+    attempt = record["attempts"][0]
+    assert attempt["rot_err_deg"] < 1e-3 and attempt["trans_err_cm"] < 1e-6
+    assert attempt["robustness"] == pytest.approx(1.0)
+
+
+def test_shipped_model_pick_succeeds_with_a_small_pose_error(tmp_path):
+    # Seed 4 is a box: a discrete symmetry, so a wrong symmetry handling shows as ~90 deg.
+    printed, counts, _ = _picks(tmp_path, "--seed", "4")
+    assert counts == (1, 1, 1)
+    (pick,) = printed
+    assert pick["category"] == "box" and pick["outcome"] == "SUCCESS"
+    assert pick["rot_deg"] < 5.0 and pick["trans_cm"] < 1.0, pick
+
+
+@pytest.mark.slow
+def test_run_pick_clears_a_seeded_clutter(tmp_path):
+    printed, counts, _ = _picks(tmp_path, "--seed", "3", "--objects", "3")
+    assert counts == (3, 3, 3), printed
+    assert sorted(p["category"] for p in printed) == ["bottle", "box", "can"]
+    for pick in printed:
+        assert pick["rot_deg"] < 10.0 and pick["trans_cm"] < 2.0, pick
 
 
 def test_run_pick_rejects_an_unknown_category():

@@ -107,7 +107,8 @@ def test_blocked_path_is_refused_without_moving_anything(kinematics, cache_dir) 
         estimate = oracle_estimate(
             category=obj.category,
             symmetry=obj.symmetry,
-            T_world_obj=scene.T_world_obj(obj.body_id),
+            T_frame_obj=scene.T_world_obj(obj.body_id),
+            frame="world",
             size=obj.size,
         )
         plan = make_planner("oracle", kinematics=kinematics).plan(
@@ -151,7 +152,8 @@ def _pick(scene, planner, seed: int) -> tuple[ExecutionResult, object]:
     estimate = oracle_estimate(
         category=obj.category,
         symmetry=obj.symmetry,
-        T_world_obj=scene.T_world_obj(obj.body_id),
+        T_frame_obj=scene.T_world_obj(obj.body_id),
+        frame="world",
         size=obj.size,
     )
     plan = planner.plan(

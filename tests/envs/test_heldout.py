@@ -65,7 +65,9 @@ def test_scene_config_offset_moves_the_pool():
 
 
 def test_published_pose_sets_share_no_seed_or_instance_with_tuning():
-    published = {n: yaml.safe_load((CONFIGS / f"test_{n}.yaml").read_text()) for n in PUBLISHED_SETS}
+    published = {
+        n: yaml.safe_load((CONFIGS / f"test_{n}.yaml").read_text()) for n in PUBLISHED_SETS
+    }
     tuning = {n: yaml.safe_load((CONFIGS / f"{n}.yaml").read_text()) for n in DEV_SETS}
     tuning["val"] = yaml.safe_load((CONFIGS / "data_val.yaml").read_text())
     for name, cfg in published.items():
@@ -75,3 +77,21 @@ def test_published_pose_sets_share_no_seed_or_instance_with_tuning():
             assert not set(_pool(cfg)) & set(_pool(dev)), (name, other)
             assert cfg["seed"] != dev["seed"], (name, other)
         assert cfg["out"] not in {dev["out"] for dev in tuning.values()}
+
+
+def test_make_results_publishes_only_heldout_figures():
+    makefile = (CONFIGS.parent / "Makefile").read_text()
+    (heldout_seed,) = [
+        int(line.split(":=")[1])
+        for line in makefile.splitlines()
+        if line.startswith("HELDOUT_SEED")
+    ]
+    assert heldout_seed == HELDOUT_FIRST_SEED
+    recipe = makefile.split("\nresults:", 1)[1].split("\n\n", 1)[0]
+    grasp = [line for line in recipe.splitlines() if "eval-grasp" in line]
+    pose = [line for line in recipe.splitlines() if "eval-pose" in line]
+    assert grasp and pose
+    assert all("--seed $(HELDOUT_SEED)" in line for line in grasp)
+    for line in pose:
+        name = line.split("--set ", 1)[1].split()[0].replace("$$set", "clutter")
+        assert name in PUBLISHED_SETS, line

@@ -47,10 +47,10 @@ def _spread_estimate(category, size, symmetry, T_world_obj, spread, rng, num=48)
     yaws = rng.uniform(-spread, spread, num)
     samples = np.stack([T_world_obj @ make_T(rot_z(a), np.zeros(3)) for a in yaws])
     estimate = oracle_estimate(
-        category=category, symmetry=symmetry, T_world_obj=T_world_obj, size=size
+        category=category, symmetry=symmetry, T_frame_obj=T_world_obj, frame="world", size=size
     )
     return dataclasses.replace(
-        estimate, samples_T_cam_obj=samples, log_likelihoods=rng.normal(0.0, 10.0, num)
+        estimate, samples_T_frame_obj=samples, log_likelihoods=rng.normal(0.0, 10.0, num)
     )
 
 
@@ -60,7 +60,7 @@ def test_oracle_plan_reaches_its_grasp(kinematics: PandaKinematics, category: st
     size = np.asarray(size)
     rng = np.random.default_rng(0)
     estimate = oracle_estimate(
-        category=category, symmetry=symmetry, T_world_obj=_upright(size), size=size
+        category=category, symmetry=symmetry, T_frame_obj=_upright(size), frame="world", size=size
     )
     plan = make_planner("oracle", kinematics=kinematics).plan(
         estimate, scene_points_world=_table(), q_current=HOME_Q, rng=rng
@@ -121,7 +121,7 @@ def test_random_planner_picks_feasible_grasps_at_random(kinematics) -> None:
     size, symmetry = CATEGORIES["can"]
     size = np.asarray(size)
     estimate = oracle_estimate(
-        category="can", symmetry=symmetry, T_world_obj=_upright(size), size=size
+        category="can", symmetry=symmetry, T_frame_obj=_upright(size), frame="world", size=size
     )
     planner = make_planner("random", kinematics=kinematics)
     chosen = set()
@@ -149,9 +149,11 @@ def _failure(kinematics, estimate, points=None) -> PlanFailure:
 def test_failures_are_outcomes(kinematics: PandaKinematics) -> None:
     size, symmetry = CATEGORIES["can"]
     size = np.asarray(size)
-    good = oracle_estimate(category="can", symmetry=symmetry, T_world_obj=_upright(size), size=size)
+    good = oracle_estimate(
+        category="can", symmetry=symmetry, T_frame_obj=_upright(size), frame="world", size=size
+    )
     empty = dataclasses.replace(
-        good, samples_T_cam_obj=np.zeros((0, 4, 4)), log_likelihoods=np.zeros(0)
+        good, samples_T_frame_obj=np.zeros((0, 4, 4)), log_likelihoods=np.zeros(0)
     )
     assert _failure(kinematics, None).reason == PlanFailureReason.EMPTY_ESTIMATE
     assert _failure(kinematics, empty).reason == PlanFailureReason.EMPTY_ESTIMATE
@@ -159,18 +161,30 @@ def test_failures_are_outcomes(kinematics: PandaKinematics) -> None:
     assert _failure(kinematics, bad_size).reason == PlanFailureReason.EMPTY_ESTIMATE
 
     far = oracle_estimate(
-        category="can", symmetry=symmetry, T_world_obj=_upright(size, x=2.5), size=size
+        category="can",
+        symmetry=symmetry,
+        T_frame_obj=_upright(size, x=2.5),
+        frame="world",
+        size=size,
     )
     assert _failure(kinematics, far).reason == PlanFailureReason.OBJECT_UNREACHABLE
     # Within the reach sphere but not with the hand pointing anywhere useful.
     edge = oracle_estimate(
-        category="can", symmetry=symmetry, T_world_obj=_upright(size, x=0.97, y=0.0), size=size
+        category="can",
+        symmetry=symmetry,
+        T_frame_obj=_upright(size, x=0.97, y=0.0),
+        frame="world",
+        size=size,
     )
     assert _failure(kinematics, edge).reason == PlanFailureReason.IK_FAILED
 
     huge = np.array([0.2, 0.15, 0.1])
     too_wide = oracle_estimate(
-        category="box", symmetry=Symmetry.box(), T_world_obj=_upright(huge), size=huge
+        category="box",
+        symmetry=Symmetry.box(),
+        T_frame_obj=_upright(huge),
+        frame="world",
+        size=huge,
     )
     assert _failure(kinematics, too_wide).reason == PlanFailureReason.NO_GRASP_FOUND
     # Observed points all around the can block every approach.
@@ -179,3 +193,16 @@ def test_failures_are_outcomes(kinematics: PandaKinematics) -> None:
     blocked = _failure(kinematics, good, points=np.concatenate([_table(), cage]))
     assert blocked.reason == PlanFailureReason.NO_GRASP_FOUND
     assert blocked.candidates is not None and np.all(blocked.candidates.collisions > 0)
+
+
+def test_planning_a_camera_frame_estimate_raises(kinematics) -> None:
+    # A camera-frame pose planned as if it were a world pose would grasp thin air.
+    size, symmetry = CATEGORIES["can"]
+    size = np.asarray(size)
+    cam = oracle_estimate(
+        category="can", symmetry=symmetry, T_frame_obj=_upright(size), frame="cam", size=size
+    )
+    with pytest.raises(ValueError, match="world-frame estimate"):
+        make_planner("robust", kinematics=kinematics).plan(
+            cam, scene_points_world=_table(), q_current=HOME_Q, rng=np.random.default_rng(0)
+        )

@@ -207,6 +207,13 @@ def tiny_estimator():
 
 
 @pytest.fixture
+def synthetic_objects():
+    """Factory of seeded synthetic objects in the shard format's arrays:
+    ``synthetic_objects(num, seed)`` (see ``make_objects``)."""
+    return make_objects
+
+
+@pytest.fixture
 def tiny_config():
     """Factory of small model configs: ``tiny_config(field_hidden=32)``."""
     return tiny_model_config

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -9,7 +12,12 @@ import torch
 from perception.checkpoint import save_checkpoint
 from perception.estimator import PoseEstimate, PoseEstimator
 from perception.fusion import FusionConfig
+from perception.metrics import rotation_error
 from perception.symmetry import Symmetry
+
+CATEGORIES = ("can", "box", "mug")
+"""The synthetic objects' categories, in the order of their ``category`` index."""
+SHIPPED = Path(__file__).resolve().parents[2] / "perception" / "assets" / "default.safetensors"
 
 
 def _points(num: int = 300, seed: int = 0) -> np.ndarray:
@@ -75,29 +83,100 @@ def test_translation_is_in_the_camera_frame(tiny_estimator):
     )
 
 
-def test_transformed(tiny_estimator):
-    est = tiny_estimator.estimate(_points(), "box", num_candidates=4)
+def _T_world_cam() -> np.ndarray:
     T_world_cam = np.eye(4)
     T_world_cam[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]
     T_world_cam[:3, 3] = [0.5, 0.0, 1.2]
+    return T_world_cam
+
+
+def test_transformed_moves_a_camera_estimate_to_the_world(tiny_estimator):
+    est = tiny_estimator.estimate(_points(), "box", num_candidates=4)
+    T_world_cam = _T_world_cam()
     world = est.transformed(T_world_cam)
-    assert world.frame == "world"
-    np.testing.assert_allclose(world.T_cam_obj, T_world_cam @ est.T_cam_obj)
-    np.testing.assert_allclose(world.samples_T_cam_obj[2], T_world_cam @ est.samples_T_cam_obj[2])
+    assert est.frame == "cam" and world.frame == "world"
+    np.testing.assert_allclose(world.T_world_obj, T_world_cam @ est.T_cam_obj)
+    np.testing.assert_allclose(world.samples_T_world_obj, T_world_cam @ est.samples_T_cam_obj)
+    np.testing.assert_array_equal(world.T_frame_obj, world.T_world_obj)
+    assert not np.allclose(world.T_world_obj, est.T_cam_obj)
     np.testing.assert_array_equal(world.size, est.size)
+    np.testing.assert_array_equal(world.log_likelihoods, est.log_likelihoods)
     with pytest.raises(ValueError, match=r"\(4, 4\)"):
         est.transformed(np.eye(3))
 
 
-def test_batch_estimates_every_object(tiny_estimator):
+def test_frame_named_accessors_refuse_another_frame(tiny_estimator):
+    est = tiny_estimator.estimate(_points(), "box", num_candidates=4)
+    world = est.transformed(_T_world_cam())
+    world_msg = "this estimate is in the world frame; use T_world_obj or T_frame_obj"
+    with pytest.raises(ValueError, match=world_msg):
+        _ = world.T_cam_obj
+    with pytest.raises(ValueError, match="use samples_T_world_obj or samples_T_frame_obj"):
+        _ = world.samples_T_cam_obj
+    with pytest.raises(ValueError, match="in the cam frame; use T_cam_obj or T_frame_obj"):
+        _ = est.T_world_obj
+    with pytest.raises(ValueError, match="in the cam frame"):
+        _ = est.samples_T_world_obj
+    # The source frame must cancel: a world estimate cannot be moved by T_world_cam again.
+    with pytest.raises(ValueError, match="this one is in the world frame"):
+        world.transformed(_T_world_cam())
+
+
+def test_an_estimate_names_its_frame_and_shapes(tiny_estimator):
+    est = tiny_estimator.estimate(_points(), "can", num_candidates=3)
+    with pytest.raises(ValueError, match="frame must name a frame"):
+        dataclasses.replace(est, frame="")
+    with pytest.raises(ValueError, match=r"T_frame_obj must be \(4, 4\)"):
+        dataclasses.replace(est, T_frame_obj=np.eye(3))
+    with pytest.raises(ValueError, match=r"samples_T_frame_obj must be \(M, 4, 4\)"):
+        dataclasses.replace(est, samples_T_frame_obj=np.eye(4))
+    table = dataclasses.replace(est, frame="table")
+    with pytest.raises(ValueError, match="in the table frame; use T_frame_obj"):
+        _ = table.T_cam_obj
+
+
+def test_batch_estimates_follow_their_own_clouds(tiny_estimator):
+    # Moving one object's cloud moves that object's estimate by as much and leaves the
+    # others untouched: the batch neither mixes objects nor mixes up their centroids.
     clouds = [_points(300, 0), _points(40, 1), _points(2000, 2)]
-    ests = tiny_estimator.estimate_batch(clouds, ["can", "box", "mug"], num_candidates=7)
-    assert [e.category for e in ests] == ["can", "box", "mug"]
-    assert all(e.samples_T_cam_obj.shape == (7, 4, 4) for e in ests)
-    for est, cloud in zip(ests, clouds):
-        # Each object's translations stay near its own cloud.
-        offset = est.T_cam_obj[:3, 3] - cloud.mean(axis=0)
-        assert np.linalg.norm(offset) < 1.0
+    names = ["can", "box", "mug"]
+    shift = np.array([0.2, -0.1, 0.3])
+    gen = lambda: torch.Generator().manual_seed(5)  # noqa: E731
+    a = tiny_estimator.estimate_batch(clouds, names, num_candidates=7, generator=gen())
+    moved = [clouds[0], clouds[1] + shift, clouds[2]]
+    b = tiny_estimator.estimate_batch(moved, names, num_candidates=7, generator=gen())
+    assert [e.category for e in b] == names
+    assert all(e.samples_T_cam_obj.shape == (7, 4, 4) for e in b)
+    for k in (0, 2):
+        np.testing.assert_allclose(b[k].samples_T_cam_obj, a[k].samples_T_cam_obj, atol=1e-6)
+    np.testing.assert_allclose(
+        b[1].samples_T_cam_obj[:, :3, 3], a[1].samples_T_cam_obj[:, :3, 3] + shift, atol=1e-5
+    )
+    np.testing.assert_allclose(b[1].T_cam_obj[:3, 3], a[1].T_cam_obj[:3, 3] + shift, atol=1e-5)
+
+
+def test_shipped_model_finds_seeded_objects(synthetic_objects):
+    # The shipped model on analytic cans, boxes and mugs it never saw: within 1.5 cm of the
+    # true centre (it reaches 1 cm; the centroid of the visible points is 1.8-2.7 cm off, so
+    # a model that only recentres fails) and a few degrees on average (a model that ignores
+    # the points' shape would be tens of degrees off).
+    shipped = PoseEstimator.from_checkpoint(SHIPPED)
+    objs = synthetic_objects(12, 5)
+    names = [CATEGORIES[c] for c in objs["category"]]
+    ests = shipped.estimate_batch(
+        list(objs["points_cam"]),
+        names,
+        num_candidates=20,
+        generator=torch.Generator().manual_seed(0),
+    )
+    T_true = objs["T_cam_obj"]
+    trans_cm = [100 * np.linalg.norm(e.T_cam_obj[:3, 3] - T[:3, 3]) for e, T in zip(ests, T_true)]
+    rot_deg = [
+        np.degrees(rotation_error(T[:3, :3], e.T_cam_obj[:3, :3], e.symmetry))
+        for e, T in zip(ests, T_true)
+    ]
+    assert max(trans_cm) < 1.5, trans_cm
+    assert np.median(rot_deg) < 6.0, rot_deg
 
 
 def test_from_checkpoint(tmp_path, tiny_estimator):

@@ -1,0 +1,29 @@
+"""`flowgrasp bench` end to end: every row is reported, in the JSON and in the table, with
+what its timed call produced (timings themselves are never asserted: the machine is shared)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from flowgrasp.bench import BenchConfig, run
+
+
+@pytest.mark.slow
+def test_bench_reports_every_row_with_what_it_timed(tmp_path):
+    out = tmp_path / "bench.json"
+    assert run(BenchConfig(repeats=1, scenes=3, json=out)) == 0
+    result = json.loads(out.read_text())
+    single = result["estimator"]["single_output"]
+    assert list(single) == ["10", "30", "50", "100"]
+    assert all(single[m]["samples"] == [int(m)] for m in single)
+    assert result["estimator"]["batch_output"]["samples"] == [50] * 5
+    assert list(result["likelihood_50_ms"]) == ["none", "hutchinson", "exact"]
+    finite = {m: o["finite_likelihoods"] for m, o in result["likelihood_50_output"].items()}
+    assert finite == {"none": False, "hutchinson": True, "exact": True}
+    # The first scene only warms up; each timed plan found a grasp on these seeds, so the
+    # plan time is that of a full plan (a failure returns early).
+    assert result["pipeline"]["scenes"] == 2 and result["pipeline"]["planned"] == 2
+    rows = [line for line in out.with_suffix(".md").read_text().splitlines() if line[:2] == "| "]
+    assert len(rows) == 1 + 4 + 1 + 3 + 3
