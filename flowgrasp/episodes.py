@@ -10,6 +10,7 @@ episode whose worker died too often.
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass, field
 
 from envs.execute import Outcome
@@ -97,6 +98,18 @@ def error_record(job: EpisodeJob, message: str, attempts: list[Attempt] = ()) ->
     one ``ERROR`` attempt with ``message`` as its reason; all its objects count as placed."""
     error = Attempt(job.seed, len(attempts), job.category or "", Outcome.ERROR.name, message)
     return {**_record(job, job.objects, [*attempts, error]), "error": message}
+
+
+def record_results(pool, jobs: list[EpisodeJob], records: list[dict], sink, bar) -> None:
+    """Run ``jobs`` in ``pool`` (a ``flowgrasp.workers.WorkerPool``), appending each episode's
+    record to ``records`` and to the open records file ``sink`` the moment it finishes, so a
+    killed run loses nothing; a job that failed becomes its ``ERROR`` record."""
+    for result in pool.imap(jobs):
+        rec = result.value if result.ok else error_record(result.job, result.error)
+        records.append(rec)
+        sink.write(json.dumps(rec) + "\n")
+        sink.flush()
+        bar.update(1)
 
 
 def is_error(record: dict) -> bool:

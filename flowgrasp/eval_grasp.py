@@ -27,7 +27,13 @@ from tqdm import tqdm
 
 from envs.heldout import seed_range_name
 from flowgrasp import fingerprint
-from flowgrasp.episodes import EpisodeJob, error_record, is_error, pipeline_fingerprint, run_job
+from flowgrasp.episodes import (
+    EpisodeJob,
+    is_error,
+    pipeline_fingerprint,
+    record_results,
+    run_job,
+)
 from flowgrasp.pipeline import DEFAULT_CHECKPOINT, Attempt, PipelineConfig
 from flowgrasp.reports import append_records, read_records
 from flowgrasp.stats import paired_rate_difference, wilson
@@ -277,12 +283,7 @@ def run(cfg: EvalGraspConfig) -> int:
             with WorkerPool(
                 run_job, workers=min(cfg.workers, max(len(jobs), 1)), describe=EpisodeJob.describe
             ) as pool:
-                for result in pool.imap(jobs):
-                    rec = result.value if result.ok else error_record(result.job, result.error)
-                    records.append(rec)
-                    sink.write(json.dumps(rec) + "\n")
-                    sink.flush()
-                    bar.update(1)
+                record_results(pool, jobs, records, sink, bar)
             bar.close()
     reports, per_column = {}, {}
     seeds = range(cfg.seed, cfg.seed + cfg.episodes)

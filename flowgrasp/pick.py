@@ -21,7 +21,7 @@ from flowgrasp.pipeline import (
     Pipeline,
     PipelineConfig,
 )
-from flowgrasp.view.config import MAX_OBJECTS, check_port
+from flowgrasp.view.config import check_port, check_scene_options
 from grasping.planners import PLANNERS
 
 
@@ -54,10 +54,7 @@ class PickConfig:
 
     def __post_init__(self) -> None:
         check_port(self.port)
-        if not 1 <= self.objects <= MAX_OBJECTS:
-            raise ValueError(f"objects must be 1-{MAX_OBJECTS}, got {self.objects}")
-        if self.num_candidates < 1:
-            raise ValueError(f"num_candidates must be >= 1, got {self.num_candidates}")
+        check_scene_options(self.objects, self.num_candidates)
         if self.category is not None:
             get_category(self.category)
         if self.planner not in PLANNERS:

@@ -32,7 +32,13 @@ from tqdm import tqdm
 from envs.categories import CATEGORY_NAMES
 from envs.execute import Outcome
 from flowgrasp import fingerprint
-from flowgrasp.episodes import EpisodeJob, error_record, is_error, pipeline_fingerprint, run_job
+from flowgrasp.episodes import (
+    EpisodeJob,
+    is_error,
+    pipeline_fingerprint,
+    record_results,
+    run_job,
+)
 from flowgrasp.pipeline import DEFAULT_CHECKPOINT, PipelineConfig, SceneKind
 from flowgrasp.reports import append_records, read_records
 from flowgrasp.workers import WorkerPool
@@ -182,12 +188,7 @@ def run(cfg: SoakConfig) -> int:
     )
     killer.pool = pool
     with pool, append_records(records_path) as sink:
-        for result in pool.imap(jobs):
-            rec = result.value if result.ok else error_record(result.job, result.error)
-            records.append(rec)
-            sink.write(json.dumps(rec) + "\n")
-            sink.flush()
-            bar.update(1)
+        record_results(pool, jobs, records, sink, bar)
     killer.stop()
     bar.close()
     wall = time.perf_counter() - tick

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib.util
 import shlex
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,6 +42,9 @@ modules; edit those, not this file.
 
 
 def _load(relative: str):
+    # The modules import their row type from this folder, as they do under pytest.
+    if str(ROOT / "tests") not in sys.path:
+        sys.path.insert(0, str(ROOT / "tests"))
     path = ROOT / relative
     spec = importlib.util.spec_from_file_location(f"_bad_input_{path.stem}", path)
     module = importlib.util.module_from_spec(spec)

@@ -10,6 +10,14 @@ MAX_OBJECTS = 6
 """Most objects a scene holds (``flowgrasp.pipeline.scene_instances``)."""
 
 
+def check_scene_options(objects: int, num_candidates: int) -> None:
+    """The objects of a pick scene (1-6) and the pose candidates (>= 1): a ValueError if not."""
+    if not 1 <= objects <= MAX_OBJECTS:
+        raise ValueError(f"objects must be 1-{MAX_OBJECTS}, got {objects}")
+    if num_candidates < 1:
+        raise ValueError(f"num_candidates must be >= 1, got {num_candidates}")
+
+
 def check_port(port: int, *, name: str = "port") -> None:
     """A ValueError unless ``port`` is a TCP port number, 1-65535.
 
@@ -67,10 +75,7 @@ class ViewConfig:
 
     def __post_init__(self) -> None:
         check_port(self.port)
-        if not 1 <= self.objects <= MAX_OBJECTS:
-            raise ValueError(f"objects must be 1-{MAX_OBJECTS}, got {self.objects}")
-        if self.num_candidates < 1:
-            raise ValueError(f"num_candidates must be >= 1, got {self.num_candidates}")
+        check_scene_options(self.objects, self.num_candidates)
         if self.export is not None and Path(self.export).is_dir():
             raise ValueError(f"export {self.export} is a directory; give an .html file name")
         if Path(self.export_dir).is_file():

@@ -15,10 +15,11 @@ import shlex
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 import pytest
+from bad_input_cells import Cell, params
 
 from envs.shards import shard_file, write_manifest, write_shard
 from flowgrasp import cli
@@ -28,19 +29,6 @@ ROOT = Path(__file__).resolve().parents[2]
 SHIPPED_JSON = ROOT / "perception" / "assets" / "default.json"
 ONE_LINE = "exit 2, one line"
 TYRO_BOX = "exit 2, tyro's box"
-
-
-class Cell(NamedTuple):
-    id: str
-    given: str
-    """The bad input, in words."""
-    response: str
-    """ONE_LINE, TYRO_BOX or 'exit 2, usage'."""
-    message: str
-    """A fragment stderr must contain (the doc's example)."""
-    case: Any
-    """Case: the command line, and files to write first."""
-    xfail: str | None = None
 
 
 class Case(NamedTuple):
@@ -829,15 +817,6 @@ MATRIX = [
 ]
 
 
-def _params(cells: list[Cell]):
-    return [
-        pytest.param(
-            c, id=c.id, marks=[pytest.mark.xfail(strict=True, reason=c.xfail)] if c.xfail else []
-        )
-        for c in cells
-    ]
-
-
 @pytest.fixture(scope="module")
 def tiny_split(tmp_path_factory) -> Path:
     """A valid 4-object split (cans and boxes, 3 cm blobs 0.7 m away) in the shard format."""
@@ -926,7 +905,7 @@ def _check(cell: Cell, rc: int, err: str) -> None:
 
 
 @pytest.mark.parametrize(
-    "cell", _params([c for _, test, cells in MATRIX if test == "test_cli" for c in cells])
+    "cell", params([c for _, test, cells in MATRIX if test == "test_cli" for c in cells])
 )
 def test_cli(cell, tmp_path, tiny_split, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)  # a default output path would land here, not in the repo
@@ -940,7 +919,7 @@ _EXECUTABLE = Path(sys.executable).with_name("flowgrasp")
 
 
 @pytest.mark.skipif(not _EXECUTABLE.exists(), reason="the flowgrasp command is not installed")
-@pytest.mark.parametrize("cell", _params(EXECUTABLE))
+@pytest.mark.parametrize("cell", params(EXECUTABLE))
 def test_executable(cell, tmp_path, tiny_split, monkeypatch):
     argv = _prepare(cell, tmp_path, tiny_split, monkeypatch)
     env = {k: v for k, v in os.environ.items() if k != "FLOWGRASP_DEBUG"}

@@ -7,26 +7,7 @@ import math
 
 import pytest
 
-from envs import datagen
 from flowgrasp.eval_pose import EvalPoseConfig, run
-
-
-@pytest.fixture(scope="module")
-def tiny_split(tmp_path_factory):
-    out = tmp_path_factory.mktemp("pose") / "split"
-    datagen.run(
-        datagen.DatagenConfig(
-            out=out,
-            num=6,
-            seed=5,
-            split="test",
-            clutter_fraction=0.0,
-            views_per_scene=1,
-            depth_noise=False,
-            num_instances=5,
-        )
-    )
-    return out
 
 
 def test_icp_column_writes_the_documented_schema(tiny_split, tmp_path):

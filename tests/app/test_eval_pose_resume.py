@@ -9,30 +9,11 @@ import numpy as np
 import pytest
 from safetensors.numpy import load_file, save_file
 
-from envs import datagen
 from flowgrasp.eval_pose import EvalPoseConfig, run
 from flowgrasp.pipeline import DEFAULT_CHECKPOINT
 
 FAST = dict(max_objects=2, num_candidates=4, steps=2)
 """A learned column that costs well under a second on the tiny split."""
-
-
-@pytest.fixture(scope="module")
-def tiny_split(tmp_path_factory):
-    out = tmp_path_factory.mktemp("pose_resume") / "split"
-    datagen.run(
-        datagen.DatagenConfig(
-            out=out,
-            num=6,
-            seed=5,
-            split="test",
-            clutter_fraction=0.0,
-            views_per_scene=1,
-            depth_noise=False,
-            num_instances=5,
-        )
-    )
-    return out
 
 
 def _copy_checkpoint(where):

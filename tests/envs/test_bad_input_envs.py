@@ -9,27 +9,14 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any, NamedTuple
 
 import numpy as np
 import pytest
 import trimesh
+from bad_input_cells import Cell, params
 
 from envs import datagen
 from envs.mesh_objects import load_mesh_object
-
-
-class Cell(NamedTuple):
-    id: str
-    given: str
-    """The bad input, in words."""
-    response: str
-    """The exception expected."""
-    message: str
-    """A fragment the message must contain (the doc's example)."""
-    case: Any
-    """What the test function needs to build the input."""
-    xfail: str | None = None
 
 
 @pytest.fixture(scope="module")
@@ -323,20 +310,11 @@ MATRIX = [
 ]
 
 
-def _cells(cells: list[Cell]):
-    return [
-        pytest.param(
-            c, id=c.id, marks=[pytest.mark.xfail(strict=True, reason=c.xfail)] if c.xfail else []
-        )
-        for c in cells
-    ]
-
-
 _ERRORS = {"ValueError": ValueError, "FileNotFoundError": FileNotFoundError}
 _ERRORS["FileExistsError"] = FileExistsError
 
 
-@pytest.mark.parametrize("cell", _cells(MESH))
+@pytest.mark.parametrize("cell", params(MESH))
 def test_load_mesh_object_refuses(meshes, tmp_path, cell):
     name, category, kwargs = cell.case
     path = meshes.get(name, tmp_path / name)
@@ -346,14 +324,14 @@ def test_load_mesh_object_refuses(meshes, tmp_path, cell):
     assert not (tmp_path / "cache").exists()  # refused before any decomposition ran
 
 
-@pytest.mark.parametrize("cell", _cells(DATAGEN_CONFIG))
+@pytest.mark.parametrize("cell", params(DATAGEN_CONFIG))
 def test_datagen_config_refuses(cell):
     with pytest.raises(_ERRORS[cell.response]) as info:
         datagen.DatagenConfig(**cell.case)
     assert cell.message in str(info.value)
 
 
-@pytest.mark.parametrize("cell", _cells(DATAGEN_RUN))
+@pytest.mark.parametrize("cell", params(DATAGEN_RUN))
 def test_datagen_run_refuses(tmp_path, cell):
     cfg = datagen.DatagenConfig(num=1, **cell.case(tmp_path / "split"))
     with pytest.raises(_ERRORS[cell.response]) as info:

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any, NamedTuple
 
 import numpy as np
 import pytest
 import torch
+from bad_input_cells import Cell, params
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from safetensors.torch import load_file, save_file
@@ -21,19 +21,6 @@ from safetensors.torch import load_file, save_file
 from perception.checkpoint import load_checkpoint, load_train_state, save_checkpoint
 from perception.estimator import PoseEstimator
 from perception.train import TrainConfig
-
-
-class Cell(NamedTuple):
-    id: str
-    given: str
-    """The bad input, in words."""
-    response: str
-    """The exception (or outcome) expected."""
-    message: str
-    """A fragment the message must contain (the doc's example)."""
-    case: Any
-    """What the test function needs to build the input."""
-    xfail: str | None = None
 
 
 def _points(num: int = 300, seed: int = 0) -> np.ndarray:
@@ -639,21 +626,10 @@ MATRIX = [
 ]
 
 
-def _cells(cells: list[Cell]):
-    return [
-        pytest.param(
-            c,
-            id=c.id,
-            marks=[pytest.mark.xfail(strict=True, reason=c.xfail)] if c.xfail else [],
-        )
-        for c in cells
-    ]
-
-
 _ERRORS = {"ValueError": ValueError, "FileNotFoundError": FileNotFoundError}
 
 
-@pytest.mark.parametrize("cell", _cells(ESTIMATE))
+@pytest.mark.parametrize("cell", params(ESTIMATE))
 def test_estimate_refuses(tiny_estimator, cell):
     points, category, kwargs = cell.case
     with pytest.raises(_ERRORS[cell.response]) as info:
@@ -661,7 +637,7 @@ def test_estimate_refuses(tiny_estimator, cell):
     assert cell.message in str(info.value)
 
 
-@pytest.mark.parametrize("cell", _cells(ACCEPTED))
+@pytest.mark.parametrize("cell", params(ACCEPTED))
 def test_estimate_accepts(tiny_estimator, cell):
     est = tiny_estimator.estimate(cell.case, "box", num_candidates=4, steps=3)
     assert np.isfinite(est.T_cam_obj).all() and np.isfinite(est.size).all()
@@ -669,7 +645,7 @@ def test_estimate_accepts(tiny_estimator, cell):
     assert np.linalg.norm(est.T_cam_obj[:3, 3] - _points().mean(axis=0)) < 1.0
 
 
-@pytest.mark.parametrize("cell", _cells(BATCH))
+@pytest.mark.parametrize("cell", params(BATCH))
 def test_estimate_batch_refuses(tiny_estimator, cell):
     points, categories = cell.case
     with pytest.raises(_ERRORS[cell.response]) as info:
@@ -677,7 +653,7 @@ def test_estimate_batch_refuses(tiny_estimator, cell):
     assert cell.message in str(info.value)
 
 
-@pytest.mark.parametrize("cell", _cells(CHECKPOINT))
+@pytest.mark.parametrize("cell", params(CHECKPOINT))
 def test_load_checkpoint_refuses(tmp_path, tiny_estimator, cell):
     path = cell.case(_checkpoint_dir(tmp_path, tiny_estimator))
     with pytest.raises(_ERRORS[cell.response]) as info:
@@ -687,14 +663,14 @@ def test_load_checkpoint_refuses(tmp_path, tiny_estimator, cell):
         assert str(path) in str(info.value)  # says where, not only what
 
 
-@pytest.mark.parametrize("cell", _cells(TRAIN_CONFIG))
+@pytest.mark.parametrize("cell", params(TRAIN_CONFIG))
 def test_train_config_refuses(cell):
     with pytest.raises(_ERRORS[cell.response]) as info:
         TrainConfig(**cell.case)
     assert cell.message in str(info.value)
 
 
-@pytest.mark.parametrize("cell", _cells(TRAIN_STATE))
+@pytest.mark.parametrize("cell", params(TRAIN_STATE))
 def test_load_train_state_refuses(tmp_path, tiny_estimator, cell):
     if cell.case is not None:
         save_file({}, tmp_path / "train_state.safetensors")

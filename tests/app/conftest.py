@@ -1,0 +1,27 @@
+"""Fixtures of the app tests."""
+
+from __future__ import annotations
+
+import pytest
+
+from envs import datagen
+
+
+@pytest.fixture(scope="module")
+def tiny_split(tmp_path_factory):
+    """A 6-object test split (single objects, exact depth), rendered once per module (a
+    module may change its copy)."""
+    out = tmp_path_factory.mktemp("pose") / "split"
+    datagen.run(
+        datagen.DatagenConfig(
+            out=out,
+            num=6,
+            seed=5,
+            split="test",
+            clutter_fraction=0.0,
+            views_per_scene=1,
+            depth_noise=False,
+            num_instances=5,
+        )
+    )
+    return out
