@@ -66,7 +66,8 @@ ship: $(STAMP)
 	$(PY) -m flowgrasp.ship $(RUN)
 
 # The learned baselines and the OT ablation, each with the shipped model's recipe and
-# budget (same data, encoder, 15k steps; about 45 min each on two CPU cores).
+# budget (same data, encoder, 15k steps): about 45 min each on two idle CPU cores, one after
+# the other (~2.3 h); run side by side with --num-threads 1, the three take about 52 min.
 baselines: $(STAMP)
 	$(VENV)/bin/flowgrasp train --config configs/baseline_euclid_fm.yaml
 	$(VENV)/bin/flowgrasp train --config configs/baseline_score_diffusion.yaml
