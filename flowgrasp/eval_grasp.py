@@ -76,6 +76,7 @@ class EvalGraspConfig:
 
     def __post_init__(self) -> None:
         # Checked before any worker starts, so bad options fail in a second, not per episode.
+        from envs.categories import get_category
         from grasping.planners import PLANNERS
 
         if self.episodes < 1 or self.workers < 1:
@@ -93,19 +94,16 @@ class EvalGraspConfig:
         for name in [self.planner] + [spec.partition(":")[0] for spec in self.compare]:
             if name not in PLANNERS:
                 raise ValueError(f"unknown planner {name!r}; expected one of {sorted(PLANNERS)}")
+        for name in self.categories:
+            get_category(name)
         if self.json is not None and Path(self.json).is_dir():
             raise ValueError(f"--json {self.json} is a directory; name the summary file")
 
 
 def _columns(cfg: EvalGraspConfig) -> list[tuple[str, str]]:
+    # The entries' form was checked by the config.
     cols = [(cfg.planner, cfg.estimator)]
-    for spec in cfg.compare:
-        planner, sep, estimator = spec.partition(":")
-        if not sep or estimator not in ("rfm", "icp", "oracle"):
-            raise SystemExit(
-                f"--compare entries are PLANNER:ESTIMATOR (rfm|icp|oracle), got {spec!r}"
-            )
-        cols.append((planner, estimator))
+    cols += [tuple(spec.split(":", 1)) for spec in cfg.compare]
     if len(set(cols)) != len(cols):
         raise SystemExit(f"columns must be distinct, got {cols}")
     return cols
@@ -250,13 +248,8 @@ def paired_vs_first(mine: list[dict], first: list[dict]) -> dict:
 
 
 def run(cfg: EvalGraspConfig) -> int:
-    from envs.categories import get_category
     from flowgrasp.reports import write_grasp_plot
 
-    if cfg.episodes < 1 or cfg.workers < 1:
-        raise SystemExit("--episodes and --workers must be at least 1")
-    for name in cfg.categories:
-        get_category(name)
     out_json = cfg.json or Path("runs/eval_grasp") / f"{cfg.scene}.json"
     out_json.parent.mkdir(parents=True, exist_ok=True)
     records_path = out_json.with_suffix(".records.jsonl")

@@ -5,7 +5,8 @@ checkpoint (which validates weights against config), re-scores it on the validat
 refuses a model that scores below the floor or is not finished, then writes
 ``perception/assets/default.safetensors`` + ``default.json`` (each to a temporary name,
 then renamed) and reloads the shipped pair to check that every tensor came through
-bit-for-bit. Prints the shipped files' SHA-256 (the content hash the evaluations record).
+bit-for-bit. Prints each shipped file's SHA-256 (as `sha256sum` gives it) and the
+checkpoint's content hash that the evaluations' fingerprints record.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from flowgrasp.fingerprint import checkpoint_sha256
 from perception.checkpoint import checkpoint_paths, load_checkpoint
 
 ASSETS = Path(__file__).resolve().parent.parent / "perception" / "assets"
@@ -44,8 +46,9 @@ def ship(
     val_objects: int = 200,
 ) -> dict:
     """Copy ``run_dir``'s model to ``target`` (+ its .json) after checking it; returns what was
-    shipped: {"sha256": {...}, "steps", "val": {...} or None}. Raises ValueError when the run
-    is unfinished, scores below ``min_10deg5cm`` on ``val_dir``, or the copy differs."""
+    shipped: {"sha256": {file: hash}, "checkpoint_sha256", "steps", "val": {...} or None}.
+    Raises ValueError when the run is unfinished, scores below ``min_10deg5cm`` on
+    ``val_dir``, or the copy differs."""
     weights, config = checkpoint_paths(run_dir)
     model, meta = load_checkpoint(run_dir)
     planned = meta.training.get("config", {}).get("steps")
@@ -83,6 +86,7 @@ def ship(
             raise ValueError(f"{target_weights}: tensor {name!r} differs from {weights}")
     return {
         "sha256": {p.name: sha256(p) for p in (target_weights, target_config)},
+        "checkpoint_sha256": checkpoint_sha256(target),
         "steps": done,
         "val": val,
     }
