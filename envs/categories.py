@@ -5,6 +5,10 @@ the two splits come from disjoint streams (train: even, test: odd; see ``instanc
 test objects are shapes no training scene ever contained. Every instance is expressed in
 its category's canonical frame (DESIGN.md): origin at the centre of the axis-aligned bbox,
 +z up and along the symmetry axis, a mug's handle along +x; ``size`` is the bbox extents.
+
+Objects of no known category (``envs.ood_shapes``) are ``ObjectInstance``s too: their
+category is ``UNKNOWN_PREFIX + family`` (e.g. 'unknown:torus'), which is never in
+``CATEGORIES`` or ``CATEGORY_NAMES``; they have no symmetry (``Symmetry.none()``) and never lie.
 """
 
 from __future__ import annotations
@@ -124,6 +128,14 @@ CATEGORIES: dict[str, CategorySpec] = {
 CATEGORY_NAMES: tuple[str, ...] = ("mug", "bowl", "bottle", "can", "box")
 """Fixed category order for one-hot encodings and shard category indices."""
 
+UNKNOWN_PREFIX = "unknown:"
+"""Category prefix of an out-of-category object: 'unknown:<family>' (``envs.ood_shapes``)."""
+
+
+def is_known_category(name: str) -> bool:
+    """Whether ``name`` is one of ``CATEGORY_NAMES`` (not an out-of-category object)."""
+    return name in CATEGORIES
+
 
 def get_category(name: str) -> CategorySpec:
     """The spec of category ``name``; a ``ValueError`` naming the known ones otherwise."""
@@ -179,8 +191,10 @@ class ObjectInstance:
 
     @property
     def symmetry(self) -> Symmetry:
-        """The category's symmetry."""
-        return CATEGORIES[self.category].symmetry
+        """The category's symmetry; none for an object of no known category (nothing
+        estimates its pose, so no equivalence between its poses is declared)."""
+        spec = CATEGORIES.get(self.category)
+        return Symmetry.none() if spec is None else spec.symmetry
 
     @functools.cached_property
     def mass_properties(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -212,7 +226,7 @@ class ObjectInstance:
         return com, axes, moments
 
 
-def _rgba(rng: np.random.Generator) -> tuple[float, float, float, float]:
+def random_rgba(rng: np.random.Generator) -> tuple[float, float, float, float]:
     r, g, b = colorsys.hsv_to_rgb(rng.uniform(), rng.uniform(0.3, 0.9), rng.uniform(0.35, 0.95))
     return (float(r), float(g), float(b), 1.0)
 
@@ -227,30 +241,60 @@ def make_instance(category: str, seed: int) -> ObjectInstance:
     spec = get_category(category)
     if seed < 0:
         raise ValueError(f"instance seed must be >= 0, got {seed}")
+    shape_rng, material = instance_streams(category, seed)
+    shape = spec.generate(shape_rng)
+    params = dict(shape.params)
+    params["grasp_width"] = _grasp_width(category, params)
+    return instance_from_shape(
+        category,
+        seed,
+        shape,
+        mass=float(material.uniform(*spec.mass)),
+        friction=float(material.uniform(*spec.friction)),
+        rgba=random_rgba(material),
+        params=params,
+    )
+
+
+def instance_streams(category: str, seed: int) -> tuple[np.random.Generator, np.random.Generator]:
+    """The (shape, material) random streams of instance ``seed`` of ``category``."""
     # crc32, not hash(): Python salts string hashes per process.
     shape_seq, material_seq = np.random.SeedSequence([zlib.crc32(category.encode()), seed]).spawn(2)
-    shape = spec.generate(np.random.default_rng(shape_seq))
-    material = np.random.default_rng(material_seq)
+    return np.random.default_rng(shape_seq), np.random.default_rng(material_seq)
+
+
+def instance_from_shape(
+    category: str,
+    seed: int,
+    shape: Shape,
+    *,
+    mass: float,
+    friction: float,
+    rgba: tuple[float, float, float, float],
+    params: dict,
+) -> ObjectInstance:
+    """The instance of a generated ``shape`` (construction frame), moved to its canonical
+    frame (bbox centre at the origin) and keyed for the object cache."""
     centre = 0.5 * (shape.visual.bounds[0] + shape.visual.bounds[1])
     visual = shape.visual.copy()
     visual.apply_translation(-centre)
     pieces = tuple(np.asarray(v, dtype=float) - centre for v in shape.pieces)
-    params = dict(shape.params)
-    params["grasp_width"] = _grasp_width(category, params)
     # The geometry's fingerprint in the cache key: if a generator changes, its instances get
     # new cache entries instead of stale files that no longer match the in-memory mesh.
     digest = hashlib.sha1(np.asarray(visual.vertices).round(9).tobytes())
     for piece in pieces:
         digest.update(piece.round(9).tobytes())
+    # ':' of 'unknown:<family>' stays out of directory names.
+    name = category.replace(":", "-")
     return ObjectInstance(
         category=category,
         seed=int(seed),
         visual=visual,
         collision_pieces=pieces,
-        mass=float(material.uniform(*spec.mass)),
-        friction=float(material.uniform(*spec.friction)),
-        rgba=_rgba(material),
-        key=f"{category}_{split_of_seed(seed)}_{seed:08d}_{digest.hexdigest()[:10]}",
+        mass=mass,
+        friction=friction,
+        rgba=rgba,
+        key=f"{name}_{split_of_seed(seed)}_{seed:08d}_{digest.hexdigest()[:10]}",
         params=params,
     )
 

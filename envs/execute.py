@@ -1,38 +1,41 @@
 """Grasp execution with the full Panda arm in PyBullet, and its outcomes.
 
-``execute_plan`` takes a ``grasping.planners.GraspPlan`` for one object of a
-``TabletopScene`` and runs it under physics only: no teleporting, no constraint between
-gripper and object, no changed masses, no collision switched off.
+``execute_plan`` takes a ``grasping.planners.GraspPlan`` and runs it under physics only: no
+teleporting, no constraint between gripper and object, no changed masses, no collision
+switched off. Before anything moves, only what the robot knows is used: its own link
+geometry and what its camera observed. After that, the physics decides.
 
 1. Check the joint path current -> pre-grasp (straight in joint space, else via a raised
-   ready pose) and the approach pre-grasp -> grasp for collisions of the arm with the table
-   and the objects, before anything moves: the joints are set on a saved copy of the
-   simulation state, ``getClosestPoints`` is asked at every few degrees, and the state is
-   restored exactly.
-2. Drive along that path to the pre-grasp, fingers at the plan's opening.
-3. Approach in a straight line (through the planner's IK waypoints on it).
-4. Close with a set force; lift 15 cm; shake.
-5. Success: the object's lowest point is at least 10 cm above the table after the shake,
-   both fingers touch it, and the finger width is in (0, 8 cm).
+   ready pose) and the approach pre-grasp -> grasp against the observed points (and an
+   estimated table plane, if given) at every few degrees (``envs.arm_geometry``); a path
+   that comes too close is refused: ``PATH_IN_COLLISION``, nothing moved.
+2. Drive along that path to the pre-grasp, fingers at the plan's opening, then approach in
+   a straight line (through the planner's IK waypoints on it). Any contact of the arm with
+   the table or an object on the way to the pre-grasp, or of a link other than the fingers
+   during the approach, stops the arm: ``COLLISION``.
+3. Close with a set force; lift 15 cm; shake.
+4. Success: some object (whichever the physics put there: ``held_body``) is between both
+   fingers, its lowest point at least 10 cm above the table after the shake, and the
+   finger width is in (0, 8 cm).
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import TYPE_CHECKING
 
 import numpy as np
-import pybullet as p
+from scipy.spatial import ConvexHull
 
-from envs.panda import ARM_JOINTS, FINGER_JOINTS, MAX_WIDTH, Panda
+from envs.arm_geometry import ObservedObstacles, panda_model
+from envs.motion import checked_paths, contact_watch, follow, shake
+from envs.panda import MAX_WIDTH
 from envs.scene import TABLE_TOP_Z, TabletopScene
 
 if TYPE_CHECKING:
     from grasping.planners import GraspPlan, PlanFailure
-
-READY_Q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
-"""Arm raised above the table, the detour when the direct joint path is blocked, rad."""
 
 
 class Outcome(IntEnum):
@@ -42,6 +45,7 @@ class Outcome(IntEnum):
     NO_GRASP_FOUND = 1
     IK_FAILED = 2
     PATH_IN_COLLISION = 3
+    """The planned path comes too close to what was observed: refused before moving."""
     SLIPPED = 4
     """Held after closing, dropped during the lift or the shake."""
     MISSED = 5
@@ -53,6 +57,10 @@ class Outcome(IntEnum):
     ERROR = 9
     """The episode raised (or its worker process died); the reason names the error. Never
     an outcome of ``execute_plan``: the evaluations record it instead of crashing."""
+    COLLISION = 10
+    """The arm or hand hit something on the way to the grasp: the move stopped."""
+    UNKNOWN_OBJECT = 11
+    """Perception found an object of no known category; nothing was attempted."""
 
 
 @dataclass(frozen=True)
@@ -76,7 +84,10 @@ class ExecutionConfig:
     path_resolution: float = np.deg2rad(3.0)
     """Largest joint change between two collision-checked configurations, rad."""
     path_margin: float = 0.005
-    """Clearance the arm must keep from the table and the objects along the path, metres."""
+    """Clearance the arm must keep from the observed points (and the table plane) along the
+    path, metres."""
+    contact_force: float = 1.0
+    """Normal force above which a contact of the arm stops the motion as a collision, N."""
     success_height: float = 0.10
     """Lowest point of the object above the table for a success, metres."""
     tipped_angle: float = np.deg2rad(30.0)
@@ -90,13 +101,16 @@ class ExecutionResult:
     outcome: Outcome
     reason: str
     height_above_table: float = 0.0
-    """Lowest point of the object above the table at the end, metres."""
+    """Lowest point of the object (the held one, else the target) above the table at the
+    end, metres."""
     finger_width: float = 0.0
     """Distance between the finger pads at the end, metres."""
     fingers_touching: tuple[bool, bool] = (False, False)
-    """Whether the (left, right) finger touches the object at the end."""
+    """Whether the (left, right) finger touches that object at the end."""
     steps: int = 0
     """Simulation steps taken."""
+    held_body: int | None = None
+    """PyBullet body id of the object held at the end of a success (None otherwise)."""
 
 
 _FAILURE_OUTCOME = {
@@ -133,70 +147,8 @@ def scene_points_world(
     return np.concatenate(points)
 
 
-def _interpolate(q_a: np.ndarray, q_b: np.ndarray, step: float) -> np.ndarray:
-    """(W, 7) joint path from q_a to q_b (both included), no joint moving more than ``step``."""
-    num = max(int(np.ceil(np.abs(q_b - q_a).max() / step)), 1)
-    s = np.linspace(0.0, 1.0, num + 1)[:, None]
-    return q_a + s * (q_b - q_a)
-
-
-def _path_collision(
-    scene: TabletopScene,
-    path: np.ndarray,
-    *,
-    opening: float,
-    skip_bodies: tuple[int, ...],
-    margin: float,
-) -> str:
-    """Check an arm path for collisions with the table and objects; '' if it is free.
-
-    The joints are set along the path on a saved simulation state, which is restored
-    before returning: no simulation step is taken, so nothing else moves.
-    """
-    panda, client = scene.panda, scene.client
-    obstacles = [scene.table_id] + [
-        o.body_id for o in scene.objects if o.body_id not in skip_bodies
-    ]
-    state = p.saveState(physicsClientId=client)
-    try:
-        for q in path:
-            for j, angle in zip(ARM_JOINTS, q):
-                p.resetJointState(panda.body_id, j, float(angle), physicsClientId=client)
-            for j in FINGER_JOINTS:
-                p.resetJointState(panda.body_id, j, 0.5 * opening, physicsClientId=client)
-            for body in obstacles:
-                # The base link (-1) stands on the table; every other link must stay clear.
-                for link in range(p.getNumJoints(panda.body_id, physicsClientId=client)):
-                    hits = p.getClosestPoints(
-                        panda.body_id, body, margin, linkIndexA=link, physicsClientId=client
-                    )
-                    if hits:
-                        what = "table" if body == scene.table_id else f"object {body}"
-                        return f"link {link} comes within {margin * 1e3:.0f} mm of the {what}"
-        return ""
-    finally:
-        p.restoreState(stateId=state, physicsClientId=client)
-        p.removeState(state, physicsClientId=client)
-
-
-def _follow(panda: Panda, path: np.ndarray, duration: float) -> int:
-    """Stream the joint path ``path`` (W, 7) as position targets over ``duration`` seconds,
-    then let the arm settle on its end; returns the steps taken."""
-    steps = max(int(round(duration * 240)), 1)
-    s = np.linspace(0.0, 1.0, steps)
-    # Smooth start and stop (cubic ease) so that held objects are not jerked.
-    s = 3 * s**2 - 2 * s**3
-    knots = np.linspace(0.0, 1.0, len(path))
-    for value in s:
-        q = np.array([np.interp(value, knots, path[:, j]) for j in range(path.shape[1])])
-        panda.set_arm_targets(q)
-        panda.step()
-    panda.move_to_joints(path[-1], max_steps=240, max_velocity=None)
-    return steps + 240
-
-
 def _lowest_point(scene: TabletopScene, body: int) -> float:
-    """Height of the object's lowest collision vertex above the table, metres.
+    """Height of object ``body``'s lowest collision vertex above the table, metres.
 
     From the pose and the instance's own geometry: ``getAABB`` of these compound bodies
     reaches centimetres below the true shape.
@@ -211,107 +163,146 @@ def _tilt(T_a: np.ndarray, T_b: np.ndarray) -> float:
     return float(np.arccos(np.clip(T_a[:3, 2] @ T_b[:3, 2], -1.0, 1.0)))
 
 
+def _nearest_object(scene: TabletopScene, point_world: np.ndarray) -> int | None:
+    """Body id of the object whose collision shape is nearest to ``point_world`` (3,), by the
+    signed distance to its convex pieces (negative inside: the grasp point usually is)."""
+    best, nearest = np.inf, None
+    for obj in scene.objects:
+        T = scene.T_world_obj(obj.body_id)
+        point_obj = (point_world - T[:3, 3]) @ T[:3, :3]
+        for piece in obj.instance.collision_pieces:
+            # Joggled, so that a flat piece still gives a hull.
+            planes = ConvexHull(piece, qhull_options="QJ").equations
+            distance = float((planes[:, :3] @ point_obj + planes[:, 3]).max())
+            if distance < best:
+                best, nearest = distance, obj.body_id
+    return nearest
+
+
+def _between_fingers(scene: TabletopScene, first: int | None) -> list[int]:
+    """Objects both fingers touch, ``first`` (if among them) first, then by body id."""
+    bodies = [o.body_id for o in scene.objects if all(scene.panda.fingers_touching(o.body_id))]
+    return sorted(bodies, key=lambda b: (b != first, b))
+
+
+def _name(scene: TabletopScene, body: int) -> str:
+    return f"{scene.object(body).category} (body {body})"
+
+
 def execute_plan(
     scene: TabletopScene,
     plan: GraspPlan,
     *,
-    target_body: int,
+    obstacle_points_world: np.ndarray,
+    table_plane_world: tuple[np.ndarray, float] | None = None,
+    target_body: int | None = None,
     config: ExecutionConfig | None = None,
 ) -> ExecutionResult:
-    """Run a grasp plan on object ``target_body`` of ``scene`` and judge it.
+    """Run a grasp plan in ``scene`` and judge what the physics made of it.
 
     Args:
         scene: the scene, its Panda at rest wherever it is.
-        plan: a plan from a ``grasping`` planner for that object.
-        target_body: PyBullet body id of the object to pick.
+        plan: a plan from a ``grasping`` planner.
+        obstacle_points_world: (P, 3) observed points of everything but the target, world
+            frame, metres: what the path is checked against before moving (points on the
+            arm itself are recognised and dropped).
+        table_plane_world: an estimated support plane, (normal n (3,), d) with
+            n . x + d = 0 on it, metres (the perception's ``plane_world`` split as
+            ``(plane[:3], plane[3])``); the table beyond the camera's view is known only
+            through it. None: only the points count.
+        target_body: PyBullet body id of the object the plan is for; used to tell whether
+            it was knocked over and to word the reasons. None: the object nearest to the
+            grasp point. Any object held counts as a success (``held_body`` says which).
         config: execution and success settings.
     """
     cfg = config or ExecutionConfig()
     panda = scene.panda
-    q_start = panda.joint_positions()
     opening = float(np.clip(plan.opening, 0.0, MAX_WIDTH))
-    check = dict(opening=opening, margin=cfg.path_margin)
-    step = cfg.path_resolution
-    path = _interpolate(q_start, plan.q_pregrasp, step)
-    blocked = _path_collision(scene, path, skip_bodies=(), **check)
-    if blocked:
-        detour = np.concatenate(
-            [_interpolate(q_start, READY_Q, step), _interpolate(READY_Q, plan.q_pregrasp, step)]
-        )
-        if not _path_collision(scene, detour, skip_bodies=(), **check):
-            path, blocked = detour, ""
-    if blocked:
-        return ExecutionResult(Outcome.PATH_IN_COLLISION, f"path to the pre-grasp: {blocked}")
-    approach = np.concatenate(
-        [_interpolate(a, b, step)[:-1] for a, b in zip(plan.q_approach[:-1], plan.q_approach[1:])]
-        + [plan.q_approach[-1:]]
+    here = panda_model().panda_frames(
+        panda, panda.joint_positions()[None], finger_width=panda.finger_width()
+    )[0]
+    obstacles = ObservedObstacles(
+        obstacle_points_world,
+        table_plane_world=table_plane_world,
+        margin=cfg.path_margin,
+        arm_frames=here,
     )
-    # The fingers end around the target, so only the table and other objects count here.
-    blocked = _path_collision(scene, approach, skip_bodies=(target_body,), **check)
+    path, approach, blocked = checked_paths(
+        scene.panda, plan, obstacles, opening=opening, step=cfg.path_resolution
+    )
     if blocked:
-        return ExecutionResult(Outcome.PATH_IN_COLLISION, f"approach: {blocked}")
+        return ExecutionResult(Outcome.PATH_IN_COLLISION, blocked)
 
-    T_start = scene.T_world_obj(target_body)
+    target = (
+        target_body
+        if target_body is not None
+        else _nearest_object(scene, plan.T_world_grasp[:3, 3])
+    )
+    T_start = scene.T_world_obj(target) if target is not None else None
+
+    def result(outcome: Outcome, reason: str, body: int | None, steps: int, held=None):
+        height = _lowest_point(scene, body) if body is not None else 0.0
+        touching = panda.fingers_touching(body) if body is not None else (False, False)
+        return ExecutionResult(outcome, reason, height, panda.finger_width(), touching, steps, held)
+
+    def tipped() -> bool:
+        return target is not None and _tilt(T_start, scene.T_world_obj(target)) > cfg.tipped_angle
+
+    watch = functools.partial(contact_watch, scene, min_force=cfg.contact_force, target_body=target)
     panda.set_finger_target(opening, cfg.close_force)
     duration = float(np.abs(np.diff(path, axis=0)).sum(axis=0).max()) / cfg.joint_speed
-    steps = _follow(panda, path, max(duration, 0.5))
-    steps += _follow(panda, approach, cfg.approach_time)
+    steps, hit = follow(panda, path, max(duration, 0.5), watch=watch(allow_fingers=False))
+    if hit:
+        reason = f"on the way to the pre-grasp, {hit}: the arm stopped there"
+        return result(Outcome.COLLISION, reason, target, steps)
+    more, hit = follow(panda, approach, cfg.approach_time, watch=watch(allow_fingers=True))
+    steps += more
+    if hit:
+        reason = f"during the approach, {hit}: the arm stopped there"
+        return result(Outcome.COLLISION, reason, target, steps)
+
     width = panda.close_gripper(cfg.close_force)
     steps += 240
-    touching = panda.fingers_touching(target_body)
-    T_closed = scene.T_world_obj(target_body)
-    if not all(touching) or width <= 1e-3:
-        if _tilt(T_start, T_closed) > cfg.tipped_angle:
-            return ExecutionResult(
-                Outcome.KNOCKED_OVER,
-                "the object tipped over before the fingers closed on it",
-                _lowest_point(scene, target_body),
-                width,
-                touching,
-                steps,
-            )
-        return ExecutionResult(
-            Outcome.MISSED,
-            f"fingers closed to {width * 1e3:.1f} mm touching (left, right) = {touching}",
-            _lowest_point(scene, target_body),
-            width,
-            touching,
-            steps,
-        )
+    between = _between_fingers(scene, target)
+    if not between or width <= 1e-3:
+        if tipped():
+            reason = "the object tipped over before the fingers closed on it"
+            return result(Outcome.KNOCKED_OVER, reason, target, steps)
+        touching = panda.fingers_touching(target) if target is not None else (False, False)
+        reason = f"fingers closed to {width * 1e3:.1f} mm touching (left, right) = {touching}"
+        return result(Outcome.MISSED, reason, target, steps)
 
-    steps += _follow(panda, np.stack([plan.q_grasp, plan.q_lift]), cfg.lift_time)
-    steps += _shake(panda, plan.q_lift, cfg)
+    steps += follow(panda, np.stack([plan.q_grasp, plan.q_lift]), cfg.lift_time)[0]
+    steps += shake(
+        panda,
+        plan.q_lift,
+        amplitude=cfg.shake_amplitude,
+        frequency=cfg.shake_frequency,
+        cycles=cfg.shake_cycles,
+    )
     panda.step(120)
     steps += 120
-    height = _lowest_point(scene, target_body)
     width = panda.finger_width()
-    touching = panda.fingers_touching(target_body)
-    held = all(touching) and 0.0 < width < MAX_WIDTH
-    if held and height >= cfg.success_height:
-        return ExecutionResult(
-            Outcome.SUCCESS,
-            f"held {height * 1e2:.1f} cm above the table",
-            height,
-            width,
-            touching,
-            steps,
-        )
-    if _tilt(T_start, scene.T_world_obj(target_body)) > cfg.tipped_angle and height < 0.02:
+    held = [
+        b
+        for b in _between_fingers(scene, target)
+        if 0.0 < width < MAX_WIDTH and _lowest_point(scene, b) >= cfg.success_height
+    ]
+    if held:
+        body = held[0]
+        height = _lowest_point(scene, body)
+        reason = f"held the {_name(scene, body)} {height * 1e2:.1f} cm above the table"
+        if target is not None and body != target:
+            reason += f", not the target {_name(scene, target)}"
+        return result(Outcome.SUCCESS, reason, body, steps, held=body)
+    dropped = between[0]
+    height = _lowest_point(scene, dropped)
+    if dropped == target and tipped() and height < 0.02:
         reason = "dropped during the lift or the shake and fell over"
     else:
-        reason = f"dropped: {height * 1e2:.1f} cm above the table, touching {touching}"
-    return ExecutionResult(Outcome.SLIPPED, reason, height, width, touching, steps)
-
-
-def _shake(panda: Panda, q_centre: np.ndarray, cfg: ExecutionConfig) -> int:
-    """Swing the base and wrist joints sinusoidally about ``q_centre``; returns the steps."""
-    steps = int(round(cfg.shake_cycles / cfg.shake_frequency * 240))
-    offset = np.zeros(7)
-    for k in range(steps):
-        phase = np.sin(2 * np.pi * cfg.shake_frequency * k / 240)
-        offset[0] = cfg.shake_amplitude * phase
-        offset[5] = cfg.shake_amplitude * phase
-        panda.set_arm_targets(np.clip(q_centre + offset, panda.lower_limits, panda.upper_limits))
-        panda.step()
-    panda.move_to_joints(q_centre, max_steps=240, max_velocity=None)
-    return steps + 240
+        touching = panda.fingers_touching(dropped)
+        reason = (
+            f"dropped the {_name(scene, dropped)}: {height * 1e2:.1f} cm above the table, "
+            f"touching {touching}"
+        )
+    return result(Outcome.SLIPPED, reason, dropped, steps)

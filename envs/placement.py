@@ -14,6 +14,7 @@ from envs.categories import (
     Split,
     get_category,
     instance_seed,
+    is_known_category,
     make_instance,
 )
 from envs.shapes import SECTIONS
@@ -98,8 +99,12 @@ def draw_layout(
             category = config.categories[int(rng.integers(len(config.categories)))]
             index = config.instance_offset + int(rng.integers(config.num_instances))
             instances.append(_cached_instance(category, instance_seed(config.split, index)))
+    # An object of no known category never lies (and, short-circuiting, draws nothing).
     lying = [
-        get_category(i.category).can_lie and rng.random() < config.lying_fraction for i in instances
+        is_known_category(i.category)
+        and get_category(i.category).can_lie
+        and rng.random() < config.lying_fraction
+        for i in instances
     ]
     rotations = [rest_rotation(i, lie, rng) for i, lie in zip(instances, lying)]
     return sample_layout(

@@ -4,6 +4,8 @@ Medians of repeated runs, measured side by side in one process:
 - ``estimate`` of one object for 10 / 30 / 50 / 100 candidates (likelihood and fusion
   included), and a batch of 5 objects;
 - likelihood modes at 50 candidates (none / Hutchinson / exact), to show what each costs;
+- perception of a rendered 5-object frame: segmentation, categories and poses (the
+  predicted perception, target <= 100 ms);
 - perception + planning of one object on rendered test scenes (the pick's hot path).
 Writes JSON and a markdown table.
 """
@@ -34,7 +36,8 @@ class BenchConfig:
     threads: int = 2
     """Torch threads for the estimator."""
     scenes: int = 10
-    """Rendered single-object scenes timed through perception + planning."""
+    """Rendered single-object scenes timed through perception + planning, and rendered
+    5-object scenes timed through the frame's perception (the first of each untimed)."""
     planner: str = "robust"
     """Planner of the perception + planning measurement."""
     json: Path = Path("runs/bench/bench.json")
@@ -67,9 +70,11 @@ def _pipeline_latency(cfg: BenchConfig) -> dict:
         scene = pipeline.new_scene(seed, kind="single")
         rng = np.random.default_rng(seed)
         perceived = pipeline.perceive(scene, pipeline.camera_pose(seed, 0), rng)
-        body = perceived.observation.objects[0].body_id
+        if not perceived.estimates:
+            continue
+        instance = next(iter(perceived.estimates))
         tick = time.perf_counter()
-        result = pipeline.plan(scene, perceived, body, rng)
+        result = pipeline.plan(scene, perceived, instance, rng)
         plan_ms = 1e3 * (time.perf_counter() - tick)
         if k == 0:  # the first call pays for lazy set-up (kinematics chain, caches)
             continue
@@ -87,6 +92,35 @@ def _pipeline_latency(cfg: BenchConfig) -> dict:
     }
 
 
+FRAME_STAGES = ("segment", "classify", "estimate", "perceive")
+
+
+def _frame_perception(cfg: BenchConfig) -> dict:
+    """Medians of each stage of the predicted perception of a rendered 5-object frame
+    (segmentation, categories, poses; 'perceive' is their sum with the deprojection), over
+    ``cfg.scenes`` clutter scenes, the first untimed; and the instances found per frame."""
+    pipeline = Pipeline(PipelineConfig(checkpoint=cfg.checkpoint))
+    times: dict[str, list[float]] = {s: [] for s in FRAME_STAGES}
+    found = []
+    for k in range(cfg.scenes):
+        seed = 20_000 + k
+        scene = pipeline.new_scene(seed, kind="clutter", num_objects=5)
+        perceived = pipeline.perceive(
+            scene, pipeline.camera_pose(seed, 0), np.random.default_rng(seed)
+        )
+        if k == 0:
+            continue
+        for stage in FRAME_STAGES:
+            times[stage].append(perceived.timing_ms[stage])
+        found.append(len(perceived.objects))
+    return {
+        **{f"{s}_ms": statistics.median(v) for s, v in times.items()},
+        "frames": len(found),
+        "objects_placed": 5,
+        "instances_found_median": statistics.median(found),
+    }
+
+
 def run(cfg: BenchConfig) -> int:
     from perception.bench import bench_estimator
     from perception.estimator import PoseEstimator
@@ -100,7 +134,9 @@ def run(cfg: BenchConfig) -> int:
     }
     modes = {mode: r["single_ms"][50] for mode, r in by_mode.items()}
     pipeline = _pipeline_latency(cfg)
+    frame = _frame_perception(cfg)
     result = {
+        "frame_perception": frame,
         "estimator": main,
         "likelihood_50_ms": modes,
         "likelihood_50_output": {mode: r["single_output"][50] for mode, r in by_mode.items()},
@@ -118,6 +154,12 @@ def run(cfg: BenchConfig) -> int:
         f"| estimate_batch, {main['batch_objects']} objects x {main['batch_candidates']} "
         f"candidates | {main['batch_ms']:.1f} ({main['batch_per_object_ms']:.1f} per object) |",
         *(f"| 50 candidates, likelihood '{mode}' | {ms:.1f} |" for mode, ms in modes.items()),
+        *(
+            f"| frame of 5 objects: {stage} | {frame[stage + '_ms']:.1f} |"
+            for stage in ("segment", "classify", "estimate")
+        ),
+        f"| frame of 5 objects: perception (segment + categories + poses) "
+        f"| {frame['perceive_ms']:.1f} |",
         f"| pick: estimate of one object (rendered scene) | {pipeline['estimate_ms']:.1f} |",
         f"| pick: plan one grasp ({pipeline['planner']}, IK included) "
         f"| {pipeline['plan_ms']:.1f} |",

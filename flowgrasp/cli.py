@@ -24,10 +24,30 @@ import yaml
 SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "datagen": ("envs.datagen", "DatagenConfig", "Render a split of training or test data."),
     "train": ("perception.train", "TrainConfig", "Train the pose estimator (or a baseline)."),
+    "train-category": (
+        "perception.train_category",
+        "TrainCategoryConfig",
+        "Fit the category head on the estimator's point encoder.",
+    ),
     "eval-pose": ("flowgrasp.eval_pose", "EvalPoseConfig", "Pose metrics on a test set."),
+    "eval-perception": (
+        "flowgrasp.eval_perception",
+        "EvalPerceptionConfig",
+        "Segmentation, categories and poses from rendered frames.",
+    ),
     "eval-grasp": ("flowgrasp.eval_grasp", "EvalGraspConfig", "Grasp success-rate evaluation."),
     "bench": ("flowgrasp.bench", "BenchConfig", "Latency of the estimator and the planner."),
     "pick": ("flowgrasp.pick", "PickConfig", "One seeded pick: observe, estimate, plan, execute."),
+    "estimate": (
+        "flowgrasp.estimate",
+        "EstimateConfig",
+        "Objects and poses of an RGB-D capture from files.",
+    ),
+    "export-capture": (
+        "flowgrasp.export_capture",
+        "ExportCaptureConfig",
+        "Write a simulated frame as a capture (with its truth).",
+    ),
     "view": ("flowgrasp.view", "ViewConfig", "Serve the viser web UI on a ready scene."),
     "soak": ("flowgrasp.soak", "SoakConfig", "Many seeded episodes, workers killed on purpose."),
 }
@@ -35,7 +55,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
 
 def _usage() -> str:
     lines = ["usage: flowgrasp SUBCOMMAND [--config FILE.yaml] [options]", "", "subcommands:"]
-    lines += [f"  {name:<11} {help_}" for name, (_, _, help_) in SUBCOMMANDS.items()]
+    lines += [f"  {name:<15} {help_}" for name, (_, _, help_) in SUBCOMMANDS.items()]
     lines += ["", "flowgrasp SUBCOMMAND --help lists its options."]
     return "\n".join(lines)
 

@@ -59,9 +59,20 @@ def pipeline_fingerprint(pipeline: PipelineConfig, checkpoint_sha256: str | None
     options = asdict(pipeline)
     options.pop("checkpoint")
     learned = pipeline.estimator == "rfm"
+    # The predicted perception's categories come from the shipped model's head unless the
+    # learned estimator's own checkpoint has one (flowgrasp.pipeline: _classifier).
+    from flowgrasp import fingerprint
+    from flowgrasp.pipeline import DEFAULT_CHECKPOINT
+
+    head = None
+    if pipeline.perception == "predicted":
+        head = fingerprint.category_head_sha256(
+            pipeline.checkpoint if learned else DEFAULT_CHECKPOINT
+        )
     return {
         **options,
         "checkpoint_sha256": checkpoint_sha256 if learned else None,
+        "category_head_sha256": head,
         "num_candidates": pipeline.num_candidates if pipeline.estimator != "oracle" else None,
         **{f"execution.{k}": float(v) for k, v in asdict(ExecutionConfig()).items()},
     }

@@ -39,7 +39,7 @@ from flowgrasp.reports import append_records, read_records
 from flowgrasp.stats import paired_rate_difference, wilson
 from flowgrasp.workers import WorkerPool
 
-STAGES = ("render", "estimate", "plan", "execute")
+STAGES = ("render", "segment", "classify", "estimate", "plan", "execute")
 
 
 @dataclass(frozen=True)
@@ -52,8 +52,12 @@ class EvalGraspConfig:
     """Grasp planner of the first column: 'robust', 'mean', 'oracle' or 'random'."""
     estimator: Literal["rfm", "icp", "oracle"] = "rfm"
     """Pose estimator of the first column."""
+    perception: Literal["predicted", "oracle"] = "predicted"
+    """Masks and categories of the first column: 'predicted' (from the frame) or 'oracle'
+    (the simulator's)."""
     compare: tuple[str, ...] = ()
-    """Further columns as PLANNER:ESTIMATOR, e.g. mean:rfm oracle:rfm robust:icp."""
+    """Further columns as PLANNER:ESTIMATOR[:PERCEPTION] (perception 'predicted' when left
+    out), e.g. robust:rfm:oracle mean:rfm robust:icp."""
     episodes: int = 50
     """Episodes per column."""
     objects: int = 5
@@ -86,31 +90,43 @@ class EvalGraspConfig:
         if self.num_candidates < 1:
             raise ValueError(f"num_candidates must be >= 1, got {self.num_candidates}")
         for spec in self.compare:
-            planner, sep, estimator = spec.partition(":")
-            if not sep or estimator not in ("rfm", "icp", "oracle"):
+            parts = spec.split(":")
+            if (
+                len(parts) not in (2, 3)
+                or parts[1] not in ("rfm", "icp", "oracle")
+                or parts[2:] not in ([], ["predicted"], ["oracle"])
+            ):
                 raise ValueError(
-                    f"--compare entries are PLANNER:ESTIMATOR (rfm|icp|oracle), got {spec!r}"
+                    "--compare entries are PLANNER:ESTIMATOR[:PERCEPTION] (estimator "
+                    f"rfm|icp|oracle, perception predicted|oracle), got {spec!r}"
                 )
         for name in [self.planner] + [spec.partition(":")[0] for spec in self.compare]:
             if name not in PLANNERS:
                 raise ValueError(f"unknown planner {name!r}; expected one of {sorted(PLANNERS)}")
+        for planner, estimator, perception in _columns(self):
+            PipelineConfig(estimator=estimator, perception=perception, planner=planner)
         for name in self.categories:
             get_category(name)
         if self.json is not None and Path(self.json).is_dir():
             raise ValueError(f"--json {self.json} is a directory; name the summary file")
 
 
-def _columns(cfg: EvalGraspConfig) -> list[tuple[str, str]]:
-    # The entries' form was checked by the config.
-    cols = [(cfg.planner, cfg.estimator)]
-    cols += [tuple(spec.split(":", 1)) for spec in cfg.compare]
+Column = tuple[str, str, str]
+"""(planner, estimator, perception)."""
+
+
+def _columns(cfg: EvalGraspConfig) -> list[Column]:
+    cols = [(cfg.planner, cfg.estimator, cfg.perception)]
+    for spec in cfg.compare:
+        planner, estimator, *perception = spec.split(":")
+        cols.append((planner, estimator, perception[0] if perception else "predicted"))
     if len(set(cols)) != len(cols):
-        raise SystemExit(f"columns must be distinct, got {cols}")
+        raise ValueError(f"columns must be distinct, got {[_name(c) for c in cols]}")
     return cols
 
 
-def _name(col: tuple[str, str]) -> str:
-    return f"{col[0]}:{col[1]}"
+def _name(col: Column) -> str:
+    return ":".join(col)
 
 
 def _category_of_episode(cfg: EvalGraspConfig, k: int) -> str | None:
@@ -124,8 +140,9 @@ def _categories(cfg: EvalGraspConfig) -> tuple[str, ...]:
     return tuple(cfg.categories or CATEGORY_NAMES)
 
 
-def _pipeline_config(cfg: EvalGraspConfig, col: tuple[str, str]) -> PipelineConfig:
+def _pipeline_config(cfg: EvalGraspConfig, col: Column) -> PipelineConfig:
     return PipelineConfig(
+        perception=col[2],
         estimator=col[1],
         checkpoint=cfg.checkpoint,
         planner=col[0],
@@ -133,9 +150,7 @@ def _pipeline_config(cfg: EvalGraspConfig, col: tuple[str, str]) -> PipelineConf
     )
 
 
-def column_fingerprint(
-    cfg: EvalGraspConfig, col: tuple[str, str], checkpoint_sha256: str | None
-) -> dict:
+def column_fingerprint(cfg: EvalGraspConfig, col: Column, checkpoint_sha256: str | None) -> dict:
     """Every setting that decides the records of column ``col``: the scene, the seed base
     (episode k is seed+k), the objects (clutter) or the categories (single) and the
     pipeline's settings (``flowgrasp.episodes.pipeline_fingerprint``)."""
@@ -151,7 +166,7 @@ def column_fingerprint(
     }
 
 
-def _jobs(cfg: EvalGraspConfig, col: tuple[str, str], fp: dict, done: set[int]) -> list:
+def _jobs(cfg: EvalGraspConfig, col: Column, fp: dict, done: set[int]) -> list:
     pipeline = _pipeline_config(cfg, col)
     extra = {"fingerprint": fp, "fingerprint_hash": fingerprint.digest(fp)}
     return [
@@ -170,7 +185,9 @@ def _jobs(cfg: EvalGraspConfig, col: tuple[str, str], fp: dict, done: set[int]) 
     ]
 
 
-def summarise(episodes: list[dict], *, scene: str, planner: str, estimator: str) -> dict:
+def summarise(
+    episodes: list[dict], *, scene: str, planner: str, estimator: str, perception: str
+) -> dict:
     """The report of one column from its episode records."""
     attempts = [Attempt(**a) for e in episodes for a in e["attempts"]]
     successes = sum(a.success for a in attempts)
@@ -201,6 +218,7 @@ def summarise(episodes: list[dict], *, scene: str, planner: str, estimator: str)
         "scene": scene,
         "planner": planner,
         "estimator": estimator,
+        "perception": perception,
         "seeds": _seed_span(episodes),
         "episodes": len(episodes),
         "attempts": len(attempts),
@@ -284,7 +302,7 @@ def run(cfg: EvalGraspConfig) -> int:
         mine = {r["seed"]: r for r in records if r["column"] == _name(col) and r["seed"] in seeds}
         per_column[col] = [mine[s] for s in sorted(mine)]
         reports[_name(col)] = summarise(
-            per_column[col], scene=cfg.scene, planner=col[0], estimator=col[1]
+            per_column[col], scene=cfg.scene, planner=col[0], estimator=col[1], perception=col[2]
         )
         if col != columns[0]:
             reports[_name(col)]["vs_first"] = paired_vs_first(

@@ -41,6 +41,17 @@ def checkpoint_sha256(checkpoint: str | Path) -> str:
     return sha256_of_files(weights, config)
 
 
+def category_head_sha256(checkpoint: str | Path) -> str | None:
+    """Content hash of the category head stored beside a checkpoint (weights and config),
+    None when it has none."""
+    from perception.category import category_head_paths
+
+    paths = category_head_paths(checkpoint)
+    if not all(path.is_file() for path in paths):
+        return None
+    return sha256_of_files(*paths)
+
+
 def digest(fingerprint: dict) -> str:
     """Short hex digest of a fingerprint (keys sorted, so the order of settings is moot)."""
     text = json.dumps(fingerprint, sort_keys=True, separators=(",", ":"))

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from envs.categories import get_category
+from flowgrasp.perceivers import PerceptionName
 from flowgrasp.pipeline import (
     DEFAULT_CHECKPOINT,
     Attempt,
@@ -37,8 +38,12 @@ class PickConfig:
     """Category of the objects (default: any, drawn from the seed)."""
     planner: str = "robust"
     """Grasp planner: 'robust', 'mean', 'oracle' or 'random'."""
+    perception: PerceptionName = "predicted"
+    """Instance masks and categories: 'predicted' from the camera frame, or 'oracle' (the
+    simulator's, an explicit oracle)."""
     estimator: EstimatorName = "rfm"
-    """'rfm' (the shipped model), 'icp' (classical baseline) or 'oracle' (true poses)."""
+    """'rfm' (the shipped model), 'icp' (classical baseline) or 'oracle' (true poses; needs
+    --perception oracle)."""
     checkpoint: Path = DEFAULT_CHECKPOINT
     """Checkpoint of the learned ('rfm') estimator: RFMPose or a trained baseline."""
     num_candidates: int = 50
@@ -62,6 +67,16 @@ class PickConfig:
             raise ValueError(f"unknown planner {self.planner!r}; expected one of {known}")
         if self.json is not None and Path(self.json).is_dir():
             raise ValueError(f"json {self.json} is a directory; give a file name")
+        self.pipeline_config()  # its own checks (an oracle estimator needs oracle perception)
+
+    def pipeline_config(self) -> PipelineConfig:
+        return PipelineConfig(
+            perception=self.perception,
+            estimator=self.estimator,
+            checkpoint=self.checkpoint,
+            planner=self.planner,
+            num_candidates=self.num_candidates,
+        )
 
 
 def _fmt(value: float | None, unit: str, digits: int = 1) -> str:
@@ -72,11 +87,18 @@ def format_attempt(a: Attempt) -> str:
     """One human-readable line per pick."""
     t = a.timing_ms
     stages = " ".join(
-        f"{k} {t[k]:.0f}" for k in ("render", "estimate", "plan", "execute") if k in t
+        f"{k} {t[k]:.0f}"
+        for k in ("render", "segment", "classify", "estimate", "plan", "execute")
+        if k in t
     )
     grasp = "-" if a.grasp is None else f"{a.grasp} (robustness {a.robustness:.2f})"
+    seen = a.predicted_category or "-"
+    if a.category_confidence is not None:
+        seen += f" {a.category_confidence:.2f}"
+    if a.category and a.predicted_category and a.predicted_category != a.category:
+        seen += f", truly {a.category}"
     return (
-        f"pick {a.attempt + 1}: {a.category:<6} pose error {_fmt(a.rot_err_deg, ' deg')}, "
+        f"pick {a.attempt + 1}: {seen:<12} pose error {_fmt(a.rot_err_deg, ' deg')}, "
         f"{_fmt(a.trans_err_cm, ' cm', 2)} | grasp {grasp} | {a.outcome}"
         f"{'' if a.success else ' (' + a.reason + ')'} | ms: {stages}"
     )
@@ -84,16 +106,10 @@ def format_attempt(a: Attempt) -> str:
 
 def run(cfg: PickConfig) -> int:
     kind = "single" if cfg.objects == 1 else "clutter"
-    pipeline = Pipeline(
-        PipelineConfig(
-            estimator=cfg.estimator,
-            checkpoint=cfg.checkpoint,
-            planner=cfg.planner,
-            num_candidates=cfg.num_candidates,
-        )
-    )
-    # Load the estimator before the scene is built, so that a bad checkpoint fails at once.
-    _ = pipeline.estimator
+    pipeline = Pipeline(cfg.pipeline_config())
+    # Load the estimator and the perception before the scene is built, so that a bad
+    # checkpoint or a missing category head fails at once.
+    _ = pipeline.estimator, pipeline.perception
     viewer = None
     if cfg.view:
         from flowgrasp.pick_controller import live_viewer
@@ -101,8 +117,9 @@ def run(cfg: PickConfig) -> int:
         viewer = live_viewer(pipeline, host=cfg.host, port=cfg.port)
         print(f"web UI: {viewer.url}")
     print(
-        f"flowgrasp pick: seed {cfg.seed}, {cfg.objects} object(s), estimator {cfg.estimator}, "
-        f"planner {cfg.planner}, {cfg.num_candidates} candidates"
+        f"flowgrasp pick: seed {cfg.seed}, {cfg.objects} object(s), perception "
+        f"{cfg.perception}, estimator {cfg.estimator}, planner {cfg.planner}, "
+        f"{cfg.num_candidates} candidates"
     )
     attempts, placed = pipeline.run_episode(
         cfg.seed,
@@ -116,7 +133,12 @@ def run(cfg: PickConfig) -> int:
     print(f"picked {picked} of {placed} object(s) in {len(attempts)} attempt(s)")
     if cfg.json is not None:
         cfg.json.parent.mkdir(parents=True, exist_ok=True)
-        payload = {"seed": cfg.seed, "placed": placed, "attempts": [a.to_dict() for a in attempts]}
+        payload = {
+            "seed": cfg.seed,
+            "perception": cfg.perception,
+            "placed": placed,
+            "attempts": [a.to_dict() for a in attempts],
+        }
         cfg.json.write_text(json.dumps(payload, indent=2))
     if viewer is not None:
         viewer.hold()

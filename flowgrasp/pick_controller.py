@@ -15,7 +15,15 @@ import numpy as np
 
 from envs.categories import CATEGORY_NAMES
 from envs.scene import TABLE_TOP_Z, TABLE_X, TABLE_Y, TabletopScene
-from flowgrasp.pipeline import Attempt, Perceived, Pipeline, PipelineConfig, pose_error
+from flowgrasp.pipeline import (
+    Attempt,
+    Perceived,
+    Pipeline,
+    PipelineConfig,
+    best_target,
+    nothing_to_pick,
+    pose_error,
+)
 from flowgrasp.view.snapshot import (
     CameraView,
     GraspCandidates,
@@ -39,6 +47,21 @@ STREAM_EVERY = 8
 def _name(scene: TabletopScene, body_id: int) -> str:
     index = [o.body_id for o in scene.objects].index(body_id)
     return f"{scene.object(body_id).category}_{index}"
+
+
+def _target_name(
+    scene: TabletopScene, perceived: Perceived | None, instance_id: int | None
+) -> str | None:
+    """The scene object the target instance is, by its UI name (None if it is none)."""
+    if perceived is None or instance_id is None:
+        return None
+    body = perceived.object(instance_id).body_id
+    return _name(scene, body) if body in {o.body_id for o in scene.objects} else None
+
+
+def _why_none(perceived: Perceived) -> str:
+    refusal = nothing_to_pick(perceived)
+    return "nothing to plan for" if refusal is None else f"{refusal[0]}: {refusal[1]}"
 
 
 def scene_snapshot(scene: TabletopScene, **parts) -> Snapshot:
@@ -67,8 +90,7 @@ def scene_snapshot(scene: TabletopScene, **parts) -> Snapshot:
 
 def perception_parts(pipeline: Pipeline, scene: TabletopScene, perceived: Perceived) -> dict:
     """Snapshot parts of an observation: camera, coloured cloud, pose distributions, errors."""
-    obs = perceived.observation
-    rgbd = obs.rgbd
+    rgbd = perceived.rgbd
     valid = rgbd.depth > 0
     points = rgbd.points_world(valid)
     colors = rgbd.rgb[valid]
@@ -77,12 +99,15 @@ def perception_parts(pipeline: Pipeline, scene: TabletopScene, perceived: Percei
         points, colors = points[keep], colors[keep]
     K = pipeline.intrinsics
     poses, errors = [], {}
-    for o in obs.objects:
-        est = perceived.estimates.get(o.body_id)
-        if est is None or o.body_id not in {s.body_id for s in scene.objects}:
+    present = {s.body_id for s in scene.objects}
+    for o in perceived.objects:
+        # Distributions are drawn on the object their instance is (evaluation truth); an
+        # instance that matches no object has no true object to attach them to.
+        if o.estimate is None or o.body_id not in present:
             continue
         name = _name(scene, o.body_id)
-        world = est.transformed(obs.T_world_cam)
+        world = o.estimate.transformed(perceived.T_world_cam)
+        T_world_true = perceived.T_world_cam @ o.T_cam_obj_true
         poses.append(
             PoseCandidates(
                 object_name=name,
@@ -90,14 +115,14 @@ def perception_parts(pipeline: Pipeline, scene: TabletopScene, perceived: Percei
                 log_likelihoods=world.log_likelihoods,
                 T_world_fused=world.T_world_obj,
                 size=world.size,
-                T_world_true=scene.T_world_obj(o.body_id),
+                T_world_true=T_world_true,
             )
         )
-        rot, trans = pose_error(est, o.T_cam_obj)
+        rot, trans = pose_error(o.estimate, o.T_cam_obj_true)
         errors[name] = PoseError(rotation_deg=rot, translation_cm=trans)
     return {
         "camera": CameraView(
-            T_world_cam=obs.T_world_cam, fx=K.fx, fy=K.fy, width=K.width, height=K.height
+            T_world_cam=perceived.T_world_cam, fx=K.fx, fy=K.fy, width=K.width, height=K.height
         ),
         "point_cloud": PointCloud(points_world=points, colors=colors),
         "poses": tuple(poses),
@@ -152,9 +177,7 @@ class PickController:
 
     def _snapshot(self) -> Snapshot:
         parts = {k: v for k, v in self._parts.items() if k != "errors"}
-        target = None
-        if self._target is not None and self._target in {o.body_id for o in self.scene.objects}:
-            target = _name(self.scene, self._target)
+        target = _target_name(self.scene, self._perceived, self._target)
         return scene_snapshot(self.scene, target=target, panel=self._panel, **parts)
 
     def new_scene(self, *, seed: int, category: str | None, num_objects: int) -> Snapshot:
@@ -187,14 +210,19 @@ class PickController:
         rng = np.random.default_rng([self.seed, 17])
         tick = time.perf_counter()
         plans = {
-            o.body_id: self.pipeline.plan(self.scene, self._perceived, o.body_id, rng)
-            for o in self._perceived.observation.objects
+            o.id: self.pipeline.plan(self.scene, self._perceived, o.id, rng)
+            for o in self._perceived.objects
+            if o.estimate is not None
         }
         plan_ms = 1e3 * (time.perf_counter() - tick)
-        planned = {b: p for b, p in plans.items() if isinstance(p, GraspPlan)}
-        self._target = (
-            max(planned, key=lambda b: planned[b].score) if planned else next(iter(plans))
-        )
+        if not plans:
+            self._panel = dataclasses.replace(
+                self._panel,
+                stage="plan",
+                notes={**self._panel.notes, "plan": _why_none(self._perceived)},
+            )
+            return self._snapshot()
+        self._target = best_target(plans)
         self._plan = plans[self._target]
         grasps, notes = grasp_parts(self._plan)
         self._parts["grasps"] = grasps
@@ -209,6 +237,8 @@ class PickController:
     def execute(self, *, on_step: Callable[[Snapshot], None]) -> Snapshot:
         if self._plan is None:
             self.plan()
+        if self._plan is None:  # nothing could be planned for: nothing to execute
+            return self._snapshot()
         counter = {"n": 0}
 
         def stream() -> None:
@@ -220,7 +250,7 @@ class PickController:
         panda.on_step = stream
         tick = time.perf_counter()
         try:
-            result = self.pipeline.execute(self.scene, self._plan, self._target)
+            result = self.pipeline.execute(self.scene, self._perceived, self._plan, self._target)
         finally:
             panda.on_step = None
         self._panel = dataclasses.replace(
@@ -271,11 +301,11 @@ class LiveViewer:
         )
         self._show(scene)
 
-    def planned(self, scene: TabletopScene, perceived: Perceived, body_id: int, plan) -> None:
+    def planned(self, scene: TabletopScene, perceived: Perceived, instance_id: int, plan) -> None:
         grasps, notes = grasp_parts(plan)
         self._parts["grasps"] = grasps
         self._panel = dataclasses.replace(self._panel, stage="plan", notes=notes)
-        target = _name(scene, body_id)
+        target = _target_name(scene, perceived, instance_id)
         self._show(scene, target)
         counter = {"n": 0}
 

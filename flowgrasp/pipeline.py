@@ -1,9 +1,15 @@
-"""Observe, estimate, plan, execute: the pick pipeline shared by `pick`, `eval-grasp` and the UI.
+"""Observe, perceive, estimate, plan, execute: the pick pipeline of `pick`, `eval-grasp`, the UI.
 
-One ``Pipeline`` holds what is costly to build (the estimator, the planner's kinematics) and
-runs episodes on seeded tabletop scenes. Every step is a method, so the UI can run them one
-at a time and the evaluation can run whole episodes; ``run_episode`` strings them together
-and returns one ``Attempt`` record per pick.
+One ``Pipeline`` holds what is costly to build (the estimator, the perception, the planner's
+kinematics) and runs episodes on seeded tabletop scenes. Every step is a method, so the UI
+can run them one at a time and the evaluation can run whole episodes; ``run_episode``
+strings them together and returns one ``Attempt`` record per pick.
+
+At run time the pipeline reads the rendered frame and the robot's own state only: instances
+and categories come from ``flowgrasp.perceivers`` (predicted by default, the simulator's
+under ``perception='oracle'``), planning and the pre-move path check use the observed depth
+points, and the physics judges the pick. The scene's truth is read for the records (pose
+errors, the true category of the picked object) and by the explicit oracles.
 """
 
 from __future__ import annotations
@@ -17,14 +23,21 @@ from typing import Literal
 import numpy as np
 import torch
 
-from envs.camera import CameraIntrinsics, DepthNoise, ViewpointSampler
+from envs.camera import RGBD, CameraIntrinsics, DepthNoise, ViewpointSampler, render
 from envs.categories import CATEGORIES, CATEGORY_NAMES, instance_seed, make_instance
 from envs.execute import ExecutionResult, Outcome, execute_plan, result_of_failure
 from envs.heldout import EPISODE_INSTANCES, episode_instance_offset
-from envs.observation import NothingVisibleError, Observation, observe
 from envs.panda import HOME_Q
 from envs.scene import OffTableError, SceneConfig, TabletopScene
-from grasping.plan_types import GraspPlan, PlanFailure
+from flowgrasp.perceivers import (
+    Found,
+    FoundInstance,
+    PerceptionName,
+    make_perception,
+    match_bodies,
+    true_T_cam_obj,
+)
+from grasping.plan_types import GraspPlan, PlanFailure, PlanFailureReason
 from grasping.planners import make_planner, oracle_estimate
 from perception.estimator import PoseEstimate
 from perception.metrics import rotation_error
@@ -35,15 +48,22 @@ SceneKind = Literal["single", "clutter"]
 DEFAULT_CHECKPOINT = (
     Path(__file__).resolve().parent.parent / "perception" / "assets" / "default.safetensors"
 )
-"""The shipped model: these weights and ``default.json`` beside them."""
+"""The shipped model: these weights and ``default.json`` beside them (and its category
+head, ``default.category.*``)."""
+MIN_POINTS = 32
+"""An instance with fewer valid depth points gets no pose estimate."""
 
 
 @dataclass(frozen=True)
 class PipelineConfig:
     """What the pipeline perceives with and plans with."""
 
+    perception: PerceptionName = "predicted"
+    """Where the instance masks and categories come from: 'predicted' (segmentation of the
+    frame and the category head) or 'oracle' (the simulator's masks and categories)."""
     estimator: EstimatorName = "rfm"
-    """'rfm' (the learned estimator), 'icp' (the classical baseline) or 'oracle' (true poses)."""
+    """'rfm' (the learned estimator), 'icp' (the classical baseline) or 'oracle' (true
+    poses; needs perception 'oracle')."""
     checkpoint: Path = DEFAULT_CHECKPOINT
     """Checkpoint of the learned ('rfm') estimator, RFMPose or a trained baseline (its method
     is read from the checkpoint): a run directory or a NAME.safetensors file."""
@@ -56,6 +76,17 @@ class PipelineConfig:
     max_failures: int = 2
     """Clutter: stop after this many failed picks in a row."""
 
+    def __post_init__(self) -> None:
+        if self.perception not in ("predicted", "oracle"):
+            raise ValueError(
+                f"unknown perception {self.perception!r}; expected 'predicted' or 'oracle'"
+            )
+        if self.estimator == "oracle" and self.perception != "oracle":
+            raise ValueError(
+                "the oracle estimator reads the true poses of the scene's objects, so it "
+                "needs the true masks too: use perception 'oracle' with it"
+            )
+
 
 @dataclass
 class Attempt:
@@ -64,6 +95,8 @@ class Attempt:
     episode_seed: int
     attempt: int
     category: str
+    """True category of the object the target instance is ('' if it is none, or no
+    target was chosen)."""
     outcome: str
     reason: str
     rot_err_deg: float | None = None
@@ -72,6 +105,11 @@ class Attempt:
     grasp: str | None = None
     """Template kind of the executed grasp."""
     robustness: float | None = None
+    predicted_category: str | None = None
+    """The category perception gave the target ('unknown' if none; the truth under the
+    oracle perception)."""
+    category_confidence: float | None = None
+    """Its calibrated confidence."""
     timing_ms: dict[str, float] = field(default_factory=dict)
     knocked_off: list[str] = field(default_factory=list)
     """Categories of the objects that left the table during this pick (taken out of the
@@ -86,13 +124,59 @@ class Attempt:
 
 
 @dataclass
-class Perceived:
-    """An observation and one estimate per visible object (camera frame)."""
+class PerceivedObject:
+    """One instance of a frame: what perception found, and its pose estimate."""
 
-    observation: Observation
-    estimates: dict[int, PoseEstimate]
-    """body id -> estimate."""
+    instance: FoundInstance
+    points_cam: np.ndarray
+    """(N, 3) its valid depth points, camera frame, metres."""
+    estimate: PoseEstimate | None
+    """Camera-frame pose distribution; None for an unknown category or too few points."""
+    body_id: int | None = None
+    """Evaluation only (never read by planning): the scene body this instance matches
+    (mask IoU >= 0.5), None if it matches none."""
+    T_cam_obj_true: np.ndarray | None = None
+    """Evaluation only: (4, 4) that body's true pose when the frame was taken."""
+
+    @property
+    def id(self) -> int:
+        return self.instance.id
+
+    @property
+    def category(self) -> str:
+        return self.instance.category
+
+
+@dataclass
+class Perceived:
+    """A frame, what perception found in it and one estimate per known object."""
+
+    rgbd: RGBD
+    found: Found
+    objects: list[PerceivedObject]
+    perception: str
+    """'predicted' or 'oracle' (the masks' and categories' source)."""
     timing_ms: dict[str, float]
+
+    @property
+    def T_world_cam(self) -> np.ndarray:
+        return self.rgbd.T_world_cam
+
+    def object(self, instance_id: int) -> PerceivedObject:
+        return next(o for o in self.objects if o.id == instance_id)
+
+    @property
+    def estimates(self) -> dict[int, PoseEstimate]:
+        """instance id -> estimate, for the objects that have one."""
+        return {o.id: o.estimate for o in self.objects if o.estimate is not None}
+
+    def obstacle_mask(self, instance_id: int | None = None) -> np.ndarray:
+        """(H, W) bool: valid depth pixels of everything observed but instance
+        ``instance_id`` and the robot itself (the planner's and the path check's obstacles)."""
+        mask = (self.rgbd.depth > 0) & ~self.found.ignore
+        if instance_id is not None:
+            mask &= self.found.labels != instance_id
+        return mask
 
 
 def scene_instances(seed: int, *, kind: SceneKind, num_objects: int, category: str | None):
@@ -115,7 +199,7 @@ def scene_instances(seed: int, *, kind: SceneKind, num_objects: int, category: s
 
 
 class Pipeline:
-    """Estimator + planner + execution on a ``TabletopScene``."""
+    """Perception + estimator + planner + execution on a ``TabletopScene``."""
 
     def __init__(self, config: PipelineConfig | None = None) -> None:
         self.config = config or PipelineConfig()
@@ -123,15 +207,30 @@ class Pipeline:
         self.viewpoints = ViewpointSampler()
         self.planner = make_planner(self.config.planner)
         self._estimator = None
+        self._perception = None
         self.scene: TabletopScene | None = None
 
-    # -- the estimator ---------------------------------------------------------------------
+    # -- what is costly to build (on first use) ---------------------------------------------
     @property
     def estimator(self):
         """The learned or classical estimator (loaded on first use); None for 'oracle'."""
         if self._estimator is None and self.config.estimator != "oracle":
             self._estimator = _load_estimator(self.config.estimator, str(self.config.checkpoint))
         return self._estimator
+
+    @property
+    def perception(self):
+        """The configured perception (``flowgrasp.perceivers``), built on first use."""
+        if self._perception is None:
+            self._perception = make_perception(self.config.perception, self._classifier)
+        return self._perception
+
+    def _classifier(self):
+        # The category head sits on the learned estimator's encoder; a classical or oracle
+        # pose estimator still classifies with the shipped model's head.
+        if self.config.estimator == "rfm":
+            return self.estimator
+        return _load_estimator("rfm", str(DEFAULT_CHECKPOINT))
 
     # -- steps -----------------------------------------------------------------------------
     def new_scene(
@@ -154,53 +253,114 @@ class Pipeline:
         """(4, 4) ``T_world_cam`` of the view before pick ``attempt`` of episode ``seed``."""
         return self.viewpoints.sample(np.random.default_rng([seed, 11, attempt]))
 
+    def observe(
+        self, scene: TabletopScene, T_world_cam: np.ndarray, rng: np.random.Generator
+    ) -> RGBD:
+        """Render the camera's frame (with the depth noise model, if configured)."""
+        rgbd = render(scene.client, self.intrinsics, T_world_cam)
+        if self.config.depth_noise:
+            rgbd.depth = DepthNoise().apply(rgbd.depth, rng)
+        return rgbd
+
     def perceive(
         self, scene: TabletopScene, T_world_cam: np.ndarray, rng: np.random.Generator
     ) -> Perceived:
-        """Render the scene and estimate every visible object's pose in one batch."""
+        """Render the scene, find its instances and categories, and estimate every known
+        object's pose in one batch."""
         t0 = time.perf_counter()
-        noise = DepthNoise() if self.config.depth_noise else None
-        obs = observe(scene, T_world_cam, intrinsics=self.intrinsics, noise=noise, rng=rng)
+        rgbd = self.observe(scene, T_world_cam, rng)
+        render_ms = 1e3 * (time.perf_counter() - t0)
+        generator = torch.Generator().manual_seed(int(rng.integers(2**31)))
+        perceived = self.perceive_frame(scene, rgbd, generator)
+        perceived.timing_ms = {"render": render_ms, **perceived.timing_ms}
+        return perceived
+
+    def perceive_frame(
+        self, scene: TabletopScene, rgbd: RGBD, generator: torch.Generator
+    ) -> Perceived:
+        """Instances, categories and pose estimates of one rendered frame. ``scene`` is read
+        only by the oracle perception and, afterwards, to match instances to bodies for the
+        records."""
         t1 = time.perf_counter()
-        estimates: dict[int, PoseEstimate] = {}
-        if self.config.estimator == "oracle":
-            for o in obs.objects:
-                estimates[o.body_id] = _truth(o.category, o.symmetry, o.T_cam_obj, o.size)
-        else:
-            visible = [o for o in obs.objects if len(o.points_cam) >= 32]
-            generator = torch.Generator().manual_seed(int(rng.integers(2**31)))
-            found = self.estimator.estimate_batch(
-                [o.points_cam for o in visible],
-                [o.category for o in visible],
-                num_candidates=self.config.num_candidates,
-                **({"generator": generator} if self.config.estimator == "rfm" else {}),
-            )
-            estimates = {o.body_id: e for o, e in zip(visible, found)}
+        found = self.perception.find(rgbd, scene, generator=generator)
         t2 = time.perf_counter()
-        timing = {"render": 1e3 * (t1 - t0), "estimate": 1e3 * (t2 - t1)}
-        return Perceived(observation=obs, estimates=estimates, timing_ms=timing)
+        objects = [
+            PerceivedObject(instance=inst, points_cam=rgbd.points_cam(inst.mask), estimate=None)
+            for inst in found.instances
+        ]
+        self._estimate(scene, rgbd, objects, generator)
+        t3 = time.perf_counter()
+        # Evaluation only, after perception is done: which scene body each instance is (the
+        # records and the oracle columns read it; planning does not).
+        matched = match_bodies(found.labels, rgbd.seg, [o.body_id for o in scene.objects])
+        for o in objects:
+            o.body_id = matched.get(o.id)
+            if o.body_id is not None:
+                o.T_cam_obj_true = true_T_cam_obj(scene, o.body_id, rgbd.T_world_cam)
+        if self.config.estimator == "oracle":
+            self._true_estimates(scene, rgbd, objects)
+        timing = {
+            **found.timing_ms,
+            "estimate": 1e3 * (t3 - t2),
+            "perceive": 1e3 * (t3 - t1),
+        }
+        return Perceived(
+            rgbd=rgbd,
+            found=found,
+            objects=objects,
+            perception=self.config.perception,
+            timing_ms=timing,
+        )
+
+    def _estimate(self, scene, rgbd, objects: list[PerceivedObject], generator) -> None:
+        """Pose distributions of the known instances with enough points, in one batch."""
+        known = [o for o in objects if o.instance.known and len(o.points_cam) >= MIN_POINTS]
+        if self.config.estimator == "oracle" or not known:
+            return
+        found = self.estimator.estimate_batch(
+            [o.points_cam for o in known],
+            [o.category for o in known],
+            num_candidates=self.config.num_candidates,
+            **({"generator": generator} if self.config.estimator == "rfm" else {}),
+        )
+        for o, estimate in zip(known, found):
+            o.estimate = estimate
+
+    @staticmethod
+    def _true_estimates(scene, rgbd, objects: list[PerceivedObject]) -> None:
+        """The oracle estimator: the true pose of each instance's body (oracle perception
+        only, PipelineConfig checks, so every instance is a body)."""
+        for o in objects:
+            if o.body_id is None or len(o.points_cam) < MIN_POINTS:
+                continue
+            obj = scene.object(o.body_id)
+            o.estimate = _truth(obj.category, obj.symmetry, o.T_cam_obj_true, obj.size)
 
     def plan(
-        self, scene: TabletopScene, perceived: Perceived, body_id: int, rng: np.random.Generator
+        self, scene: TabletopScene, perceived: Perceived, instance_id: int, rng: np.random.Generator
     ) -> GraspPlan | PlanFailure:
-        """Plan a grasp of object ``body_id`` from what was perceived."""
-        obs = perceived.observation
-        estimate = perceived.estimates.get(body_id)
-        if estimate is None:
-            estimate_world = None
-        elif self.config.planner == "oracle":
-            obj = scene.object(body_id)
+        """Plan a grasp of instance ``instance_id`` from what was perceived: its estimate,
+        and the observed depth points of everything else as obstacles."""
+        target = perceived.object(instance_id)
+        if self.config.planner == "oracle":
+            if target.body_id is None:
+                return PlanFailure(
+                    PlanFailureReason.EMPTY_ESTIMATE,
+                    "the oracle planner's instance matches no object of the scene",
+                )
+            obj = scene.object(target.body_id)
             estimate_world = oracle_estimate(
                 category=obj.category,
                 symmetry=obj.symmetry,
-                T_frame_obj=scene.T_world_obj(body_id),
+                T_frame_obj=scene.T_world_obj(target.body_id),
                 frame="world",
                 size=obj.size,
             )
+        elif target.estimate is None:
+            estimate_world = None
         else:
-            estimate_world = estimate.transformed(obs.T_world_cam)
-        others = (obs.rgbd.seg != body_id) & (obs.rgbd.depth > 0)
-        points_world = obs.rgbd.points_world(others)
+            estimate_world = target.estimate.transformed(perceived.T_world_cam)
+        points_world = perceived.rgbd.points_world(perceived.obstacle_mask(instance_id))
         return self.planner.plan(
             estimate_world,
             scene_points_world=points_world,
@@ -208,18 +368,34 @@ class Pipeline:
             rng=rng,
         )
 
-    def execute(self, scene: TabletopScene, plan: GraspPlan | PlanFailure, body_id: int):
-        """Run ``plan`` (or report its failure) on object ``body_id``; an ExecutionResult."""
+    def execute(
+        self,
+        scene: TabletopScene,
+        perceived: Perceived,
+        plan: GraspPlan | PlanFailure,
+        instance_id: int,
+    ) -> ExecutionResult:
+        """Run ``plan`` (or report its failure) on instance ``instance_id``: the path is
+        checked against the observed points only; the physics judges the outcome."""
         if isinstance(plan, PlanFailure):
             return result_of_failure(plan)
-        return execute_plan(scene, plan, target_body=body_id)
+        points_world = perceived.rgbd.points_world(perceived.obstacle_mask(instance_id))
+        plane = perceived.found.plane_world
+        return execute_plan(
+            scene,
+            plan,
+            obstacle_points_world=points_world,
+            table_plane_world=None if plane is None else (plane[:3], float(plane[3])),
+            target_body=perceived.object(instance_id).body_id,
+        )
 
-    def clear_after(self, scene: TabletopScene, body_id: int, result: ExecutionResult) -> list[str]:
-        """After an attempt: a picked object leaves the scene, the arm goes home, the rest
-        settles (so the next view sees the table as it now is). Objects that the pick
-        knocked off the table are taken out of the scene; returns their categories."""
-        if result.outcome == Outcome.SUCCESS:
-            scene.remove_object(body_id)
+    def clear_after(self, scene: TabletopScene, result: ExecutionResult) -> list[str]:
+        """After an attempt: the object the fingers held leaves the scene, the arm goes
+        home, the rest settles (so the next view sees the table as it now is). Objects that
+        the pick knocked off the table are taken out of the scene; returns their
+        categories."""
+        if result.outcome == Outcome.SUCCESS and result.held_body is not None:
+            scene.remove_object(result.held_body)
         scene.panda.open_gripper()
         scene.panda.reset_joints(HOME_Q)
         scene.settle(check=False)
@@ -250,9 +426,10 @@ class Pipeline:
 
         ``on_attempt(attempt)`` is called after each pick; ``observer`` (optional) gets the
         intermediate results: ``observer.perceived(scene, perceived)``,
-        ``observer.planned(scene, perceived, body_id, plan)`` and ``observer.finished(scene,
-        attempt)``. An object that falls off the table while the scene first settles is
-        taken out and not counted as placed."""
+        ``observer.planned(scene, perceived, instance_id, plan)`` and
+        ``observer.finished(scene, attempt)``. An object that falls off the table while the
+        scene first settles is taken out and not counted as placed. Whether the table is
+        clear is the evaluation's judgement (the protocol's stop rule), not the robot's."""
         try:
             scene = self.new_scene(seed, kind=kind, num_objects=num_objects, category=category)
         except OffTableError:
@@ -283,44 +460,69 @@ class Pipeline:
         rng: np.random.Generator,
         observer=None,
     ) -> Attempt:
-        """Observe, estimate every object, plan the most robust pick, execute it."""
-        try:
-            perceived = self.perceive(scene, self.camera_pose(seed, index), rng)
-        except NothingVisibleError as err:
-            target = scene.objects[0]
-            return Attempt(seed, index, target.category, Outcome.EMPTY_ESTIMATE.name, str(err))
-        t0 = time.perf_counter()
-        plans = {}
-        for o in perceived.observation.objects:
-            plans[o.body_id] = self.plan(scene, perceived, o.body_id, rng)
-        plan_ms = 1e3 * (time.perf_counter() - t0) / max(len(plans), 1)
-        body_id = _best_target(plans)
-        plan = plans[body_id]
+        """Observe, find and estimate every object, plan the most robust pick, execute it."""
+        perceived = self.perceive(scene, self.camera_pose(seed, index), rng)
         if observer is not None:
             observer.perceived(scene, perceived)
-            observer.planned(scene, perceived, body_id, plan)
+        refusal = nothing_to_pick(perceived)
+        if refusal is not None:
+            record = Attempt(seed, index, "", *refusal)
+            record.timing_ms.update(perceived.timing_ms)
+            if observer is not None:
+                observer.finished(scene, record)
+            return record
+        t0 = time.perf_counter()
+        plans = {
+            o.id: self.plan(scene, perceived, o.id, rng)
+            for o in perceived.objects
+            if o.estimate is not None
+        }
+        plan_ms = 1e3 * (time.perf_counter() - t0) / max(len(plans), 1)
+        target = best_target(plans)
+        plan = plans[target]
+        if observer is not None:
+            observer.planned(scene, perceived, target, plan)
         t1 = time.perf_counter()
-        result = self.execute(scene, plan, body_id)
+        result = self.execute(scene, perceived, plan, target)
         execute_ms = 1e3 * (time.perf_counter() - t1)
-        record = self.describe(scene, perceived, body_id, plan, result, seed=seed, index=index)
+        record = self.describe(scene, perceived, target, plan, result, seed=seed, index=index)
         record.timing_ms.update(perceived.timing_ms, plan=plan_ms, execute=execute_ms)
         if observer is not None:
             observer.finished(scene, record)
-        record.knocked_off = self.clear_after(scene, body_id, result)
+        record.knocked_off = self.clear_after(scene, result)
         return record
 
-    def describe(self, scene, perceived, body_id, plan, result, *, seed: int, index: int):
-        """The ``Attempt`` record of one executed (or failed) pick."""
-        obj = scene.object(body_id)
-        record = Attempt(seed, index, obj.category, result.outcome.name, result.reason)
-        estimate = perceived.estimates.get(body_id)
-        view = next(o for o in perceived.observation.objects if o.body_id == body_id)
-        if estimate is not None:
-            rot, trans = pose_error(estimate, view.T_cam_obj)
-            record.rot_err_deg, record.trans_err_cm = rot, trans
+    def describe(self, scene, perceived, instance_id, plan, result, *, seed: int, index: int):
+        """The ``Attempt`` record of one executed (or failed) pick: the physics' outcome
+        and, for the evaluation, the truth of the object the target instance is."""
+        target = perceived.object(instance_id)
+        true_category = "" if target.body_id is None else scene.object(target.body_id).category
+        record = Attempt(seed, index, true_category, result.outcome.name, result.reason)
+        record.predicted_category = target.category
+        record.category_confidence = target.instance.confidence
+        if target.estimate is not None and target.T_cam_obj_true is not None:
+            record.rot_err_deg, record.trans_err_cm = pose_error(
+                target.estimate, target.T_cam_obj_true
+            )
         if isinstance(plan, GraspPlan):
             record.grasp, record.robustness = plan.name, float(plan.robustness)
         return record
+
+
+def nothing_to_pick(perceived: Perceived) -> tuple[str, str] | None:
+    """(outcome, reason) when no perceived object can be planned for, else None."""
+    if not perceived.objects:
+        return Outcome.EMPTY_ESTIMATE.name, f"nothing found: {perceived.found.reason}"
+    if any(o.estimate is not None for o in perceived.objects):
+        return None
+    unknown = [o for o in perceived.objects if not o.instance.known]
+    if unknown:
+        return (
+            Outcome.UNKNOWN_OBJECT.name,
+            f"{len(unknown)} object(s) of no known category (best confidence "
+            f"{max(o.instance.confidence for o in unknown):.2f}); nothing attempted",
+        )
+    return Outcome.EMPTY_ESTIMATE.name, f"every object has fewer than {MIN_POINTS} points"
 
 
 def pose_error(estimate: PoseEstimate, T_cam_obj_true: np.ndarray) -> tuple[float, float]:
@@ -338,7 +540,7 @@ def _truth(category: str, symmetry, T_cam_obj: np.ndarray, size: np.ndarray) -> 
     )
 
 
-def _best_target(plans: dict[int, GraspPlan | PlanFailure]) -> int:
+def best_target(plans: dict[int, GraspPlan | PlanFailure]) -> int:
     """The object to pick: the planned one with the highest score, else the first."""
     planned = {b: p for b, p in plans.items() if isinstance(p, GraspPlan)}
     if planned:

@@ -3,7 +3,8 @@
 ``PoseEstimator.from_checkpoint(path).estimate(points_cam, category)`` draws M pose
 candidates from the generative model, scores each by its log-likelihood, fuses them into
 one pose (symmetry-aware) and predicts the box size. ``estimate_batch`` does the same for
-every object of a scene in one batched solve.
+every object of a scene in one batched solve. With a category head beside the checkpoint
+(``perception.category``), ``classify_batch`` predicts each object's category or "unknown".
 """
 
 from __future__ import annotations
@@ -18,6 +19,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from perception.category import (
+    CategoryHead,
+    CategoryPrediction,
+    category_head_paths,
+    load_category_head,
+)
 from perception.checkpoint import CheckpointMeta, load_checkpoint
 from perception.fusion import DEFAULT_FUSION, FusionConfig, fuse
 from perception.methods import LikelihoodMode, SamplerConfig, get_method
@@ -139,22 +146,87 @@ def _homogeneous(R: torch.Tensor, t: torch.Tensor) -> np.ndarray:
 
 
 class PoseEstimator:
-    """A trained model with its categories, symmetries and sampling method."""
+    """A trained model with its categories, symmetries and sampling method, and optionally
+    a category head on its encoder."""
 
-    def __init__(self, model: RFMPoseModel, meta: CheckpointMeta) -> None:
+    def __init__(
+        self,
+        model: RFMPoseModel,
+        meta: CheckpointMeta,
+        category_head: CategoryHead | None = None,
+    ) -> None:
         self.model = model.eval().requires_grad_(False)
         self.meta = meta
         self.method = get_method(meta.method)
         self._category_index = {name: i for i, name in enumerate(meta.categories)}
+        if category_head is not None:
+            unknown = [c for c in category_head.categories if c not in self._category_index]
+            if unknown or category_head.cfg.feature_dim != model.cfg.encoder_dims[-1]:
+                raise ValueError(
+                    f"the category head does not fit this model: categories {unknown} unknown "
+                    f"to it, or feature size {category_head.cfg.feature_dim} != "
+                    f"{model.cfg.encoder_dims[-1]}"
+                )
+        self.category_head = category_head
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path) -> PoseEstimator:
-        """Loads a checkpoint directory or a ``NAME.safetensors`` / ``NAME.json`` pair."""
-        return cls(*load_checkpoint(path))
+    def from_checkpoint(cls, path: str | Path, *, category_head: bool = True) -> PoseEstimator:
+        """Loads a checkpoint directory or a ``NAME.safetensors`` / ``NAME.json`` pair, and
+        (unless ``category_head`` is False) the category head stored beside it when there
+        is one (``perception.category.category_head_paths``); a head fitted on another
+        encoder is refused with a ValueError."""
+        model, meta = load_checkpoint(path)
+        head = None
+        if category_head and any(p.exists() for p in category_head_paths(path)):
+            head = load_category_head(path, model)
+        return cls(model, meta, head)
 
     @property
     def categories(self) -> tuple[str, ...]:
         return self.meta.categories
+
+    @property
+    def has_category_head(self) -> bool:
+        """Whether :meth:`classify_batch` can run."""
+        return self.category_head is not None
+
+    def classify_batch(
+        self, points_cam: Sequence[np.ndarray], *, generator: torch.Generator | None = None
+    ) -> list[CategoryPrediction]:
+        """The category of each of B objects, or "unknown" (one encoder pass each).
+
+        points_cam: B arrays (N_b, 3), metres, camera frame, N_b >= 32 masked points, checked
+        and subsampled as :meth:`estimate_batch` does (``generator`` seeds the subsampling).
+        """
+        if self.category_head is None:
+            raise ValueError(
+                "this estimator has no category head: train one with `flowgrasp "
+                "train-category --checkpoint CHECKPOINT` (it writes NAME.category.safetensors "
+                "+ NAME.category.json beside the checkpoint, which from_checkpoint then loads)"
+            )
+        if generator is not None and not isinstance(generator, torch.Generator):
+            raise ValueError(
+                f"generator must be a torch.Generator or None, got {type(generator).__name__}"
+            )
+        if isinstance(points_cam, np.ndarray) and points_cam.ndim == 2:
+            raise ValueError(
+                f"points_cam must be one (N, 3) array per object, got a single array of shape "
+                f"{points_cam.shape}"
+            )
+        try:
+            if len(points_cam) == 0:
+                raise ValueError("classify_batch needs at least one object")
+        except TypeError as err:
+            raise ValueError(f"points_cam must be a sequence of (N, 3) arrays ({err})") from err
+        points = torch.stack(
+            [
+                self._subsample(self._checked_points(p, i), generator)
+                for i, p in enumerate(points_cam)
+            ]
+        )
+        with torch.no_grad():
+            feature = self.model.encoder(self.model.normalise(points)[0])
+        return self.category_head.predict(feature)
 
     def estimate(
         self,

@@ -19,6 +19,7 @@ MODULES = (
     "tests/perception/test_bad_input_estimator.py",
     "tests/envs/test_bad_input_envs.py",
     "tests/app/test_bad_input_cli.py",
+    "tests/perception/test_capture.py",
 )
 
 HEADER = """# Bad input: what each entry point answers

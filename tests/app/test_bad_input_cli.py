@@ -679,7 +679,7 @@ PICK = _prefixed(
             "--view on a host that is not this computer's",
             ONE_LINE,
             "cannot listen on host '203.0.113.7'",
-            _c("pick --estimator oracle --view --host 203.0.113.7"),
+            _c("pick --estimator oracle --perception oracle --view --host 203.0.113.7"),
         ),
     ],
 )

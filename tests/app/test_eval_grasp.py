@@ -38,7 +38,9 @@ def test_summary_counts_add_up():
         {"episode": 0, "seed": 0, "placed": 3, "attempts": attempts[:2]},
         {"episode": 1, "seed": 1, "placed": 2, "attempts": attempts[2:]},
     ]
-    report = summarise(episodes, scene="clutter", planner="robust", estimator="rfm")
+    report = summarise(
+        episodes, scene="clutter", planner="robust", estimator="rfm", perception="predicted"
+    )
     assert report["attempts"] == 3 == sum(report["outcomes"].values())
     assert report["success_rate"] == pytest.approx(200 / 3)
     assert report["declutter_rate"] == pytest.approx(40.0)
@@ -55,14 +57,15 @@ def test_oracle_episodes_succeed_and_columns_are_paired(tmp_path):
             scene="single",
             planner="oracle",
             estimator="oracle",
-            compare=("random:oracle",),
+            perception="oracle",
+            compare=("random:oracle:oracle",),
             episodes=5,
             workers=2,
             json=out,
         )
     )
     reports = json.loads(out.read_text())["columns"]
-    oracle, random_ = reports["oracle:oracle"], reports["random:oracle"]
+    oracle, random_ = reports["oracle:oracle:oracle"], reports["random:oracle:oracle"]
     # True poses and the oracle planner on these fixed seeds: every pick holds.
     assert oracle["successes"] == oracle["attempts"] == 5, oracle["outcomes"]
     assert set(oracle["per_category"]) == {"mug", "bowl", "bottle", "can", "box"}

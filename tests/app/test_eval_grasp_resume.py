@@ -21,11 +21,12 @@ def _write_record(cfg: EvalGraspConfig, path, *, edit=None) -> None:
     """The record episode 0 of ``cfg`` would leave (hand-written: no physics), its
     fingerprint optionally edited (a code-level setting that has since changed)."""
     digest = fingerprint.checkpoint_sha256(cfg.checkpoint) if cfg.estimator == "rfm" else None
-    fp = column_fingerprint(cfg, (cfg.planner, cfg.estimator), digest)
+    column = (cfg.planner, cfg.estimator, cfg.perception)
+    fp = column_fingerprint(cfg, column, digest)
     fp.update(edit or {})
     attempt = {"episode_seed": cfg.seed, "attempt": 0, "category": "mug"}
     record = {
-        "column": f"{cfg.planner}:{cfg.estimator}",
+        "column": ":".join(column),
         "episode": 0,
         "seed": cfg.seed,
         "placed": 1,
@@ -78,6 +79,8 @@ def test_resume_with_another_setting_is_refused_naming_it(tmp_path, setting):
         ({"depth_noise": False}, "depth_noise: false -> true"),
         ({"max_failures": 3}, "max_failures: 3 -> 2"),
         ({"execution.close_force": 30.0}, "execution.close_force: 30.0 -> 40.0"),
+        # Another category head: the predicted masks' categories may differ.
+        ({"category_head_sha256": "0" * 64}, "category_head_sha256: 000000000000 -> "),
     ],
 )
 def test_records_made_with_other_code_level_settings_are_refused(tmp_path, edit, message):
@@ -117,7 +120,9 @@ def test_matching_records_are_resumed_without_running_anything(tmp_path):
 
 
 def test_overwrite_discards_stale_records(tmp_path):
-    cfg = EvalGraspConfig(planner="oracle", estimator="oracle", episodes=1, workers=1)
+    cfg = EvalGraspConfig(
+        planner="oracle", estimator="oracle", perception="oracle", episodes=1, workers=1
+    )
     out = tmp_path / "over.json"
     records = out.with_suffix(".records.jsonl")
     _write_record(replace(cfg, seed=9), records)
@@ -147,7 +152,9 @@ def test_an_episode_that_raises_is_recorded_as_an_error_and_the_run_goes_on(tmp_
 def test_a_worker_that_died_twice_counts_as_a_failed_error_episode():
     job = EpisodeJob("robust:rfm", 3, 3, "single", 1, "can", PipelineConfig())
     rec = error_record(job, "WorkerDied: its worker died 2 times (last: pid 1 killed by SIGKILL)")
-    report = summarise([rec], scene="single", planner="robust", estimator="rfm")
+    report = summarise(
+        [rec], scene="single", planner="robust", estimator="rfm", perception="predicted"
+    )
     assert report["attempts"] == 1 and report["failures"] == {"ERROR": 1}
     assert report["per_category"]["can"]["successes"] == 0
     assert report["errors"][0]["error"].startswith("WorkerDied")

@@ -1,31 +1,35 @@
-"""The pick pipeline's frames: estimates are camera-frame, planners get world-frame ones."""
+"""The pick pipeline: perceptions, frames of the estimates, what planning may read."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
+from flowgrasp.perceivers import true_T_cam_obj
 from flowgrasp.pipeline import Pipeline, PipelineConfig, pose_error
 from grasping.plan_types import GraspPlan
 
 
 def test_oracle_estimates_are_camera_frame_and_map_to_the_true_world_pose():
-    pipeline = Pipeline(PipelineConfig(estimator="oracle"))
+    pipeline = Pipeline(PipelineConfig(perception="oracle", estimator="oracle"))
     seed = 3
     scene = pipeline.new_scene(seed, kind="clutter", num_objects=3)
     try:
         T_world_cam = pipeline.camera_pose(seed, 0)
         perceived = pipeline.perceive(scene, T_world_cam, np.random.default_rng(0))
-        np.testing.assert_array_equal(perceived.observation.T_world_cam, T_world_cam)
+        np.testing.assert_array_equal(perceived.T_world_cam, T_world_cam)
         assert len(perceived.estimates) >= 2
-        views = {o.body_id: o for o in perceived.observation.objects}
-        for body_id, estimate in perceived.estimates.items():
+        for o in perceived.objects:
+            estimate = o.estimate
             assert estimate.frame == "cam"
-            np.testing.assert_allclose(estimate.T_cam_obj, views[body_id].T_cam_obj, atol=1e-9)
+            T_true = true_T_cam_obj(scene, o.body_id, T_world_cam)
+            np.testing.assert_allclose(estimate.T_cam_obj, T_true, atol=1e-9)
             world = estimate.transformed(T_world_cam)
             assert world.frame == "world"
-            np.testing.assert_allclose(world.T_world_obj, scene.T_world_obj(body_id), atol=1e-6)
-            assert pose_error(estimate, views[body_id].T_cam_obj) == pytest.approx((0.0, 0.0))
+            np.testing.assert_allclose(world.T_world_obj, scene.T_world_obj(o.body_id), atol=1e-6)
+            assert pose_error(estimate, T_true) == pytest.approx((0.0, 0.0))
+            assert o.category == scene.object(o.body_id).category
     finally:
         scene.close()
 
@@ -34,17 +38,68 @@ def test_oracle_estimates_are_camera_frame_and_map_to_the_true_world_pose():
 def test_the_planner_gets_the_estimate_in_the_world_frame(planner):
     # 'mean' plans on the perceived (camera-frame) estimate moved to the world, 'oracle' on
     # the true world pose: either way the grasp lies on the object, not 0.7 m away.
-    pipeline = Pipeline(PipelineConfig(estimator="oracle", planner=planner))
+    pipeline = Pipeline(PipelineConfig(perception="oracle", estimator="oracle", planner=planner))
     seed = 0
     scene = pipeline.new_scene(seed, kind="single")
     try:
         rng = np.random.default_rng(0)
         perceived = pipeline.perceive(scene, pipeline.camera_pose(seed, 0), rng)
-        (body_id,) = perceived.estimates
-        plan = pipeline.plan(scene, perceived, body_id, rng)
+        (instance,) = perceived.estimates
+        plan = pipeline.plan(scene, perceived, instance, rng)
         assert isinstance(plan, GraspPlan), plan
-        T_world_obj = scene.T_world_obj(body_id)
-        gap = np.linalg.norm(plan.T_world_grasp[:3, 3] - T_world_obj[:3, 3])
-        assert gap < 0.5 * np.linalg.norm(scene.object(body_id).size), gap
+        body = perceived.object(instance).body_id
+        gap = np.linalg.norm(plan.T_world_grasp[:3, 3] - scene.T_world_obj(body)[:3, 3])
+        assert gap < 0.5 * np.linalg.norm(scene.object(body).size), gap
     finally:
         scene.close()
+
+
+class _Blindfold:
+    """A scene whose objects cannot be read: the predicted perception must not need them."""
+
+    def __init__(self, scene) -> None:
+        self.panda = scene.panda
+
+    def __getattr__(self, name):
+        raise AssertionError(f"the predicted perception read scene.{name}")
+
+
+def test_predicted_perception_reads_nothing_of_the_scene_but_the_robot():
+    pipeline = Pipeline(PipelineConfig())
+    seed = 4
+    scene = pipeline.new_scene(seed, kind="clutter", num_objects=4)
+    try:
+        rgbd = pipeline.observe(scene, pipeline.camera_pose(seed, 0), np.random.default_rng(0))
+        found = pipeline.perception.find(rgbd, _Blindfold(scene), torch.Generator().manual_seed(0))
+        assert len(found.instances) >= 3
+        # Matching is evaluation, done afterwards with the truth: most instances are objects.
+        perceived = pipeline.perceive_frame(scene, rgbd, torch.Generator().manual_seed(0))
+        matched = [o for o in perceived.objects if o.body_id is not None]
+        assert len(matched) >= 3
+        right = sum(o.category == scene.object(o.body_id).category for o in matched)
+        assert right >= len(matched) - 1
+    finally:
+        scene.close()
+
+
+def test_obstacles_are_the_observed_points_without_the_target_and_the_robot():
+    pipeline = Pipeline(PipelineConfig(perception="oracle"))
+    seed = 5
+    scene = pipeline.new_scene(seed, kind="clutter", num_objects=3)
+    try:
+        perceived = pipeline.perceive(
+            scene, pipeline.camera_pose(seed, 0), np.random.default_rng(0)
+        )
+        target = perceived.objects[0]
+        mask = perceived.obstacle_mask(target.id)
+        assert not np.any(mask & target.instance.mask)
+        assert not np.any(mask & perceived.found.ignore)
+        others = [o for o in perceived.objects if o.id != target.id]
+        assert all(np.all(mask[o.instance.mask]) for o in others)
+    finally:
+        scene.close()
+
+
+def test_an_oracle_estimator_needs_the_oracle_perception():
+    with pytest.raises(ValueError, match="perception 'oracle'"):
+        PipelineConfig(estimator="oracle")

@@ -13,7 +13,7 @@ from flowgrasp.pipeline import Pipeline, PipelineConfig
 
 @pytest.fixture(scope="module")
 def pipeline():
-    return Pipeline(PipelineConfig(estimator="oracle", planner="oracle"))
+    return Pipeline(PipelineConfig(perception="oracle", estimator="oracle", planner="oracle"))
 
 
 def _push_off(scene, body: int) -> None:
@@ -29,7 +29,8 @@ def test_clear_after_takes_out_what_was_knocked_off(pipeline, outcome):
     target, other, pushed = (o.body_id for o in scene.objects)
     category = scene.object(pushed).category
     _push_off(scene, pushed)
-    knocked = pipeline.clear_after(scene, target, ExecutionResult(outcome, "test"))
+    held = target if outcome == Outcome.SUCCESS else None
+    knocked = pipeline.clear_after(scene, ExecutionResult(outcome, "test", held_body=held))
     assert knocked == [category]
     kept = [other] if outcome == Outcome.SUCCESS else [target, other]
     assert [o.body_id for o in scene.objects] == kept
@@ -39,7 +40,8 @@ def test_an_attempt_that_knocks_an_object_off_records_it(pipeline, monkeypatch):
     scene = pipeline.new_scene(6, kind="clutter", num_objects=2)
     bodies = [o.body_id for o in scene.objects]
 
-    def execute(scene, plan, body_id):  # a pick that shoves the other object off the table
+    def execute(scene, perceived, plan, instance_id):  # shoves the other object off the table
+        body_id = perceived.object(instance_id).body_id
         (bystander,) = (b for b in bodies if b != body_id)
         _push_off(scene, bystander)
         return ExecutionResult(Outcome.MISSED, "pushed its neighbour away")
@@ -61,9 +63,11 @@ def test_an_object_that_falls_off_at_reset_is_not_placed(pipeline, monkeypatch):
         return scene
 
     monkeypatch.setattr(Pipeline, "new_scene", dropping)
-    monkeypatch.setattr(
-        pipeline, "execute", lambda scene, plan, body_id: ExecutionResult(Outcome.SUCCESS, "")
-    )
+    def execute(scene, perceived, plan, instance_id):  # the physics: it holds its target
+        held = perceived.object(instance_id).body_id
+        return ExecutionResult(Outcome.SUCCESS, "", held_body=held)
+
+    monkeypatch.setattr(pipeline, "execute", execute)
     attempts, placed = pipeline.run_episode(8, kind="clutter", num_objects=3)
     assert placed == 2
     assert [a.outcome for a in attempts] == ["SUCCESS", "SUCCESS"]

@@ -1,4 +1,5 @@
-"""Grasp execution in PyBullet: the grasp frame, collision-checked paths, oracle picks."""
+"""Grasp execution in PyBullet: the grasp frame, paths checked against what was observed,
+what was held, oracle picks (collisions while moving: ``test_collisions``)."""
 
 from __future__ import annotations
 
@@ -7,11 +8,13 @@ import dataclasses
 import numpy as np
 import pybullet as p
 import pytest
+from execute_helpers import NO_POINTS, TABLE_PLANE, oracle_plan, sim_state, single_scene
 
 from envs.categories import CATEGORY_NAMES, make_instance
 from envs.execute import (
     ExecutionResult,
     Outcome,
+    _nearest_object,
     execute_plan,
     result_of_failure,
     scene_points_world,
@@ -21,7 +24,6 @@ from envs.scene import TABLE_TOP_Z, SceneConfig, TabletopScene
 from grasping.frames import make_T, rot_x, rotation_angle
 from grasping.kinematics import PandaKinematics
 from grasping.planners import (
-    GraspPlan,
     PlanFailure,
     PlanFailureReason,
     make_planner,
@@ -40,11 +42,6 @@ def kinematics() -> PandaKinematics:
 @pytest.fixture(scope="module")
 def cache_dir(tmp_path_factory: pytest.TempPathFactory):
     return tmp_path_factory.mktemp("objects")
-
-
-def _scene(category: str, cache_dir) -> TabletopScene:
-    config = SceneConfig(categories=(category,), clutter_fraction=0.0)
-    return TabletopScene(config=config, cache_dir=cache_dir)
 
 
 def _set_arm(scene: TabletopScene, q: np.ndarray, finger: float = 0.02) -> None:
@@ -77,7 +74,7 @@ def test_shape_priors_match_the_generated_objects(category: str) -> None:
 def test_grasp_frame_matches_pybullet(kinematics: PandaKinematics, cache_dir) -> None:
     """pytorch-kinematics FK equals PyBullet's panda_grasptarget; its z axis points from the
     hand to the fingertips and its y axis is the finger travel direction."""
-    scene = _scene("can", cache_dir)
+    scene = single_scene("can", cache_dir)
     try:
         rng = np.random.default_rng(0)
         for _ in range(5):
@@ -97,27 +94,15 @@ def test_grasp_frame_matches_pybullet(kinematics: PandaKinematics, cache_dir) ->
         scene.close()
 
 
-def test_blocked_path_is_refused_without_moving_anything(kinematics, cache_dir) -> None:
-    """A pre-grasp inside the table is caught before execution, and the check leaves the
-    simulation exactly as it was."""
-    scene = _scene("can", cache_dir)
+@pytest.mark.parametrize("plane", [None, TABLE_PLANE])
+def test_blocked_path_is_refused_without_moving_anything(kinematics, cache_dir, plane) -> None:
+    """A pre-grasp inside the table is caught before execution, from the observed table
+    points or from the table plane, and the check leaves the simulation exactly as it was."""
+    scene = single_scene("can", cache_dir)
     try:
         obj = scene.reset(3, kind="single")[0]
         rng = np.random.default_rng(0)
-        estimate = oracle_estimate(
-            category=obj.category,
-            symmetry=obj.symmetry,
-            T_frame_obj=scene.T_world_obj(obj.body_id),
-            frame="world",
-            size=obj.size,
-        )
-        plan = make_planner("oracle", kinematics=kinematics).plan(
-            estimate,
-            scene_points_world=scene_points_world(scene, target_body=obj.body_id, rng=rng),
-            q_current=scene.panda.joint_positions(),
-            rng=rng,
-        )
-        assert isinstance(plan, GraspPlan)
+        plan, points = oracle_plan(scene, kinematics, obj, rng)
         under = make_T(rot_x(np.pi), np.array([0.45, 0.25, TABLE_TOP_Z - 0.03]))[None]
         ik = kinematics.solve_grasps(
             T_world_pregrasp=under,
@@ -128,15 +113,88 @@ def test_blocked_path_is_refused_without_moving_anything(kinematics, cache_dir) 
         )
         assert ik.ok[0]
         bad = dataclasses.replace(plan, q_pregrasp=ik.q_pregrasp[0])
-        q_before = scene.panda.joint_positions()
-        T_before = scene.T_world_obj(obj.body_id)
-        result = execute_plan(scene, bad, target_body=obj.body_id)
+        before = sim_state(scene)
+        result = execute_plan(
+            scene,
+            bad,
+            obstacle_points_world=points if plane is None else NO_POINTS,
+            table_plane_world=plane,
+            target_body=obj.body_id,
+        )
         assert result.outcome == Outcome.PATH_IN_COLLISION
-        assert "table" in result.reason and result.steps == 0
-        assert np.array_equal(scene.panda.joint_positions(), q_before)
-        assert np.array_equal(scene.T_world_obj(obj.body_id), T_before)
+        assert ("table plane" if plane else "observed points") in result.reason
+        assert result.steps == 0
+        after = sim_state(scene)
+        assert np.array_equal(after[0], before[0])
+        assert all(np.array_equal(a, b) for a, b in zip(after[1], before[1]))
     finally:
         scene.close()
+
+
+def test_observed_wall_refuses_the_path_that_runs_without_it(kinematics, cache_dir) -> None:
+    """A shell of observed points around the pre-grasp (any path there must cross it) is
+    refused before moving, direct or via the ready pose; the same plan with nothing observed
+    runs, and the object it lifts is the one reported held."""
+    scene = single_scene("can", cache_dir)
+    try:
+        obj = scene.reset(4, kind="single")[0]
+        rng = np.random.default_rng(4)
+        plan, _ = oracle_plan(scene, kinematics, obj, rng)
+        direction = rng.normal(size=(4000, 3))
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        wall = plan.T_world_pregrasp[:3, 3] + 0.15 * direction
+        before = sim_state(scene)
+        refused = execute_plan(scene, plan, obstacle_points_world=wall, target_body=obj.body_id)
+        assert refused.outcome == Outcome.PATH_IN_COLLISION, refused
+        assert "pre-grasp" in refused.reason and "observed points" in refused.reason
+        assert refused.steps == 0 and np.array_equal(sim_state(scene)[0], before[0])
+        done = execute_plan(scene, plan, obstacle_points_world=NO_POINTS, target_body=None)
+        assert done.outcome == Outcome.SUCCESS, done
+        assert done.held_body == obj.body_id and done.steps > 0
+        assert done.height_above_table >= 0.10 and all(scene.panda.fingers_touching(obj.body_id))
+    finally:
+        scene.close()
+
+
+def test_any_object_held_is_the_success_the_physics_decides(kinematics, cache_dir) -> None:
+    """Told the wrong target, a pick that lifts another object still succeeds: ``held_body``
+    is the object in the air between the fingers, and the reason says it was not the
+    target."""
+    config = SceneConfig(clutter_fraction=1.0)
+    scene = TabletopScene(config=config, cache_dir=cache_dir)
+    try:
+        objects = scene.reset(0, kind="clutter")
+        obj, other = objects[0], objects[1]
+        rng = np.random.default_rng(0)
+        plan, points = oracle_plan(scene, kinematics, obj, rng)
+        result = execute_plan(scene, plan, obstacle_points_world=points, target_body=other.body_id)
+        assert result.outcome == Outcome.SUCCESS, result
+        assert result.held_body == obj.body_id
+        assert f"not the target {other.category} (body {other.body_id})" in result.reason
+        T = scene.T_world_obj(obj.body_id)
+        lowest = (np.concatenate(obj.instance.collision_pieces) @ T[2, :3] + T[2, 3]).min()
+        assert lowest - TABLE_TOP_Z >= 0.10 and all(scene.panda.fingers_touching(obj.body_id))
+        assert result.height_above_table == pytest.approx(lowest - TABLE_TOP_Z)
+    finally:
+        scene.close()
+
+
+def test_without_a_target_the_object_at_the_grasp_is_judged(kinematics, cache_dir) -> None:
+    """With no target named, the object judged (tipped, reasons) is the one the plan's grasp
+    point is on: for oracle plans of several objects in clutter, the one planned for."""
+    scene = TabletopScene(config=SceneConfig(clutter_fraction=1.0), cache_dir=cache_dir)
+    checked = 0
+    try:
+        for seed in range(3):
+            objects = scene.reset(seed, kind="clutter")
+            for obj in objects[:2]:
+                plan, _ = oracle_plan(scene, kinematics, obj, np.random.default_rng(seed))
+                nearest = _nearest_object(scene, plan.T_world_grasp[:3, 3])
+                assert nearest == obj.body_id, (seed, obj.category, nearest)
+                checked += 1
+    finally:
+        scene.close()
+    assert checked == 6
 
 
 def test_planning_failures_map_to_outcomes() -> None:
@@ -156,15 +214,20 @@ def _pick(scene, planner, seed: int) -> tuple[ExecutionResult, object]:
         frame="world",
         size=obj.size,
     )
+    points = scene_points_world(scene, target_body=obj.body_id, rng=rng)
     plan = planner.plan(
-        estimate,
-        scene_points_world=scene_points_world(scene, target_body=obj.body_id, rng=rng),
-        q_current=scene.panda.joint_positions(),
-        rng=rng,
+        estimate, scene_points_world=points, q_current=scene.panda.joint_positions(), rng=rng
     )
     if isinstance(plan, PlanFailure):
         return result_of_failure(plan), obj
-    return execute_plan(scene, plan, target_body=obj.body_id), obj
+    result = execute_plan(
+        scene,
+        plan,
+        obstacle_points_world=points,
+        table_plane_world=TABLE_PLANE,
+        target_body=obj.body_id,
+    )
+    return result, obj
 
 
 def _fits_gripper(scene: TabletopScene, obj) -> bool:
@@ -180,7 +243,7 @@ def _fits_gripper(scene: TabletopScene, obj) -> bool:
 def test_oracle_picks_succeed(kinematics: PandaKinematics, cache_dir, category: str) -> None:
     """At least 9 of 10 seeded single-object picks succeed with the oracle planner, and a
     success leaves the object in the air, off the table, between both fingers."""
-    scene = _scene(category, cache_dir)
+    scene = single_scene(category, cache_dir)
     planner = make_planner("oracle", kinematics=kinematics)
     successes, attempts, seed = 0, 0, 0
     try:
@@ -194,6 +257,7 @@ def test_oracle_picks_succeed(kinematics: PandaKinematics, cache_dir, category: 
             if result.outcome != Outcome.SUCCESS:
                 continue
             successes += 1
+            assert result.held_body == obj.body_id
             table_contacts = p.getContactPoints(
                 bodyA=obj.body_id, bodyB=scene.table_id, physicsClientId=scene.client
             )

@@ -1,0 +1,193 @@
+"""`flowgrasp estimate --capture DIR`: objects, categories and poses of an RGB-D capture file.
+
+No simulator: the capture is read by ``perception.capture.read_capture`` (its formats and
+checks are there), segmented unless it holds an instance mask, classified unless it names
+the categories, and every known object's pose distribution is estimated with the shipped
+model (``perception.frame.estimate_frame``). Writes ``{"objects": [...], "timing_ms"}``
+as JSON (stdout, or ``--json``), optionally an overlay PNG (projected boxes and axes on the
+colour image) and the web UI.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from flowgrasp.pipeline import DEFAULT_CHECKPOINT
+
+
+@dataclass(frozen=True)
+class EstimateConfig:
+    """Options of `flowgrasp estimate`."""
+
+    capture: Path
+    """Capture directory (color.png, depth.png|npy|exr, meta.json, optional mask.png and
+    categories.json) or GenPose++-style files (PREFIX_color.png, ...)."""
+    json: Path | None = None
+    """Write the result here (default: print it)."""
+    overlay: Path | None = None
+    """Write the colour image with the projected boxes and axes here (PNG)."""
+    samples: bool = False
+    """Include every pose sample and its log-likelihood in the JSON."""
+    use_mask: bool = True
+    """Use the capture's mask.png / categories.json when it has them (else segment and
+    classify anyway)."""
+    checkpoint: Path = DEFAULT_CHECKPOINT
+    """Estimator checkpoint (its category head beside it)."""
+    num_candidates: int = 50
+    """Pose candidates per object."""
+    seed: int = 0
+    """Seeds the subsampling and the sampling."""
+    view: bool = False
+    """Serve the web UI with the capture's points and the estimates until Ctrl-C."""
+    port: int = 8080
+    """Port of the web UI (the next free one if taken)."""
+    host: str = "127.0.0.1"
+    """Address the web UI binds to."""
+
+    def __post_init__(self) -> None:
+        from flowgrasp.view.config import check_port
+
+        if self.num_candidates < 1:
+            raise ValueError(f"num_candidates must be >= 1, got {self.num_candidates}")
+        check_port(self.port)
+        for name in ("json", "overlay"):
+            path = getattr(self, name)
+            if path is not None and Path(path).is_dir():
+                raise ValueError(f"--{name} {path} is a directory; give a file name")
+
+
+def estimate_capture(cfg: EstimateConfig):
+    """(the capture, the ``FrameResult``) of ``cfg.capture``."""
+    import torch
+
+    from perception.capture import read_capture
+    from perception.estimator import PoseEstimator
+    from perception.frame import estimate_frame
+
+    capture = read_capture(cfg.capture)
+    estimator = PoseEstimator.from_checkpoint(cfg.checkpoint)
+    mask = capture.mask if cfg.use_mask else None
+    categories = capture.categories if cfg.use_mask else None
+    result = estimate_frame(
+        estimator,
+        depth=capture.depth,
+        K=capture.intrinsics.K,
+        color=capture.color,
+        mask=mask,
+        categories=categories,
+        T_world_cam=capture.T_world_cam,
+        num_candidates=cfg.num_candidates,
+        generator=torch.Generator().manual_seed(cfg.seed),
+    )
+    return capture, result
+
+
+def result_json(capture, result, *, samples: bool, use_mask: bool = True) -> dict:
+    """The output schema: objects (id, category, category_confidence, T_cam_obj, size,
+    num_points[, samples_T_cam_obj, log_likelihoods]), timing_ms, where the instances and
+    categories came from, and why nothing was found (if so)."""
+    given = use_mask and capture.mask is not None
+    named = use_mask and capture.categories is not None
+    payload = {
+        "capture": capture.source,
+        "instances": "capture mask" if given else "segmented",
+        "categories": "capture" if named else "predicted",
+        "objects": [o.to_dict(samples=samples) for o in result.objects],
+        "timing_ms": {k: round(v, 2) for k, v in result.timing_ms.items()},
+    }
+    if result.reason:
+        payload["reason"] = result.reason
+    return payload
+
+
+def run(cfg: EstimateConfig) -> int:
+    from perception.overlay import draw_overlay, save_png
+
+    capture, result = estimate_capture(cfg)
+    payload = result_json(capture, result, samples=cfg.samples, use_mask=cfg.use_mask)
+    text = json.dumps(payload, indent=2)
+    if cfg.json is None:
+        print(text)
+    else:
+        cfg.json.parent.mkdir(parents=True, exist_ok=True)
+        cfg.json.write_text(text + "\n")
+        found = ", ".join(f"{o.category} {o.category_confidence:.2f}" for o in result.objects)
+        print(f"{len(result.objects)} object(s): {found or result.reason}; wrote {cfg.json}")
+    if cfg.overlay is not None:
+        drawn = [o.to_dict() for o in result.objects if o.estimate is not None]
+        image = draw_overlay(capture, drawn, labels=result.labels)
+        cfg.overlay.parent.mkdir(parents=True, exist_ok=True)
+        save_png(cfg.overlay, image)
+        print(f"wrote {cfg.overlay}", file=sys.stderr if cfg.json is None else sys.stdout)
+    if cfg.view:
+        _serve(cfg, capture, result)
+    return 0
+
+
+def _serve(cfg: EstimateConfig, capture, result) -> None:
+    """The web UI on the capture: its coloured points (world frame if it has a camera pose,
+    else the camera's) and each object's pose distribution."""
+    import time
+
+    from flowgrasp.view.app import ViewerApp
+    from flowgrasp.view.config import ViewConfig
+    from flowgrasp.view.snapshot import ObjectView, Panel, PointCloud, PoseCandidates, Snapshot
+
+    T_world_cam = np.eye(4) if capture.T_world_cam is None else capture.T_world_cam
+    valid = capture.depth > 0
+    points = capture.points_cam(valid) @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+    objects, poses = [], []
+    for o in result.objects:
+        if o.estimate is None:
+            continue
+        name = f"{o.category}_{o.id}"
+        world = o.estimate.transformed(T_world_cam)
+        box = _box_mesh(world.size)
+        objects.append(
+            ObjectView(
+                name=name,
+                category=o.category,
+                mesh_vertices=box[0],
+                mesh_faces=box[1],
+                T_world_obj=world.T_world_obj,
+                color=(200, 200, 200),
+            )
+        )
+        poses.append(
+            PoseCandidates(
+                object_name=name,
+                samples_T_world_obj=world.samples_T_world_obj,
+                log_likelihoods=world.log_likelihoods,
+                T_world_fused=world.T_world_obj,
+                size=world.size,
+            )
+        )
+    snapshot = Snapshot(
+        objects=tuple(objects),
+        point_cloud=PointCloud(points_world=points, colors=capture.color[valid]),
+        poses=tuple(poses),
+        panel=Panel(stage="estimate", timings_ms=result.timing_ms),
+    )
+    app = ViewerApp(None, cfg=ViewConfig(host=cfg.host, port=cfg.port))
+    app.show(snapshot)
+    print(f"web UI: {app.url} (Ctrl-C to stop)", flush=True)
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        app.close()
+
+
+def _box_mesh(size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(8, 3) vertices and (12, 3) faces of a box of extents ``size`` centred at 0."""
+    import trimesh
+
+    box = trimesh.creation.box(extents=np.asarray(size, float))
+    return np.asarray(box.vertices), np.asarray(box.faces)

@@ -1,0 +1,216 @@
+"""What a camera frame becomes before any pose is estimated: instances and their categories.
+
+Two perceptions with one interface, chosen in one place (``make_perception``), so the
+pipeline has no oracle branches:
+
+- ``PredictedPerception`` (the default): the table plane and the objects above it from the
+  depth and colour alone (``perception.segmentation``), then each instance's category from
+  the estimator's category head (``PoseEstimator.classify_batch``); an instance below the
+  head's confidence or beyond its out-of-distribution threshold is ``unknown``.
+- ``OraclePerception`` (``--perception oracle``): the simulator's instance masks and true
+  categories; reported as its own column, never the default.
+
+Both fit the table plane from the depth (planning needs it in either case), and both ignore
+the robot's own pixels: the robot knows its body (a real one renders its model at its joint
+state); the simulator's mask of the Panda stands in for that self-filter, nothing else of
+the simulator's truth is read at run time by ``PredictedPerception``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+
+from envs.transforms import invert
+from perception.category import UNKNOWN
+
+if TYPE_CHECKING:
+    from envs.camera import RGBD
+    from envs.scene import TabletopScene
+    from perception.estimator import PoseEstimator
+
+PerceptionName = Literal["predicted", "oracle"]
+
+
+@dataclass
+class FoundInstance:
+    """One object instance in a frame, before its pose is estimated."""
+
+    id: int
+    """Its label in ``Found.labels`` (1..K)."""
+    mask: np.ndarray
+    """(H, W) bool, its pixels with valid depth."""
+    category: str
+    """Predicted (or, for the oracle, true) category; ``UNKNOWN`` if none is recognised."""
+    confidence: float
+    """Calibrated probability of ``category`` (1.0 for the oracle)."""
+
+    @property
+    def known(self) -> bool:
+        return self.category != UNKNOWN
+
+
+@dataclass
+class Found:
+    """The instances of one frame and the table they stand on."""
+
+    labels: np.ndarray
+    """(H, W) int32 instance label per pixel, 0 = background (table, robot, nothing)."""
+    instances: list[FoundInstance]
+    plane_world: np.ndarray | None
+    """(4,) table plane (n, d) in the world frame, n . x + d = 0, n up; None if none fits."""
+    reason: str
+    """'' when instances were found, else why none was (no plane, nothing above it, ...)."""
+    ignore: np.ndarray
+    """(H, W) bool, the robot's own pixels (never an object, never an obstacle)."""
+    timing_ms: dict[str, float] = field(default_factory=dict)
+
+
+def robot_pixels(rgbd: RGBD, scene: TabletopScene) -> np.ndarray:
+    """(H, W) bool, the pixels of the robot's own body (its self-filter)."""
+    if scene.panda is None:
+        return np.zeros(rgbd.depth.shape, dtype=bool)
+    return rgbd.seg == scene.panda.body_id
+
+
+def _segment(rgbd: RGBD, ignore: np.ndarray):
+    from perception.segmentation import segment
+
+    return segment(
+        rgbd.rgb, rgbd.depth, rgbd.intrinsics.K, T_world_cam=rgbd.T_world_cam, ignore=ignore
+    )
+
+
+def _plane_world(plane_cam: np.ndarray | None, T_world_cam: np.ndarray) -> np.ndarray | None:
+    """A camera-frame plane (n, d) moved to the world frame."""
+    if plane_cam is None:
+        return None
+    n_cam, d = np.asarray(plane_cam[:3], float), float(plane_cam[3])
+    n_world = T_world_cam[:3, :3] @ n_cam
+    # A point on the plane: -d n in the camera frame.
+    on_plane = T_world_cam[:3, :3] @ (-d * n_cam) + T_world_cam[:3, 3]
+    return np.concatenate([n_world, [-float(n_world @ on_plane)]])
+
+
+class PredictedPerception:
+    """Segmentation from depth and colour, categories from the estimator's head."""
+
+    name: PerceptionName = "predicted"
+
+    def __init__(self, classifier: PoseEstimator) -> None:
+        if not classifier.has_category_head:
+            raise ValueError(
+                "predicted perception needs the estimator's category head beside its "
+                "checkpoint (NAME.category.safetensors); train one with "
+                "`flowgrasp train-category`, or run with --perception oracle"
+            )
+        self.classifier = classifier
+
+    def find(self, rgbd: RGBD, scene: TabletopScene, generator=None) -> Found:
+        from perception.frame import find_instances
+
+        ignore = robot_pixels(rgbd, scene)
+        seg, found, timing = find_instances(
+            self.classifier,
+            depth=rgbd.depth,
+            K=rgbd.intrinsics.K,
+            color=rgbd.rgb,
+            T_world_cam=rgbd.T_world_cam,
+            ignore=ignore,
+            generator=generator,
+        )
+        instances = [
+            FoundInstance(id=i, mask=m, category=category, confidence=confidence)
+            for i, m, category, confidence in found
+        ]
+        return Found(
+            labels=seg.labels,
+            instances=instances,
+            plane_world=_plane_world(seg.plane_cam, rgbd.T_world_cam),
+            reason=seg.reason,
+            ignore=ignore,
+            timing_ms=timing,
+        )
+
+
+class OraclePerception:
+    """The simulator's instance masks and true categories (an explicit oracle)."""
+
+    name: PerceptionName = "oracle"
+
+    def __init__(self, min_pixels: int = 50) -> None:
+        self.min_pixels = min_pixels
+        """Objects with fewer valid depth pixels are not seen (as ``envs.observation``)."""
+
+    def find(self, rgbd: RGBD, scene: TabletopScene, generator=None) -> Found:
+        import time
+
+        ignore = robot_pixels(rgbd, scene)
+        tick = time.perf_counter()
+        # The plane comes from the depth, as for the predicted perception, so both columns
+        # plan against the same kind of geometry.
+        plane = _plane_world(_segment(rgbd, ignore).plane_cam, rgbd.T_world_cam)
+        labels = np.zeros(rgbd.depth.shape, dtype=np.int32)
+        instances = []
+        for k, obj in enumerate(scene.objects, start=1):
+            mask = (rgbd.seg == obj.body_id) & (rgbd.depth > 0)
+            if int(mask.sum()) < self.min_pixels:
+                continue
+            labels[mask] = k
+            instances.append(FoundInstance(id=k, mask=mask, category=obj.category, confidence=1.0))
+        reason = "" if instances else "no object has enough valid depth pixels in this view"
+        return Found(
+            labels=labels,
+            instances=instances,
+            plane_world=plane,
+            reason=reason,
+            ignore=ignore,
+            timing_ms={"segment": 1e3 * (time.perf_counter() - tick), "classify": 0.0},
+        )
+
+
+def make_perception(name: PerceptionName, classifier_loader):
+    """The perception called ``name``; ``classifier_loader()`` gives the estimator whose
+    category head the predicted perception uses (loaded only when needed)."""
+    if name == "predicted":
+        return PredictedPerception(classifier_loader())
+    if name == "oracle":
+        return OraclePerception()
+    raise ValueError(f"unknown perception {name!r}; expected 'predicted' or 'oracle'")
+
+
+def match_bodies(
+    labels: np.ndarray, seg: np.ndarray, body_ids: list[int], *, min_iou: float = 0.5
+) -> dict[int, int]:
+    """Evaluation only: instance label -> the scene body whose true mask it overlaps with
+    IoU >= ``min_iou`` (each body matched at most once, best IoU first).
+
+    labels: (H, W) predicted instance labels (0 = none); seg: (H, W) true body id per pixel.
+    """
+    ids = [int(i) for i in np.unique(labels) if i > 0]
+    if not ids or not body_ids:
+        return {}
+    pred = labels.ravel()
+    true = seg.ravel()
+    iou = np.zeros((len(ids), len(body_ids)))
+    for a, i in enumerate(ids):
+        mine = pred == i
+        for b, body in enumerate(body_ids):
+            theirs = true == body
+            union = np.count_nonzero(mine | theirs)
+            iou[a, b] = np.count_nonzero(mine & theirs) / union if union else 0.0
+    out: dict[int, int] = {}
+    for flat in np.argsort(-iou, axis=None):
+        a, b = np.unravel_index(flat, iou.shape)
+        if iou[a, b] < min_iou:
+            break
+        if ids[a] not in out and body_ids[b] not in out.values():
+            out[ids[a]] = body_ids[b]
+    return out
+
+
+def true_T_cam_obj(scene: TabletopScene, body_id: int, T_world_cam: np.ndarray) -> np.ndarray:
+    """Evaluation only: (4, 4) true pose of ``body_id`` in the camera frame."""
+    return invert(T_world_cam) @ scene.T_world_obj(body_id)

@@ -1,0 +1,307 @@
+"""Category prediction: a small head on the pose model's frozen point encoder.
+
+The pose model's PointNet feature of the normalised points, (B, D) with D = 256, feeds an
+MLP (``CategoryHead``). Its logits divided by a temperature give calibrated probabilities
+over the known categories. Its last hidden layer, (B, H), gives the out-of-distribution
+(OOD) score: the smallest over classes of the Gaussian negative log-density
+``(e - mu_k)^T S_k^-1 (e - mu_k) + log det S_k`` (per-class Mahalanobis with a log-det
+term), the Gaussians fitted on the training split. An object is ``UNKNOWN`` when its
+calibrated confidence is below ``min_confidence`` or its OOD score above ``max_ood_score``.
+
+Both thresholds, and the temperature, come from in-distribution validation objects only
+(``perception.train_category``): no out-of-category shape is used to fit anything, so
+rejection rates measured on any OOD family are not fitted to that family.
+
+Storage beside the pose checkpoint (``category_head_paths``): ``NAME.category.safetensors``
+(weights, feature standardisation, class Gaussians) + ``NAME.category.json`` (config,
+categories, calibration, the SHA-256 of the pose checkpoint it was fitted on and of that
+checkpoint's encoder weights); for a run directory, ``category.safetensors`` +
+``category.json`` in it. A head never loads against another encoder.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+from safetensors.torch import save_file
+from torch import nn
+
+from perception.checkpoint import _atomic, _load_into, _read_json, _read_tensors, checkpoint_paths
+from perception.networks import RFMPoseModel
+
+__all__ = [
+    "UNKNOWN",
+    "Calibration",
+    "CategoryHead",
+    "CategoryPrediction",
+    "HeadConfig",
+    "category_head_paths",
+    "checkpoint_sha256",
+    "encoder_sha256",
+    "fit_temperature",
+    "load_category_head",
+    "save_category_head",
+]
+
+UNKNOWN = "unknown"
+"""The category of an object the head does not recognise."""
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class CategoryPrediction:
+    """The category of one object."""
+
+    category: str
+    """The most probable known category, or ``UNKNOWN`` when rejected (``known`` False)."""
+    confidence: float
+    """Calibrated probability of the most probable known category, in (0, 1]."""
+    probabilities: dict[str, float]
+    """Calibrated probability of every known category (they sum to 1)."""
+    ood_score: float
+    """Out-of-distribution score (a negative log-density, nats + const); higher = stranger."""
+    known: bool
+    """False when the confidence is under the head's threshold or the score above its."""
+
+
+@dataclass(frozen=True)
+class HeadConfig:
+    """Architecture of :class:`CategoryHead`; stored in the head's JSON."""
+
+    feature_dim: int = 256
+    """D: size of the pose encoder's feature (its last width)."""
+    hidden: tuple[int, ...] = (128, 128)
+    """Widths of the MLP's hidden layers (SiLU); the last is the OOD score's embedding H."""
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """How logits and scores become a decision; fitted on validation objects."""
+
+    temperature: float = 1.0
+    """Logits are divided by it before the softmax (> 0)."""
+    min_confidence: float = 0.5
+    """Below this calibrated confidence the object is unknown."""
+    max_ood_score: float = math.inf
+    """Above this OOD score the object is unknown."""
+
+
+class CategoryHead(nn.Module):
+    """MLP on the frozen encoder feature, (B, D) -> logits (B, K), with class Gaussians on
+    its last hidden layer for the OOD score. K = len(categories)."""
+
+    def __init__(
+        self,
+        cfg: HeadConfig,
+        categories: Sequence[str],
+        calibration: Calibration | None = None,
+    ) -> None:
+        super().__init__()
+        if not categories or len(set(categories)) != len(categories) or UNKNOWN in categories:
+            raise ValueError(f"categories must be distinct names besides {UNKNOWN!r}")
+        self.cfg, self.categories = cfg, tuple(categories)
+        self.calibration = calibration or Calibration()
+        layers: list[nn.Module] = []
+        for d_in, d_out in zip((cfg.feature_dim, *cfg.hidden[:-1]), cfg.hidden):
+            layers += [nn.Linear(d_in, d_out), nn.SiLU()]
+        self.hidden = nn.Sequential(*layers)
+        self.out = nn.Linear(cfg.hidden[-1], len(categories))
+        K, D, H = len(categories), cfg.feature_dim, cfg.hidden[-1]
+        # Standardising the feature lets one learning rate suit channels of any range.
+        self.register_buffer("feature_mean", torch.zeros(D))
+        self.register_buffer("feature_std", torch.ones(D))
+        self.register_buffer("class_mean", torch.zeros(K, H))
+        self.register_buffer("class_precision", torch.eye(H).repeat(K, 1, 1))
+        self.register_buffer("class_logdet", torch.zeros(K))
+
+    def embed(self, feature: torch.Tensor) -> torch.Tensor:
+        """Encoder feature (B, D) -> last hidden layer (B, H)."""
+        return self.hidden((feature - self.feature_mean) / self.feature_std)
+
+    def forward(self, feature: torch.Tensor) -> torch.Tensor:
+        """Encoder feature (B, D) -> uncalibrated logits (B, K)."""
+        return self.out(self.embed(feature))
+
+    def ood_score(self, embedding: torch.Tensor) -> torch.Tensor:
+        """Last hidden layer (B, H) -> (B,) min over classes of the Gaussian NLL (x2)."""
+        diff = embedding[:, None, :] - self.class_mean  # (B, K, H)
+        mahalanobis = torch.einsum("bkh,khg,bkg->bk", diff, self.class_precision, diff)
+        return (mahalanobis + self.class_logdet).amin(dim=-1)
+
+    def fit_gaussians(
+        self, embedding: torch.Tensor, labels: torch.Tensor, *, shrinkage: float
+    ) -> None:
+        """Class means and covariances of (B, H) embeddings with labels (B,); each covariance
+        shrunk towards its mean variance by ``shrinkage`` in [0, 1) so it inverts stably."""
+        H = embedding.shape[-1]
+        for k in range(len(self.categories)):
+            e = embedding[labels == k].double()
+            if len(e) < 2:
+                raise ValueError(f"category {self.categories[k]!r} has {len(e)} objects to fit")
+            mean = e.mean(0)
+            cov = (e - mean).T @ (e - mean) / (len(e) - 1)
+            cov = (1 - shrinkage) * cov + shrinkage * cov.trace() / H * torch.eye(H).double()
+            self.class_mean[k] = mean.float()
+            self.class_precision[k] = torch.linalg.inv(cov).float()
+            self.class_logdet[k] = torch.logdet(cov).float()
+
+    @torch.no_grad()
+    def predict(self, feature: torch.Tensor) -> list[CategoryPrediction]:
+        """Encoder features (B, D) -> B calibrated decisions."""
+        embedding = self.embed(feature)
+        cal = self.calibration
+        probs = torch.softmax(self.out(embedding).double() / cal.temperature, dim=-1)
+        scores = self.ood_score(embedding).double()
+        out = []
+        for p, score in zip(probs.tolist(), scores.tolist()):
+            best = max(range(len(p)), key=p.__getitem__)
+            known = p[best] >= cal.min_confidence and score <= cal.max_ood_score
+            out.append(
+                CategoryPrediction(
+                    category=self.categories[best] if known else UNKNOWN,
+                    confidence=p[best],
+                    probabilities=dict(zip(self.categories, p)),
+                    ood_score=score,
+                    known=known,
+                )
+            )
+        return out
+
+
+def fit_temperature(logits: torch.Tensor, labels: torch.Tensor) -> float:
+    """The T > 0 minimising the NLL of softmax(logits / T) for (B, K) logits, (B,) labels.
+
+    The NLL is convex in 1 / T, hence unimodal in log T: a golden-section search over
+    T in [e^-4, e^4] finds it to ~1e-6 relative precision, deterministically.
+    """
+    logits, labels = logits.double(), labels.long()
+
+    def nll(log_t: float) -> float:
+        scaled = logits / math.exp(log_t)
+        return float(torch.nn.functional.cross_entropy(scaled, labels))
+
+    lo, hi = -4.0, 4.0
+    ratio = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+    fa, fb = nll(a), nll(b)
+    for _ in range(60):
+        if fa <= fb:
+            hi, b, fb = b, a, fa
+            a = hi - ratio * (hi - lo)
+            fa = nll(a)
+        else:
+            lo, a, fa = a, b, fb
+            b = lo + ratio * (hi - lo)
+            fb = nll(b)
+    return math.exp(0.5 * (lo + hi))
+
+
+# -- storage -------------------------------------------------------------------------------
+def category_head_paths(checkpoint: str | Path) -> tuple[Path, Path]:
+    """(weights, config) of the category head beside a pose checkpoint: NAME.category.* for
+    a NAME.safetensors / NAME.json pair, category.* inside a run directory."""
+    weights, _ = checkpoint_paths(checkpoint)
+    if Path(checkpoint).suffix in (".safetensors", ".json"):
+        stem = weights.with_suffix("")
+        return stem.with_name(stem.name + ".category.safetensors"), stem.with_name(
+            stem.name + ".category.json"
+        )
+    return weights.parent / "category.safetensors", weights.parent / "category.json"
+
+
+def checkpoint_sha256(checkpoint: str | Path) -> str:
+    """Content hash of a pose checkpoint's weights and config files, each prefixed by its
+    length (the definition the evaluations' fingerprints use)."""
+    digest = hashlib.sha256()
+    for path in checkpoint_paths(checkpoint):
+        data = Path(path).read_bytes()
+        digest.update(len(data).to_bytes(8, "little"))
+        digest.update(data)
+    return digest.hexdigest()
+
+
+def encoder_sha256(model: RFMPoseModel) -> str:
+    """Hash of the encoder's weights (names, shapes and float32 bytes): what the head's
+    feature depends on, whatever the rest of the checkpoint holds."""
+    digest = hashlib.sha256()
+    for name, tensor in sorted(model.encoder.state_dict().items()):
+        digest.update(f"{name}:{tuple(tensor.shape)}".encode())
+        digest.update(tensor.detach().float().contiguous().numpy().tobytes())
+    return digest.hexdigest()
+
+
+@dataclass(frozen=True)
+class _Stored:
+    """The JSON beside a head's weights."""
+
+    head: dict
+    categories: list[str]
+    calibration: dict
+    encoder_sha256: str
+    pose_checkpoint_sha256: str
+    training: dict = field(default_factory=dict)
+
+
+def save_category_head(
+    path: str | Path,
+    head: CategoryHead,
+    *,
+    model: RFMPoseModel,
+    pose_checkpoint: str | Path,
+    training: dict | None = None,
+) -> tuple[Path, Path]:
+    """Write ``head`` as the category head of ``pose_checkpoint`` (whose ``model`` it was
+    fitted on) at ``path`` (a pose checkpoint: beside it; see ``category_head_paths``)."""
+    weights, config = category_head_paths(path)
+    weights.parent.mkdir(parents=True, exist_ok=True)
+    stored = _Stored(
+        head=asdict(head.cfg),
+        categories=list(head.categories),
+        calibration=asdict(head.calibration),
+        encoder_sha256=encoder_sha256(model),
+        pose_checkpoint_sha256=checkpoint_sha256(pose_checkpoint),
+        training=training or {},
+    )
+    tensors = {k: v.detach().contiguous() for k, v in head.state_dict().items()}
+    _atomic(weights, lambda p: save_file(tensors, str(p), metadata={"format": "flowgrasp"}))
+    text = json.dumps({"format_version": FORMAT_VERSION, **asdict(stored)}, indent=2)
+    _atomic(config, lambda p: p.write_text(text + "\n"))
+    return weights, config
+
+
+def load_category_head(checkpoint: str | Path, model: RFMPoseModel) -> CategoryHead:
+    """The category head stored beside ``checkpoint``, checked against ``model``'s encoder.
+
+    Raises FileNotFoundError for missing files, ValueError naming the file for a malformed
+    config or weights, and ValueError when the head was fitted on another encoder.
+    """
+    weights, config = category_head_paths(checkpoint)
+    for p in (weights, config):
+        if not p.is_file():
+            raise FileNotFoundError(f"category head file not found: {p}")
+    try:
+        d = _read_json(config)
+        if d.pop("format_version", None) != FORMAT_VERSION:
+            raise ValueError("unsupported category head format_version")
+        stored = _Stored(**d)
+        cfg = HeadConfig(**{**stored.head, "hidden": tuple(stored.head["hidden"])})
+        calibration = Calibration(**stored.calibration)
+        if not calibration.temperature > 0 or not 0 <= calibration.min_confidence <= 1:
+            raise ValueError(f"bad calibration {stored.calibration}")
+        head = CategoryHead(cfg, stored.categories, calibration)
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"{config}: malformed category head config: {err}") from err
+    if stored.encoder_sha256 != encoder_sha256(model):
+        raise ValueError(
+            f"{config}: this category head was fitted on another pose encoder (checkpoint "
+            f"sha256 {stored.pose_checkpoint_sha256[:12]}); retrain it for this checkpoint "
+            "(flowgrasp train-category --checkpoint ...) or remove its files"
+        )
+    _load_into(head, _read_tensors(weights), weights)
+    return head.eval().requires_grad_(False)

@@ -1,0 +1,220 @@
+"""From one RGB-D frame to the objects in it: instances, categories, pose distributions.
+
+The composition that `flowgrasp estimate`, the pick pipeline's predicted perception and the
+README's Python quick start share::
+
+    from perception import PoseEstimator, estimate_frame
+    estimator = PoseEstimator.from_checkpoint("perception/assets/default.safetensors")
+    result = estimate_frame(estimator, depth=depth_m, K=K, color=rgb)  # mask=... optional
+    for obj in result.objects:
+        print(obj.category, obj.category_confidence, obj.T_cam_obj, obj.size)
+
+Instances come from a given instance mask, else from ``perception.segmentation``;
+categories from a given mapping, else from the estimator's category head (an instance it
+does not recognise is ``unknown`` and gets no pose). All known objects are estimated in one
+batched solve.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from perception.category import UNKNOWN
+from perception.estimator import PoseEstimate, PoseEstimator
+from perception.segmentation import Segmentation, SegmentationConfig, segment
+
+MIN_POINTS = 32
+"""An instance with fewer valid depth points gets no pose estimate."""
+
+
+@dataclass
+class FrameObject:
+    """One object of a frame. Poses are camera-frame (OpenCV), metres."""
+
+    id: int
+    """Instance id (its label in ``FrameResult.labels``)."""
+    category: str
+    """Predicted (or given) category; ``unknown`` when none is recognised."""
+    category_confidence: float
+    """Calibrated probability of ``category`` (1.0 when the category was given)."""
+    num_points: int
+    """Valid depth points of the instance."""
+    estimate: PoseEstimate | None
+    """Pose distribution, fused pose and size; None for unknown or too few points."""
+
+    @property
+    def T_cam_obj(self) -> np.ndarray | None:
+        return None if self.estimate is None else self.estimate.T_cam_obj
+
+    @property
+    def size(self) -> np.ndarray | None:
+        return None if self.estimate is None else self.estimate.size
+
+    def to_dict(self, *, samples: bool = False) -> dict:
+        """JSON-ready: id, category, category_confidence, T_cam_obj (4x4), size (3, m),
+        num_points, and with ``samples`` the pose samples and their log-likelihoods."""
+        out = {
+            "id": self.id,
+            "category": self.category,
+            "category_confidence": round(float(self.category_confidence), 4),
+            "T_cam_obj": None if self.estimate is None else self.T_cam_obj.tolist(),
+            "size": None if self.estimate is None else self.size.tolist(),
+            "num_points": self.num_points,
+        }
+        if samples and self.estimate is not None:
+            out["samples_T_cam_obj"] = self.estimate.samples_T_cam_obj.tolist()
+            out["log_likelihoods"] = [
+                None if not np.isfinite(v) else float(v) for v in self.estimate.log_likelihoods
+            ]
+        return out
+
+
+@dataclass
+class FrameResult:
+    """What ``estimate_frame`` found."""
+
+    objects: list[FrameObject]
+    labels: np.ndarray
+    """(H, W) int32 instance id per pixel, 0 = background."""
+    plane_cam: np.ndarray | None
+    """(4,) table plane (n, d) in the camera frame, None if none was fitted."""
+    reason: str
+    """'' when objects were found, else why none was."""
+    timing_ms: dict[str, float] = field(default_factory=dict)
+
+
+def find_instances(
+    estimator: PoseEstimator | None,
+    *,
+    depth: np.ndarray,
+    K: np.ndarray,
+    color: np.ndarray | None = None,
+    mask: np.ndarray | None = None,
+    categories: dict[int, str] | None = None,
+    T_world_cam: np.ndarray | None = None,
+    ignore: np.ndarray | None = None,
+    config: SegmentationConfig | None = None,
+    generator: torch.Generator | None = None,
+) -> tuple[Segmentation | None, list[tuple[int, np.ndarray, str, float]], dict[str, float]]:
+    """Instances and their categories, before any pose.
+
+    Returns (the segmentation or None when ``mask`` gave the instances, [(id, (H, W) bool
+    mask, category, confidence)], timing in ms). ``categories`` (id -> name) skips the
+    category head for the ids it names.
+    """
+    timing: dict[str, float] = {}
+    tick = time.perf_counter()
+    seg = None
+    if mask is None:
+        rgb = np.zeros((*depth.shape, 3), np.uint8) if color is None else color
+        seg = segment(rgb, depth, K, T_world_cam=T_world_cam, ignore=ignore, config=config)
+        masks = [(inst.id, inst.mask) for inst in seg.instances]
+    else:
+        valid = depth > 0
+        masks = [(int(i), (mask == i) & valid) for i in np.unique(mask) if i > 0]
+    timing["segment"] = 1e3 * (time.perf_counter() - tick)
+    tick = time.perf_counter()
+    given = categories or {}
+    ask = [(i, m) for i, m in masks if i not in given and np.count_nonzero(m) >= MIN_POINTS]
+    predicted: dict[int, tuple[str, float]] = {}
+    if ask:
+        if estimator is None:
+            raise ValueError("categories are missing for some instances and no estimator was given")
+        points = [_points(depth, K, m) for _, m in ask]
+        for (i, _), p in zip(ask, estimator.classify_batch(points, generator=generator)):
+            predicted[i] = (p.category if p.known else UNKNOWN, float(p.confidence))
+    timing["classify"] = 1e3 * (time.perf_counter() - tick)
+    out = []
+    for i, m in masks:
+        if i in given:
+            out.append((i, m, given[i], 1.0))
+        elif i in predicted:
+            out.append((i, m, *predicted[i]))
+        else:
+            out.append((i, m, UNKNOWN, 0.0))
+    return seg, out, timing
+
+
+def estimate_frame(
+    estimator: PoseEstimator,
+    *,
+    depth: np.ndarray,
+    K: np.ndarray,
+    color: np.ndarray | None = None,
+    mask: np.ndarray | None = None,
+    categories: dict[int, str] | None = None,
+    T_world_cam: np.ndarray | None = None,
+    num_candidates: int = 50,
+    generator: torch.Generator | None = None,
+) -> FrameResult:
+    """Every object of a frame with its category and pose distribution.
+
+    Args:
+        estimator: a loaded ``PoseEstimator`` (its category head is needed unless
+            ``categories`` names every instance).
+        depth: (H, W) float metres, 0 = no reading.
+        K: (3, 3) pinhole intrinsics, pixels.
+        color: (H, W, 3) uint8 RGB, optional (helps split touching objects).
+        mask: (H, W) int instance ids, 0 = background, optional (else segmented).
+        categories: instance id -> category, optional (else predicted).
+        T_world_cam: (4, 4) camera pose with world z up, optional (else the table gives up).
+        num_candidates: pose samples per object.
+        generator: seeds subsampling and sampling.
+    """
+    depth = np.asarray(depth, dtype=np.float32)
+    start = time.perf_counter()
+    seg, found, timing = find_instances(
+        estimator,
+        depth=depth,
+        K=K,
+        color=color,
+        mask=mask,
+        categories=categories,
+        T_world_cam=T_world_cam,
+        generator=generator,
+    )
+    labels = np.zeros(depth.shape, dtype=np.int32)
+    objects = []
+    for i, m, category, confidence in found:
+        labels[m] = i
+        objects.append(FrameObject(i, category, confidence, int(np.count_nonzero(m)), None))
+    tick = time.perf_counter()
+    known = [(o, m) for o, (_, m, _, _) in zip(objects, found) if _estimable(o, estimator)]
+    if known:
+        estimates = estimator.estimate_batch(
+            [_points(depth, K, m) for _, m in known],
+            [o.category for o, _ in known],
+            num_candidates=num_candidates,
+            generator=generator,
+        )
+        for (o, _), e in zip(known, estimates):
+            o.estimate = e
+    timing["estimate"] = 1e3 * (time.perf_counter() - tick)
+    timing["total"] = 1e3 * (time.perf_counter() - start)
+    reason = "" if objects else (seg.reason if seg is not None else "the mask holds no instance")
+    return FrameResult(
+        objects=objects,
+        labels=labels,
+        plane_cam=None if seg is None else seg.plane_cam,
+        reason=reason,
+        timing_ms=timing,
+    )
+
+
+def _estimable(obj: FrameObject, estimator: PoseEstimator) -> bool:
+    return (
+        obj.category != UNKNOWN
+        and obj.category in estimator.categories
+        and obj.num_points >= MIN_POINTS
+    )
+
+
+def _points(depth: np.ndarray, K: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(N, 3) float64 camera-frame points of the valid depth pixels of ``mask``."""
+    v, u = np.nonzero(mask & (depth > 0))
+    z = depth[v, u].astype(np.float64)
+    return np.column_stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z])

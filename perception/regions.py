@@ -1,0 +1,261 @@
+"""Grouping a frame's candidate pixels into object regions, in the image.
+
+Pixels are linked to their 4-neighbours unless a 3D or chromaticity jump separates them;
+the linked components are then completed with the depth-dropout pixels of their colour,
+and fragments are merged into the region they came from. Points are (H, W, 3) float32
+camera-frame coordinates, metres; colours are chromaticities rgb / (r + g + b).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+if TYPE_CHECKING:
+    from perception.segmentation import SegmentationConfig
+
+
+def chromaticity(color: np.ndarray) -> np.ndarray:
+    """(H, W, 3) float32 chromaticity rgb / (r + g + b); the +1s keep black pixels finite."""
+    flat = color.reshape(-1, 3)
+    total = flat[:, 0].astype(np.float32) + flat[:, 1] + flat[:, 2] + 3.0
+    # Explicit columns: numpy's reductions over a length-3 last axis are several times slower.
+    out = flat.astype(np.float32)
+    out += 1.0
+    out /= total[:, None]
+    return out.reshape(color.shape)
+
+
+def l1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(...,) L1 distance of (..., 3) arrays."""
+    d = np.abs(a - b)
+    return d[..., 0] + d[..., 1] + d[..., 2]
+
+
+def label_components(
+    xyz: np.ndarray,
+    chroma: np.ndarray,
+    above: np.ndarray,
+    base: np.ndarray,
+    tall: np.ndarray,
+    fx: float,
+    cfg: SegmentationConfig,
+) -> np.ndarray:
+    """(H, W) int32 labels (0 or 1..C) of the 4-connected components of the ``above``,
+    ``base`` and ``tall`` pixels, with the links between neighbours cut at 3D and
+    chromaticity jumps; components made mostly of ``base`` pixels, or holding a ``tall``
+    one, are dropped."""
+    h, w = above.shape
+    candidate = (above | base | tall).ravel()
+    pixel = np.flatnonzero(candidate)
+    n = len(pixel)
+    index = np.full(h * w + w + 1, -1, np.int64)  # padded: neighbours past the end are -1
+    index[pixel] = np.arange(n)
+    points = xyz.reshape(-1, 3)[pixel]
+    colour = chroma.reshape(-1, 3)[pixel]
+    # Only the candidates are gathered (a few thousand pixels, not the whole frame).
+    right = np.where(pixel % w < w - 1, index[pixel + 1], -1)
+    down = index[pixel + w]
+    rows, cols = [], []
+    for other in (right, down):
+        i = np.flatnonzero(other >= 0)
+        j = other[i]
+        limit = cfg.jump_abs + cfg.jump_pitch * 0.5 * (points[i, 2] + points[j, 2]) / fx
+        step = (points[i] - points[j]) ** 2
+        near = step[:, 0] + step[:, 1] + step[:, 2] < limit**2
+        alike = l1(colour[i], colour[j]) < cfg.colour_jump
+        rows.append(i[near & alike])
+        cols.append(j[near & alike])
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    graph = coo_matrix((np.ones(len(r), np.int8), (r, c)), shape=(n, n))
+    count, component = connected_components(graph, directed=False)
+    high = np.bincount(component, above.ravel()[pixel], minlength=count)
+    total = np.bincount(component, minlength=count)
+    too_tall = np.bincount(component, tall.ravel()[pixel], minlength=count) > 0
+    objects = (high >= cfg.min_above_fraction * total) & ~too_tall
+    lookup = np.where(objects, np.arange(1, count + 1), 0)
+    labels = np.zeros(h * w, np.int32)
+    labels[pixel] = lookup[component]
+    return labels.reshape(h, w)
+
+
+def fill_dropout(
+    labels: np.ndarray, holes: np.ndarray, chroma: np.ndarray, colour_jump: float, passes: int
+) -> np.ndarray:
+    """Grow the labels into ``holes`` pixels (no depth) through neighbours of their colour,
+    ``passes`` pixels deep: dropout takes both sides of a silhouette, and only colour tells
+    the object's side from the table's."""
+    h, w = labels.shape
+    out = labels.copy()
+    offsets = [(dv, du) for dv in (-1, 0, 1) for du in (-1, 0, 1) if dv or du]
+    for _ in range(passes):
+        near = cv2.dilate((out > 0).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        v, u = np.nonzero(holes & near & (out == 0))
+        if len(v) == 0:
+            break
+        best = np.zeros(len(v), np.int32)
+        best_diff = np.full(len(v), colour_jump, np.float32)
+        for dv, du in offsets:
+            vv, uu = np.clip(v + dv, 0, h - 1), np.clip(u + du, 0, w - 1)
+            other = out[vv, uu]
+            diff = l1(chroma[v, u], chroma[vv, uu])
+            take = (other > 0) & (diff < best_diff)
+            best[take], best_diff[take] = other[take], diff[take]
+        out[v, u] = best
+    return out
+
+
+def merge_fragments(
+    labels: np.ndarray,
+    xyz: np.ndarray,
+    chroma: np.ndarray,
+    valid: np.ndarray,
+    K: np.ndarray,
+    cfg: SegmentationConfig,
+) -> np.ndarray:
+    """Merge pieces of one object, drop what stays under ``min_pixels`` valid-depth pixels,
+    and relabel 1..K by decreasing size.
+
+    Each piece (smallest first) joins the nearest bigger piece of like mean colour
+    (``merge_colour``) that borders it in the image within ``merge_border_distance``, or
+    that it is a small fragment of within ``merge_distance``, or that it is hidden from
+    within ``merge_hidden_distance`` (see ``_hidden_between``).
+
+    Args:
+        labels: (H, W) int32, 0 or piece ids (not necessarily contiguous).
+        xyz: (H, W, 3) camera-frame points, metres.
+        chroma: (H, W, 3) chromaticities.
+        valid: (H, W) bool, pixels with depth (only they count and carry points).
+        K: (3, 3) camera matrix.
+    """
+    flat = labels.ravel()
+    num = int(flat.max())
+    have = np.flatnonzero(valid.ravel() & (flat > 0))
+    if len(have) == 0:
+        return np.zeros_like(labels)
+    label = flat[have]
+    sizes = np.bincount(label, minlength=num + 1)
+    colour = chroma.reshape(-1, 3)[have]
+    mean = np.stack([np.bincount(label, colour[:, i], num + 1) for i in range(3)], 1)
+    mean /= np.maximum(sizes, 1)[:, None]
+    # Specks of a few pixels are depth noise above the table, not fragments worth a tree.
+    keep = np.flatnonzero(sizes >= 3)
+    keep = keep[keep > 0][np.argsort(-sizes[keep[keep > 0]], kind="stable")]
+    order = np.argsort(label, kind="stable")
+    starts = np.searchsorted(label[order], np.arange(num + 2))
+    pts = xyz.reshape(-1, 3)[have[order]]
+    target = np.arange(num + 1)
+    bordering = _bordering(labels, cfg.merge_border)
+    trees: dict[int, cKDTree] = {}
+    reach = max(cfg.merge_border_distance, cfg.merge_distance, cfg.merge_hidden_distance)
+
+    def members(k: int) -> np.ndarray:
+        return pts[starts[k] : starts[k + 1]]
+
+    for i in range(len(keep) - 1, 0, -1):
+        small = int(keep[i])
+        bigger = keep[:i]
+        best, best_gap = -1, np.inf
+        for big in bigger[l1(mean[bigger], mean[small]) <= cfg.merge_colour].tolist():
+            if big not in trees:
+                trees[big] = cKDTree(members(big), balanced_tree=False, compact_nodes=False)
+            gap, j = trees[big].query(members(small), distance_upper_bound=min(reach, best_gap))
+            nearest = int(np.argmin(gap))
+            d = float(gap[nearest])
+            if not d < min(reach, best_gap):
+                continue
+            # Pieces that border each other in the image (a mug's inside, cut from its
+            # outside at the rim) may be further apart in 3D than a fragment seen on its
+            # own (a handle), which must be much smaller; pieces of one object that
+            # something in front cuts apart are further still.
+            if (
+                ((small, big) in bordering and d < cfg.merge_border_distance)
+                or (sizes[small] <= cfg.merge_fraction * sizes[big] and d < cfg.merge_distance)
+                or (
+                    d < cfg.merge_hidden_distance
+                    and _hidden_between(
+                        members(small)[nearest],
+                        members(big)[j[nearest]],
+                        (small, big),
+                        labels,
+                        xyz,
+                        K,
+                    )
+                )
+            ):
+                best, best_gap = big, d
+        if best > 0:
+            target[small] = best
+    # Chains (a -> b -> c) resolve in a few passes: targets are always bigger.
+    for _ in range(len(keep)):
+        if np.array_equal(target[target], target):
+            break
+        target = target[target]
+    merged = target[flat]
+    total = np.bincount(target[label], minlength=num + 1)
+    total[0] = 0
+    ranked = np.argsort(-total, kind="stable")
+    ranked = ranked[total[ranked] >= cfg.min_pixels]
+    relabel = np.zeros(num + 1, np.int32)
+    relabel[ranked] = np.arange(1, len(ranked) + 1)
+    return relabel[merged].reshape(labels.shape)
+
+
+def _hidden_between(
+    a: np.ndarray,
+    b: np.ndarray,
+    pair: tuple[int, int],
+    labels: np.ndarray,
+    xyz: np.ndarray,
+    K: np.ndarray,
+    samples: int = 9,
+) -> bool:
+    """Whether the segment from point ``a`` to ``b`` ((3,), metres) is hidden behind
+    something nearer wherever it does not run over the two pieces ``pair`` themselves."""
+    h, w = labels.shape
+    t = np.linspace(0.1, 0.9, samples)[:, None]
+    q = a[None, :] * (1 - t) + b[None, :] * t
+    u = np.round(K[0, 0] * q[:, 0] / q[:, 2] + K[0, 2]).astype(int)
+    v = np.round(K[1, 1] * q[:, 1] / q[:, 2] + K[1, 2]).astype(int)
+    if not ((u >= 0) & (u < w) & (v >= 0) & (v < h)).all():
+        return False
+    label = labels[v, u]
+    seen = xyz[v, u, 2]
+    # 1 cm of slack: the segment's samples lie on or inside the object, not on a surface.
+    # A pixel of another instance without depth (dropout at its silhouette) counts as in
+    # front: visible table between the two pieces is what must stop the merge.
+    nearer = (seen > 0) & (seen < q[:, 2] - 0.01)
+    return bool(np.all(np.isin(label, pair) | nearer | ((label > 0) & (seen == 0))))
+
+
+def _bordering(labels: np.ndarray, radius: int) -> set[tuple[int, int]]:
+    """Pairs (a, b) of distinct labels (both orders) with pixels at most ``radius`` apart
+    in u and in v."""
+    base = int(labels.max()) + 1  # pairs coded as a * base + b
+    # Only pixels with another label within reach can border: find them with a max and a
+    # min filter (background counted as the largest label in the min), then test those.
+    kernel = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    as_float = labels.astype(np.float32)
+    high = cv2.dilate(as_float, kernel)
+    low = cv2.erode(np.where(labels > 0, as_float, np.float32(base)), kernel)
+    v, u = np.nonzero((labels > 0) & ((high != as_float) | (low != as_float)))
+    own = labels[v, u]
+    padded = np.pad(labels, radius)
+    found = []
+    for dv in range(radius + 1):
+        for du in range(-radius, radius + 1):
+            if dv == 0 and du <= 0:
+                continue  # each offset once: the pair is stored both ways below
+            other = padded[v + radius + dv, u + radius + du]
+            hit = (other > 0) & (other != own)
+            found.append(own[hit].astype(np.int64) * base + other[hit])
+    if not found:
+        return set()
+    codes = np.unique(np.concatenate(found))
+    a, b = np.divmod(codes, base)
+    return {(int(i), int(j)) for i, j in zip(a, b)} | {(int(j), int(i)) for i, j in zip(a, b)}

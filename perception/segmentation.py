@@ -1,0 +1,268 @@
+"""Instance segmentation of a tabletop RGB-D frame, without ground truth.
+
+Geometry and colour only. A RANSAC plane is the table; the pixels standing above it (and
+the lowest millimetres of objects, within the depth noise but not of the table's colour)
+are candidates; neighbouring candidates stay together unless a 3D jump or a chromaticity
+jump separates them (objects of one scene mostly differ in colour, and shading changes
+brightness far more than chromaticity). Pixels without depth join the neighbouring
+instance of their colour, and pieces of one object that the cuts left apart (a mug's
+inside and outside, a handle seen apart, two halves behind an occluder) merge when their
+colours agree and the geometry allows it. Camera frame: OpenCV (x right, y down,
+z forward), metres.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from perception.plane import fit_table_plane, signed_distance, table_region
+from perception.regions import (
+    chromaticity,
+    fill_dropout,
+    l1,
+    label_components,
+    merge_fragments,
+)
+
+
+@dataclass(frozen=True)
+class SegmentationConfig:
+    """Thresholds of ``segment``; the defaults were tuned on rendered development frames."""
+
+    plane_distance: float = 0.006
+    """RANSAC inlier distance to the table plane, metres."""
+    plane_iterations: int = 128
+    """RANSAC hypotheses (three points each), scored in one batch."""
+    plane_stride: int = 3
+    """The plane is fitted on the pixels of every ``plane_stride``-th row and column."""
+    plane_sample: int = 1000
+    """Points each hypothesis is scored on (drawn once from those pixels)."""
+    plane_min_fraction: float = 0.15
+    """The table must hold at least this fraction of the valid, not-ignored pixels."""
+    up_tolerance: float = math.radians(20.0)
+    """With ``T_world_cam``: largest angle between the table normal and world +z, rad."""
+    min_height: float = 0.006
+    """Candidates stand more than this above the plane, metres (~3 sigma of depth noise at
+    1.2 m, so the table's own noise rarely passes)."""
+    max_height: float = 0.35
+    """Candidates stand less than this above the plane, metres; a region reaching higher
+    is not a graspable object (the robot's arm, a person, a shelf) and is dropped whole."""
+    table_margin: float = 0.03
+    """Candidates project onto the table's visible extent grown by this much, metres."""
+    jump_abs: float = 0.004
+    """Neighbouring pixels further apart in 3D than ``jump_abs + jump_pitch * pitch`` are
+    cut apart, metres; ``pitch = z / fx`` is the pixel's footprint at its depth."""
+    jump_pitch: float = 6.0
+    """See ``jump_abs``; slanted surfaces stretch neighbours apart by 1 / cos(slant)."""
+    colour_jump: float = 0.05
+    """Neighbours whose chromaticities (rgb / (r + g + b)) differ by more than this (L1)
+    are cut apart; within one object 99.9% of neighbours differ by < 0.015."""
+    min_above_fraction: float = 0.3
+    """An instance keeps only if this share of its pixels stands above ``min_height`` (the
+    rest are its base, in the table's noise but not of the table's colour)."""
+    fill_passes: int = 2
+    """Pixels without depth join the neighbouring instance of their colour up to this many
+    pixels deep (depth dropout at silhouettes is one or two pixels wide)."""
+    merge_colour: float = 0.03
+    """Pieces merge only if their mean chromaticities differ by at most this (L1); pieces
+    of one object differ by < 0.01."""
+    merge_border: int = 2
+    """Pieces with pixels at most this many pixels apart (in u and in v) border each
+    other in the image."""
+    merge_border_distance: float = 0.05
+    """Bordering pieces merge if their points come this close, metres (a mug's inside,
+    cut from its outside at the rim, lies 1-3 cm from the outside's visible points)."""
+    merge_fraction: float = 0.5
+    """A piece of at most this fraction of another's pixels is a fragment of it ..."""
+    merge_distance: float = 0.02
+    """... and merges if their points come this close, metres (a handle seen apart)."""
+    merge_hidden_distance: float = 0.12
+    """Pieces whose points come this close, metres, merge if the image between their
+    nearest points shows only something nearer the camera (an occluder cut one in two)."""
+    min_pixels: int = 40
+    """Instances with fewer valid-depth pixels are dropped (the pose estimator needs 32)."""
+    seed: int = 0
+    """Seed of RANSAC's draws, so that one frame always segments the same way."""
+
+
+@dataclass
+class Instance:
+    """One object found in the frame. N = its pixels with valid depth."""
+
+    id: int
+    """1..K, its value in ``Segmentation.labels``."""
+    mask: np.ndarray
+    """(H, W) bool, the instance's pixels with valid depth (``labels == id`` also covers
+    the dropout pixels filled in); ``np.nonzero(mask)`` is the order of ``points_cam``."""
+    points_cam: np.ndarray
+    """(N, 3) float64 camera-frame points, metres, row-major pixel order."""
+    colors: np.ndarray
+    """(N, 3) uint8 RGB of those points."""
+
+
+@dataclass
+class Segmentation:
+    """The instances of one frame, largest first."""
+
+    labels: np.ndarray
+    """(H, W) int32: 0 background / table / ignored, 1..K instances."""
+    instances: list[Instance]
+    plane_cam: np.ndarray | None
+    """(4,) table plane (n, d) in the camera frame: n unit, n.x + d = 0, n pointing up
+    (towards the camera); None if no table was found."""
+    reason: str
+    """'' when instances were found, else why there are none."""
+    timing_ms: dict[str, float] = field(default_factory=dict)
+    """Milliseconds spent: 'plane' (checks, deprojection, the table), 'components'
+    (candidates, linking, dropout fill), 'merge' and 'total'; stages not reached are absent."""
+
+
+def segment(
+    color: np.ndarray,
+    depth: np.ndarray,
+    K: np.ndarray,
+    *,
+    T_world_cam: np.ndarray | None = None,
+    ignore: np.ndarray | None = None,
+    config: SegmentationConfig | None = None,
+) -> Segmentation:
+    """Find the objects standing on the table in one RGB-D frame.
+
+    Args:
+        color: (H, W, 3) uint8 RGB.
+        depth: (H, W) float32/float64 depth along the optical axis, metres; 0 = no reading.
+        K: (3, 3) pinhole camera matrix.
+        T_world_cam: optional (4, 4) camera pose with world z up; the table is then the
+            largest plane within ``up_tolerance`` of horizontal, else the dominant plane.
+        ignore: optional (H, W) bool, pixels that are never objects (the robot's body).
+        config: thresholds; ``SegmentationConfig()`` if None.
+    Raises:
+        ValueError: malformed arrays, non-finite or negative depth, no valid depth at all,
+            or depth that looks like millimetres.
+    """
+    cfg = config or SegmentationConfig()
+    t0 = time.perf_counter()
+    color, depth, K, up_cam, ignore = _validate(color, depth, K, T_world_cam, ignore)
+    h, w = depth.shape
+    timing: dict[str, float] = {}
+    valid = depth > 0
+    usable = valid & ~ignore
+    xyz = _deproject(depth, K)
+
+    def empty(reason: str, plane: np.ndarray | None = None) -> Segmentation:
+        timing["total"] = 1e3 * (time.perf_counter() - t0)
+        return Segmentation(np.zeros((h, w), np.int32), [], plane, reason, timing)
+
+    step = cfg.plane_stride
+    points = xyz[::step, ::step][usable[::step, ::step]]
+    if len(points) < 100:
+        return empty(f"no valid depth: {len(points)} usable pixels on a {step}-pixel grid (< 100)")
+    plane, why = fit_table_plane(
+        points,
+        up_cam,
+        distance=cfg.plane_distance,
+        iterations=cfg.plane_iterations,
+        sample=cfg.plane_sample,
+        min_fraction=cfg.plane_min_fraction,
+        up_tolerance=cfg.up_tolerance,
+        rng=np.random.default_rng(cfg.seed),
+    )
+    t1 = time.perf_counter()
+    timing["plane"] = 1e3 * (t1 - t0)
+    if plane is None:
+        return empty(f"no table plane: {why}")
+    height = signed_distance(xyz, plane.astype(np.float32))
+    above = usable & (height > cfg.min_height) & (height < cfg.max_height)
+    table = np.abs(signed_distance(points, plane)) < cfg.plane_distance
+    above[above] = table_region(points[table], xyz[above], plane, cfg.table_margin)
+    if not above.any():
+        return empty("nothing above the table", plane)
+    chroma = chromaticity(color)
+    # An object's lowest millimetres (and a bowl's floor) lie within the depth noise of the
+    # table: keep those pixels when their colour is not the table's.
+    table_chroma = np.median(chroma[::step, ::step][usable[::step, ::step]][table], axis=0)
+    base = (
+        usable
+        & ~above
+        & (np.abs(height) <= cfg.min_height)
+        & (l1(chroma, table_chroma) > cfg.colour_jump)
+    )
+    # Whatever connects to something taller than any object (the robot's arm) is not one.
+    tall = usable & (height >= cfg.max_height)
+    labels = label_components(xyz, chroma, above, base, tall, K[0, 0], cfg)
+    labels = fill_dropout(labels, ~valid & ~ignore, chroma, cfg.colour_jump, cfg.fill_passes)
+    t2 = time.perf_counter()
+    labels = merge_fragments(labels, xyz, chroma, valid, K, cfg)
+    timing["components"] = 1e3 * (t2 - t1)
+    timing["merge"] = 1e3 * (time.perf_counter() - t2)
+    instances = []
+    flat_xyz, flat_color = xyz.reshape(-1, 3), color.reshape(-1, 3)
+    for k in range(1, int(labels.max()) + 1):
+        mask = (labels == k) & valid
+        pixel = np.flatnonzero(mask)
+        points_k = flat_xyz[pixel].astype(np.float64)
+        instances.append(Instance(k, mask, points_k, flat_color[pixel]))
+    timing["total"] = 1e3 * (time.perf_counter() - t0)
+    reason = ""
+    if not instances:
+        reason = (
+            f"nothing above the table looks like an object: every region has under "
+            f"{cfg.min_pixels} pixels, reaches above {cfg.max_height} m or lies mostly at "
+            "table height"
+        )
+    return Segmentation(labels, instances, plane, reason, timing)
+
+
+def _validate(color, depth, K, T_world_cam, ignore):
+    """Checked arrays and world up in the camera frame ((3,) or None)."""
+    depth = np.asarray(depth)
+    if depth.ndim != 2 or depth.dtype not in (np.float32, np.float64):
+        hint = " (integer depth is usually millimetres: pass depth / 1000.0)"
+        integer = np.issubdtype(depth.dtype, np.integer)
+        raise ValueError(
+            f"depth must be (H, W) float metres, got {depth.shape} {depth.dtype}"
+            + (hint if integer else "")
+        )
+    h, w = depth.shape
+    color = np.asarray(color)
+    if color.shape != (h, w, 3) or color.dtype != np.uint8:
+        raise ValueError(f"color must be ({h}, {w}, 3) uint8 RGB, got {color.shape} {color.dtype}")
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError(f"K must be a finite (3, 3) camera matrix with fx, fy > 0, got {K}")
+    if not np.all(np.isfinite(depth)):
+        raise ValueError("depth holds NaN or inf; mark missing readings with 0")
+    if (depth < 0).any():
+        raise ValueError(f"depth must be >= 0 metres, got a minimum of {depth.min():.3g}")
+    if not (depth > 0).any():
+        raise ValueError("depth has no valid reading (all zero)")
+    median = float(np.median(depth[depth > 0]))
+    if median > 20.0:
+        raise ValueError(
+            f"depth looks like millimetres (median {median:.0f}); pass metres (depth / 1000)"
+        )
+    if ignore is None:
+        ignore = np.zeros((h, w), bool)
+    ignore = np.asarray(ignore)
+    if ignore.shape != (h, w) or ignore.dtype != bool:
+        raise ValueError(f"ignore must be ({h}, {w}) bool, got {ignore.shape} {ignore.dtype}")
+    up_cam = None
+    if T_world_cam is not None:
+        T = np.asarray(T_world_cam, dtype=np.float64)
+        R = T[:3, :3] if T.shape == (4, 4) else None
+        if R is None or not np.allclose(R.T @ R, np.eye(3), atol=1e-6):
+            raise ValueError("T_world_cam must be a (4, 4) rigid transform")
+        up_cam = R[2]  # world +z in camera coordinates: row 2 of R_world_cam
+    return color, depth.astype(np.float32, copy=False), K, up_cam, ignore
+
+
+def _deproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(H, W, 3) float32 camera-frame points, metres (0 where depth is 0)."""
+    h, w = depth.shape
+    u = ((np.arange(w) - K[0, 2]) / K[0, 0]).astype(np.float32)[None, :]
+    v = ((np.arange(h) - K[1, 2]) / K[1, 1]).astype(np.float32)[:, None]
+    return np.stack(np.broadcast_arrays(u * depth, v * depth, depth), axis=-1)

@@ -1,0 +1,208 @@
+"""Training of the category head: ``flowgrasp train-category`` (``run(TrainCategoryConfig())``).
+
+The pose model is loaded and never changed: its encoder runs without gradients, and only
+the head (``perception.category.CategoryHead``) learns. Each step draws B objects from the
+training split's shard stream with fresh random subsamples of their 1024 points (the
+estimator's 512), random dropout and jitter (``perception.data.Augment``), and takes an
+AdamW step on the cross-entropy (cosine learning-rate decay). Then:
+
+1. class Gaussians of the head's last hidden layer, from every training object (one fresh
+   subsample each, no augmentation), for the OOD score;
+2. on the validation split's fit half (even instance indices, ``perception.category_eval``):
+   the temperature (NLL-optimal), and the OOD threshold at the (1 - ood_false_rejection)
+   quantile of those in-distribution objects' scores. No out-of-category shape is used;
+3. the head is written beside the checkpoint and scored on the report half (odd indices).
+
+About 4 minutes on two CPU cores for the default split and settings; same seed and thread
+count, same head.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from perception.category import (
+    Calibration,
+    CategoryHead,
+    HeadConfig,
+    fit_temperature,
+    save_category_head,
+)
+from perception.category_eval import evaluate_categories, read_objects
+from perception.checkpoint import load_checkpoint
+from perception.data import Augment, ShardStream, Split, load_objects
+from perception.estimator import PoseEstimator
+from perception.networks import RFMPoseModel
+
+__all__ = ["TrainCategoryConfig", "run"]
+
+SHIPPED_CHECKPOINT = "perception/assets/default.safetensors"
+
+
+@dataclass(frozen=True)
+class TrainCategoryConfig:
+    """Options of ``flowgrasp train-category``."""
+
+    checkpoint: str = SHIPPED_CHECKPOINT
+    """Pose checkpoint whose frozen encoder feeds the head (the shipped model by default)."""
+    train_dir: str = "data/train"
+    """Training split directory (shard format)."""
+    val_dir: str = "data/val"
+    """Validation split: its fit half calibrates, its report half is scored."""
+    out: str | None = None
+    """Where the head goes: a pose checkpoint path (the head is written beside it), or None
+    for beside ``checkpoint`` itself."""
+    steps: int = 1200
+    """Optimizer steps."""
+    batch: int = 64
+    """B: objects per step."""
+    lr: float = 2e-3
+    """Peak learning rate (AdamW), decayed to 0 by a cosine."""
+    weight_decay: float = 1e-2
+    """AdamW weight decay."""
+    hidden: tuple[int, ...] = (128, 128)
+    """Hidden widths of the head's MLP."""
+    jitter: float = 0.001
+    """Point jitter std, metres."""
+    max_dropout: float = 0.3
+    """Random point dropout per object, fraction in [0, max_dropout]."""
+    stats_batches: int = 16
+    """Stream batches the feature standardisation is estimated from."""
+    shrinkage: float = 0.01
+    """Shrinkage of each class covariance towards its mean variance."""
+    ood_false_rejection: float = 0.02
+    """Share of in-distribution validation objects the OOD threshold rejects."""
+    min_confidence: float = 0.5
+    """Below this calibrated confidence an object is unknown (more likely wrong than right)."""
+    seed: int = 0
+    """Seed of the head's initialisation, the data order, subsamples and augmentation."""
+    num_threads: int = 2
+    """torch CPU threads."""
+    progress: bool = True
+    """Show a progress bar."""
+
+    def __post_init__(self) -> None:
+        counts = ("steps", "batch", "stats_batches", "num_threads")
+        bad = {name: getattr(self, name) for name in counts if getattr(self, name) < 1}
+        if bad:
+            raise ValueError(f"these options must be >= 1: {bad}")
+        if not self.hidden or min(self.hidden) < 1:
+            raise ValueError(f"hidden must be positive widths, got {self.hidden}")
+        ranges = {  # name -> (low, high, low allowed, high allowed)
+            "lr": (0.0, math.inf, False, False),
+            "weight_decay": (0.0, math.inf, True, False),
+            "jitter": (0.0, math.inf, True, False),
+            "max_dropout": (0.0, 1.0, True, False),
+            "shrinkage": (0.0, 1.0, True, False),
+            "ood_false_rejection": (0.0, 1.0, False, False),
+            "min_confidence": (0.0, 1.0, True, True),
+        }
+        for name, (lo, hi, lo_ok, hi_ok) in ranges.items():
+            value = getattr(self, name)
+            ok = isinstance(value, (int, float)) and (lo < value or lo_ok and value == lo)
+            if not (ok and (value < hi or hi_ok and value == hi)):
+                raise ValueError(f"{name} must be in [{lo:g}, {hi:g}], got {value!r}")
+
+
+def _features(model: RFMPoseModel, points_cam: torch.Tensor, chunk: int = 512) -> torch.Tensor:
+    """(B, P, 3) metres -> (B, D) encoder features, without gradients."""
+    with torch.no_grad():
+        return torch.cat(
+            [
+                model.encoder(model.normalise(points_cam[i : i + chunk])[0])
+                for i in range(0, len(points_cam), chunk)
+            ]
+        )
+
+
+def run(cfg: TrainCategoryConfig) -> dict:
+    """Trains, calibrates and writes the head; returns the summary (validation figures of
+    the report half under "val")."""
+    start = time.perf_counter()
+    torch.set_num_threads(cfg.num_threads)
+    model, meta = load_checkpoint(cfg.checkpoint)
+    model.requires_grad_(False)
+    categories, num_points = meta.categories, meta.model.num_points
+    train_split = Split.read(cfg.train_dir)
+    rng = np.random.default_rng(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    stream = iter(
+        ShardStream(
+            [train_split],
+            categories=categories,
+            batch_size=cfg.batch,
+            num_points=num_points,
+            augment=Augment(jitter=cfg.jitter, max_dropout=cfg.max_dropout),
+            rng=rng,
+        )
+    )
+    head = CategoryHead(HeadConfig(model.cfg.encoder_dims[-1], tuple(cfg.hidden)), categories)
+    batches = [next(stream).points_cam for _ in range(cfg.stats_batches)]
+    sample = _features(model, torch.cat(batches))
+    head.feature_mean.copy_(sample.mean(0))
+    head.feature_std.copy_(sample.std(0).clamp_min(1e-6))
+    optimizer = torch.optim.AdamW(head.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    bar = tqdm(total=cfg.steps, disable=not cfg.progress, dynamic_ncols=True)
+    head.train()
+    for step in range(cfg.steps):
+        batch = next(stream)
+        for group in optimizer.param_groups:
+            group["lr"] = cfg.lr * 0.5 * (1.0 + math.cos(math.pi * step / cfg.steps))
+        loss = torch.nn.functional.cross_entropy(
+            head(_features(model, batch.points_cam)), batch.category
+        )
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        bar.update(1)
+        if step % 50 == 0:
+            bar.set_postfix(loss=f"{float(loss.detach()):.4f}")
+    bar.close()
+    head.eval().requires_grad_(False)
+    train_s = time.perf_counter() - start
+
+    everything = load_objects(
+        train_split,
+        categories=categories,
+        max_objects=train_split.num_objects,
+        num_points=num_points,
+        rng=rng,
+    )
+    with torch.no_grad():
+        embedding = head.embed(_features(model, everything.points_cam))
+    head.fit_gaussians(embedding, everything.category, shrinkage=cfg.shrinkage)
+    del everything, embedding
+
+    fit = read_objects(cfg.val_dir, half="fit")
+    # The estimator's subsampling: num_points of each object's points, without replacement.
+    picks = [p[rng.permutation(len(p))[:num_points]] for p in fit.points_cam]
+    labels = torch.tensor([categories.index(fit.categories[c]) for c in fit.category])
+    with torch.no_grad():
+        feature = _features(model, torch.from_numpy(np.stack(picks)))
+        logits, scores = head(feature), head.ood_score(head.embed(feature))
+    temperature = fit_temperature(logits, labels)
+    threshold = float(torch.quantile(scores.double(), 1.0 - cfg.ood_false_rejection))
+    head.calibration = Calibration(temperature, cfg.min_confidence, threshold)
+
+    out = cfg.out if cfg.out is not None else cfg.checkpoint
+    summary = {
+        "config": asdict(cfg),
+        "categories": list(categories),
+        "fit_objects": len(labels),
+        "train_s": round(train_s, 1),
+        "calibration": asdict(head.calibration),
+    }
+    estimator = PoseEstimator(model, meta, head)
+    summary["val"] = evaluate_categories(estimator, cfg.val_dir, half="report", seed=cfg.seed)
+    summary["elapsed_s"] = round(time.perf_counter() - start, 1)
+    weights, config = save_category_head(
+        out, head, model=model, pose_checkpoint=cfg.checkpoint, training=summary
+    )
+    summary["written"] = [str(weights), str(config)]
+    return summary

@@ -1,0 +1,136 @@
+"""Segmentation of rendered tabletop frames (noisy depth, as the pipeline sees them).
+
+Ground truth: the simulator's body ids of the objects, mapped to 1..K; the table and the
+robot are background, and the robot's pixels are passed as ``ignore`` as the pipeline does.
+Development instances and seeds only (held-out episode seeds start at 1,000,000).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from envs.camera import CameraIntrinsics, DepthNoise, ViewpointSampler, look_at, render
+from envs.categories import CATEGORY_NAMES, instance_seed, make_instance
+from envs.scene import TABLE_TOP_Z, SceneConfig, TabletopScene
+from envs.transforms import apply, invert, make_T
+from perception.regions import chromaticity
+from perception.segmentation import SegmentationConfig, segment
+from perception.segmentation_metrics import instance_metrics, match_instances
+
+INTRINSICS = CameraIntrinsics()
+
+
+@pytest.fixture(scope="module")
+def scene(cache_dir):
+    with TabletopScene(
+        None, config=SceneConfig(split="test", max_objects=6), cache_dir=cache_dir
+    ) as s:
+        yield s
+
+
+def _frame(scene, T_world_cam, seed):
+    """(color, noisy depth, gt labels 1..K in scene.objects order, robot mask)."""
+    frame = render(scene.client, INTRINSICS, T_world_cam)
+    depth = DepthNoise().apply(frame.depth, np.random.default_rng([seed, 13]))
+    gt = np.zeros(frame.seg.shape, np.int32)
+    for k, obj in enumerate(scene.objects, start=1):
+        gt[frame.seg == obj.body_id] = k
+    return frame.rgb, depth, gt, frame.seg == scene.panda.body_id
+
+
+def _segment(color, depth, T_world_cam, robot):
+    return segment(color, depth, INTRINSICS.K, T_world_cam=T_world_cam, ignore=robot)
+
+
+def _place_upright(scene, instances, xs, ys):
+    scene.reset(None)
+    for inst, x, y in zip(instances, xs, ys):
+        scene.add_object(inst, make_T(np.eye(3), [x, y, TABLE_TOP_Z + inst.size[2] / 2 + 5e-4]))
+
+
+def test_clutter_objects_are_found(scene):
+    # Five settled test-split objects per scene, seen from the pipeline's viewpoints.
+    for seed in (21, 22, 23):
+        rng = np.random.default_rng([seed, 7])
+        picks = [CATEGORY_NAMES[int(rng.integers(len(CATEGORY_NAMES)))] for _ in range(5)]
+        instances = [make_instance(c, instance_seed("test", int(rng.integers(100)))) for c in picks]
+        scene.reset(seed, instances=instances)
+        T_world_cam = ViewpointSampler().sample(np.random.default_rng([seed, 11, 0]))
+        color, depth, gt, robot = _frame(scene, T_world_cam, seed)
+        seg = _segment(color, depth, T_world_cam, robot)
+        m = instance_metrics(seg.labels, gt)
+        assert m["num_gt"] >= 4, "the view should show most of the clutter"
+        assert m["recall"] >= 0.8 and m["precision"] >= 0.8, (seed, m)
+        assert not seg.labels[robot].any()
+
+
+def test_touching_objects_are_separated(scene):
+    # A box against a can, faces in contact along y; their colours differ (checked).
+    box = make_instance("box", instance_seed("test", 3))
+    can = make_instance("can", instance_seed("test", 5))
+    y_box = -0.5 * box.size[1]
+    _place_upright(scene, [box, can], [0.5, 0.5], [y_box, 0.5 * can.size[1]])
+    T_world_cam = look_at([0.95, 0.25, 0.45], [0.5, 0.0, 0.03])
+    color, depth, gt, robot = _frame(scene, T_world_cam, 1)
+    chroma = chromaticity(color)
+    assert np.abs(chroma[gt == 1].mean(0) - chroma[gt == 2].mean(0)).sum() > 0.1
+    padded = np.pad(gt == 1, 1)
+    grown = padded[:-2, 1:-1] | padded[2:, 1:-1] | padded[1:-1, :-2] | padded[1:-1, 2:]
+    assert (grown & (gt == 2)).sum() >= 10, "the two should touch in the image too"
+    m = instance_metrics(_segment(color, depth, T_world_cam, robot).labels, gt)
+    assert m["true_positives"] == 2 and m["num_pred"] == 2 and min(m["matched_iou"]) > 0.8
+    assert m["under_segmented"] == 0
+
+
+def _handle_pixels(scene, obj, T_world_cam, depth) -> np.ndarray:
+    """(H, W) bool: the mug's pixels further from its axis than its wall (the handle)."""
+    frame_seg = render(scene.client, INTRINSICS, T_world_cam).seg
+    v, u = np.nonzero((frame_seg == obj.body_id) & (depth > 0))
+    K = INTRINSICS.K
+    z = depth[v, u].astype(float)
+    points_cam = np.column_stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z])
+    T_obj_cam = invert(invert(T_world_cam) @ scene.T_world_obj(obj.body_id))
+    q = apply(T_obj_cam, points_cam)
+    params = obj.instance.params
+    # The generator's axis, in the canonical (bbox-centred) frame: the body's far side
+    # bounds the bbox at -x.
+    axis_x = -0.5 * obj.size[0] + params["radius"] * (1 + params["flare"])
+    height = np.clip((q[:, 2] + 0.5 * obj.size[2]) / params["height"], 0, 1)
+    wall = params["radius"] * (1 + params["flare"] * height)
+    handle = (np.hypot(q[:, 0] - axis_x, q[:, 1]) > wall + 0.002) & (q[:, 0] > axis_x)
+    out = np.zeros(depth.shape, bool)
+    out[v[handle], u[handle]] = True
+    return out
+
+
+def _share_with_body(labels, gt, handle) -> float:
+    """Share of the handle's pixels in the label holding most of the mug's other pixels."""
+    ids, counts = np.unique(labels[(gt == 1) & ~handle], return_counts=True)
+    body = ids[np.argmax(np.where(ids == 0, 0, counts))]
+    return float((labels[handle] == body).mean()) if body > 0 else 0.0
+
+
+@pytest.mark.parametrize("index", [1, 4, 8])
+def test_a_mug_keeps_its_handle(scene, index):
+    mug = make_instance("mug", instance_seed("test", index))
+    _place_upright(scene, [mug], [0.5], [0.0])
+    # From behind and to the side of the handle (which points along +x), 45 deg up: the
+    # handle peeks out past the body, cut from it in the image, and the inside shows.
+    T_world_cam = look_at([0.288, 0.367, 0.464], [0.5, 0.0, 0.04])
+    color, depth, gt, robot = _frame(scene, T_world_cam, index)
+    handle = _handle_pixels(scene, scene.objects[0], T_world_cam, depth)
+    assert handle.sum() >= 30, "the handle should be in view"
+    unmerged = segment(
+        color,
+        depth,
+        INTRINSICS.K,
+        T_world_cam=T_world_cam,
+        ignore=robot,
+        config=SegmentationConfig(merge_colour=-1.0),
+    )
+    assert _share_with_body(unmerged.labels, gt, handle) < 0.5, "the handle should look apart"
+    seg = _segment(color, depth, T_world_cam, robot)
+    pairs = match_instances(seg.labels, gt, iou_threshold=0.8).pairs
+    assert len(seg.instances) == 1 and len(pairs) == 1
+    assert _share_with_body(seg.labels, gt, handle) >= 0.8
