@@ -52,12 +52,14 @@ bench: $(STAMP)
 
 # The shipped default model from scratch: render the data (about 4 min), train 15k steps
 # (about 45 min on two idle CPU cores), then ship it: runs/default/ is re-scored on the
-# validation split and copied to perception/assets/, where `make pick` loads it from.
+# validation split and copied to perception/assets/, where `make pick` loads it from; last,
+# fit the category head on the shipped encoder (a few minutes; it refuses any other).
 model: $(STAMP)
 	$(VENV)/bin/flowgrasp datagen --config configs/data_train.yaml --overwrite
 	$(VENV)/bin/flowgrasp datagen --config configs/data_val.yaml --overwrite
 	$(VENV)/bin/flowgrasp train --config configs/default.yaml
 	$(MAKE) ship
+	$(VENV)/bin/flowgrasp train-category
 
 # Copy a finished run (RUN=runs/default) to perception/assets/default.* after checking it
 # loads, finished its steps and scores >= 90 on 10deg5cm of the validation split.
@@ -90,8 +92,9 @@ results: $(STAMP)
 	for steps in 2 4; do $(VENV)/bin/flowgrasp eval-pose --set clean --compare $(BASELINES) --steps $$steps --json runs/eval_pose/clean_steps$$steps.json || exit 1; done
 	$(VENV)/bin/flowgrasp eval-pose --set occluded --max-objects 500 --compare icp $(LEARNED) --candidates 10 30 100
 	for set in clutter noisy; do $(VENV)/bin/flowgrasp eval-pose --set $$set --max-objects 500 --compare icp $(LEARNED) || exit 1; done
-	$(VENV)/bin/flowgrasp eval-grasp --scene single --episodes 50 --seed $(HELDOUT_SEED) --compare mean:rfm oracle:rfm robust:icp
-	$(VENV)/bin/flowgrasp eval-grasp --scene clutter --episodes 10 --seed $(HELDOUT_SEED) --compare mean:rfm oracle:rfm
+	for scene in single clutter; do $(VENV)/bin/flowgrasp eval-perception --scene $$scene --frames 100 --seed $(HELDOUT_SEED) || exit 1; done
+	$(VENV)/bin/flowgrasp eval-grasp --scene single --episodes 100 --seed $(HELDOUT_SEED) --compare robust:rfm:oracle mean:rfm oracle:rfm robust:icp
+	$(VENV)/bin/flowgrasp eval-grasp --scene clutter --episodes 20 --seed $(HELDOUT_SEED) --compare robust:rfm:oracle mean:rfm oracle:rfm
 
 # The soak: 1000 seeded episodes of the real pipeline (3 single : 1 clutter of 2-4 objects)
 # on 2 workers, 2 of them SIGKILLed mid-run; fails if any episode crashed (~30 min).

@@ -25,7 +25,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "datagen": ("envs.datagen", "DatagenConfig", "Render a split of training or test data."),
     "train": ("perception.train", "TrainConfig", "Train the pose estimator (or a baseline)."),
     "train-category": (
-        "perception.train_category",
+        "flowgrasp.train_category",
         "TrainCategoryConfig",
         "Fit the category head on the estimator's point encoder.",
     ),
@@ -34,6 +34,11 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
         "flowgrasp.eval_perception",
         "EvalPerceptionConfig",
         "Segmentation, categories and poses from rendered frames.",
+    ),
+    "eval-category": (
+        "flowgrasp.eval_category",
+        "EvalCategoryConfig",
+        "Category head: accuracy, calibration, unknown-shape rejection.",
     ),
     "eval-grasp": ("flowgrasp.eval_grasp", "EvalGraspConfig", "Grasp success-rate evaluation."),
     "bench": ("flowgrasp.bench", "BenchConfig", "Latency of the estimator and the planner."),

@@ -91,7 +91,9 @@ def run(cfg: EvalCategoryConfig) -> dict:
         ]
         ood[KNOWN_RENDERS] = _render(cfg, known, 0)
     result = evaluate_categories(estimator, cfg.split_dir, ood, half=cfg.half, seed=cfg.seed)
-    summary = {"config": asdict(cfg), **result}
+    # Objects are cut out by their true masks: this scores the head alone (eval-perception
+    # scores it behind the predicted segmentation).
+    summary = {"config": asdict(cfg), "perception": "oracle masks", **result}
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -99,9 +99,11 @@ def evaluate_frame(pipelines: dict[str, Pipeline], cfg: EvalPerceptionConfig, se
     truth_labels = np.zeros(rgbd.depth.shape, dtype=np.int32)
     visible = []
     for k, obj in enumerate(scene.objects, start=1):
-        mask = (rgbd.seg == obj.body_id) & (rgbd.depth > 0)
+        # The truth is every pixel the object shows, depth dropouts included (the predicted
+        # labels fill them in too); it counts as visible with enough valid depth.
+        mask = rgbd.seg == obj.body_id
         truth_labels[mask] = k
-        if int(mask.sum()) >= MIN_PIXELS:
+        if int((mask & (rgbd.depth > 0)).sum()) >= MIN_PIXELS:
             visible.append(obj.body_id)
     record = {"seed": seed, "scene": kind, "objects": []}
     per_body: dict[int, dict] = {
@@ -247,7 +249,11 @@ def run(cfg: EvalPerceptionConfig) -> int:
         if pipelines["predicted"].scene is not None:
             pipelines["predicted"].scene.close()
     mine = [r for r in records if r["seed"] in set(seeds)]
-    report = {"scene": cfg.scene, **summarise(sorted(mine, key=lambda r: r["seed"]))}
+    report = {
+        "scene": cfg.scene,
+        "perception": list(PERCEPTIONS),
+        **summarise(sorted(mine, key=lambda r: r["seed"])),
+    }
     out_json.write_text(json.dumps(report, indent=2))
     table = perception_table(report)
     out_json.with_suffix(".md").write_text(table + "\n")

@@ -316,6 +316,9 @@ def run(cfg: EvalPoseConfig) -> int:
             "method": col.name,
             "model": _model_name(col),
             "set": set_name,
+            # The pose sets hold each object's points cut out by its true mask, with its
+            # true category: an oracle perception (eval-perception measures the predicted).
+            "perception": "oracle",
             "num_objects": summary["num_objects"],
             "num_candidates": col.num_candidates,
             "fusion": col.fusion,
@@ -336,7 +339,9 @@ def run(cfg: EvalPoseConfig) -> int:
                 for metric in PAIRED_METRICS
             }
     payload = (
-        summaries[columns[0].name] if len(columns) == 1 else {"set": set_name, "columns": summaries}
+        summaries[columns[0].name]
+        if len(columns) == 1
+        else {"set": set_name, "perception": "oracle", "columns": summaries}
     )
     out_json.write_text(json.dumps(payload, indent=2))
     table = write_pose_markdown(summaries, set_name, symmetric, out_json.with_suffix(".md"))

@@ -24,9 +24,11 @@ from flowgrasp.pipeline import (
     nothing_to_pick,
     pose_error,
 )
+from flowgrasp.view import glyphs
 from flowgrasp.view.snapshot import (
     CameraView,
     GraspCandidates,
+    InstanceView,
     ObjectView,
     Panel,
     PointCloud,
@@ -49,14 +51,10 @@ def _name(scene: TabletopScene, body_id: int) -> str:
     return f"{scene.object(body_id).category}_{index}"
 
 
-def _target_name(
-    scene: TabletopScene, perceived: Perceived | None, instance_id: int | None
-) -> str | None:
-    """The scene object the target instance is, by its UI name (None if it is none)."""
-    if perceived is None or instance_id is None:
-        return None
-    body = perceived.object(instance_id).body_id
-    return _name(scene, body) if body in {o.body_id for o in scene.objects} else None
+def _target_name(parts: dict, instance_id: int | None) -> str | None:
+    """The UI name of the target instance (its object's, if it matches one)."""
+    views = parts.get("instances", ())
+    return next((v.name for v in views if v.id == instance_id), None)
 
 
 def _why_none(perceived: Perceived) -> str:
@@ -88,43 +86,72 @@ def scene_snapshot(scene: TabletopScene, **parts) -> Snapshot:
     return Snapshot(table=table, objects=objects, robot=robot, **parts)
 
 
+def _thinned(count: int) -> np.ndarray:
+    """Indices of at most MAX_CLOUD_POINTS of ``count`` points, evenly spread."""
+    if count <= MAX_CLOUD_POINTS:
+        return np.arange(count)
+    return np.linspace(0, count - 1, MAX_CLOUD_POINTS).astype(int)
+
+
+def _instance_views(
+    scene: TabletopScene, perceived: Perceived, points_world: np.ndarray, labels: np.ndarray
+) -> tuple[InstanceView, ...]:
+    """Every instance perception found, with its points of the cloud (``points_world``
+    (N, 3) and their instance ``labels`` (N,)), and for the evaluation the object it
+    matches and that object's category."""
+    present = {o.body_id for o in scene.objects}
+    views = []
+    for o in perceived.objects:
+        matched = o.body_id in present
+        views.append(
+            InstanceView(
+                id=o.id,
+                category=o.category,
+                confidence=o.instance.confidence,
+                points_world=points_world[labels == o.id],
+                color=glyphs.instance_color(o.id),
+                true_category=scene.object(o.body_id).category if matched else None,
+                object_name=_name(scene, o.body_id) if matched else None,
+            )
+        )
+    return tuple(views)
+
+
 def perception_parts(pipeline: Pipeline, scene: TabletopScene, perceived: Perceived) -> dict:
-    """Snapshot parts of an observation: camera, coloured cloud, pose distributions, errors."""
+    """Snapshot parts of an observation: camera, coloured cloud, the instances found, pose
+    distributions and errors."""
     rgbd = perceived.rgbd
     valid = rgbd.depth > 0
-    points = rgbd.points_world(valid)
-    colors = rgbd.rgb[valid]
-    if len(points) > MAX_CLOUD_POINTS:
-        keep = np.linspace(0, len(points) - 1, MAX_CLOUD_POINTS).astype(int)
-        points, colors = points[keep], colors[keep]
+    keep = _thinned(int(valid.sum()))
+    points, colors = rgbd.points_world(valid)[keep], rgbd.rgb[valid][keep]
+    instances = _instance_views(scene, perceived, points, perceived.found.labels[valid][keep])
     K = pipeline.intrinsics
     poses, errors = [], {}
-    present = {s.body_id for s in scene.objects}
-    for o in perceived.objects:
-        # Distributions are drawn on the object their instance is (evaluation truth); an
-        # instance that matches no object has no true object to attach them to.
-        if o.estimate is None or o.body_id not in present:
+    for o, view in zip(perceived.objects, instances):
+        if o.estimate is None:
             continue
-        name = _name(scene, o.body_id)
         world = o.estimate.transformed(perceived.T_world_cam)
-        T_world_true = perceived.T_world_cam @ o.T_cam_obj_true
+        # The truth is known for an instance that matches an object (evaluation only).
+        known = view.object_name is not None
         poses.append(
             PoseCandidates(
-                object_name=name,
+                object_name=view.name,
                 samples_T_world_obj=world.samples_T_world_obj,
                 log_likelihoods=world.log_likelihoods,
                 T_world_fused=world.T_world_obj,
                 size=world.size,
-                T_world_true=T_world_true,
+                T_world_true=perceived.T_world_cam @ o.T_cam_obj_true if known else None,
             )
         )
-        rot, trans = pose_error(o.estimate, o.T_cam_obj_true)
-        errors[name] = PoseError(rotation_deg=rot, translation_cm=trans)
+        if known:
+            rot, trans = pose_error(o.estimate, o.T_cam_obj_true)
+            errors[view.name] = PoseError(rotation_deg=rot, translation_cm=trans)
     return {
         "camera": CameraView(
             T_world_cam=perceived.T_world_cam, fx=K.fx, fy=K.fy, width=K.width, height=K.height
         ),
         "point_cloud": PointCloud(points_world=points, colors=colors),
+        "instances": instances,
         "poses": tuple(poses),
         "errors": errors,
     }
@@ -177,7 +204,7 @@ class PickController:
 
     def _snapshot(self) -> Snapshot:
         parts = {k: v for k, v in self._parts.items() if k != "errors"}
-        target = _target_name(self.scene, self._perceived, self._target)
+        target = _target_name(self._parts, self._target)
         return scene_snapshot(self.scene, target=target, panel=self._panel, **parts)
 
     def new_scene(self, *, seed: int, category: str | None, num_objects: int) -> Snapshot:
@@ -201,6 +228,7 @@ class PickController:
             pose_errors=self._parts["errors"],
             timings_ms=perceived.timing_ms,
             notes={"seed": str(self.seed), "candidates": str(num_candidates)},
+            perception=perceived.perception,
         )
         return self._snapshot()
 
@@ -266,7 +294,8 @@ class PickController:
 
 def make_controller(cfg) -> PickController:
     """The controller `flowgrasp view` serves (see ``flowgrasp.view.run``)."""
-    return PickController(Pipeline(PipelineConfig(num_candidates=cfg.num_candidates)))
+    config = PipelineConfig(perception=cfg.perception, num_candidates=cfg.num_candidates)
+    return PickController(Pipeline(config))
 
 
 class LiveViewer:
@@ -297,7 +326,10 @@ class LiveViewer:
     def perceived(self, scene: TabletopScene, perceived: Perceived) -> None:
         self._parts = perception_parts(self.pipeline, scene, perceived)
         self._panel = Panel(
-            stage="perception", pose_errors=self._parts["errors"], timings_ms=perceived.timing_ms
+            stage="perception",
+            pose_errors=self._parts["errors"],
+            timings_ms=perceived.timing_ms,
+            perception=perceived.perception,
         )
         self._show(scene)
 
@@ -305,7 +337,7 @@ class LiveViewer:
         grasps, notes = grasp_parts(plan)
         self._parts["grasps"] = grasps
         self._panel = dataclasses.replace(self._panel, stage="plan", notes=notes)
-        target = _target_name(scene, perceived, instance_id)
+        target = _target_name(self._parts, instance_id)
         self._show(scene, target)
         counter = {"n": 0}
 

@@ -225,6 +225,7 @@ def summarise(records: list[dict], cfg: SoakConfig) -> dict:
         entry["episodes"] += 1
         entry["outcomes"].update(a["outcome"] for a in r["attempts"])
     return {
+        "perception": "predicted",
         "seeds": [cfg.seed, cfg.seed + cfg.episodes - 1],
         "episodes": len(times),
         "missing": [s for s in seeds if s not in times][:20],

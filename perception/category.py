@@ -10,7 +10,11 @@ calibrated confidence is below ``min_confidence`` or its OOD score above ``max_o
 
 Both thresholds, and the temperature, come from in-distribution validation objects only
 (``perception.train_category``): no out-of-category shape is used to fit anything, so
-rejection rates measured on any OOD family are not fitted to that family.
+rejection rates measured on any OOD family are not fitted to that family. The kind of score
+was chosen once, before the shipped head was trained, among max-softmax, energy and
+Mahalanobis variants (tied or per-class covariance, on the encoder feature or this layer),
+by looking at development-seed renders of two families only (torus, L-bracket); the other
+families (``envs.ood_shapes``) played no part in any choice.
 
 Storage beside the pose checkpoint (``category_head_paths``): ``NAME.category.safetensors``
 (weights, feature standardisation, class Gaussians) + ``NAME.category.json`` (config,
@@ -65,7 +69,8 @@ class CategoryPrediction:
     probabilities: dict[str, float]
     """Calibrated probability of every known category (they sum to 1)."""
     ood_score: float
-    """Out-of-distribution score (a negative log-density, nats + const); higher = stranger."""
+    """Out-of-distribution score: twice the smallest class Gaussian negative log-density of
+    the embedding, up to a constant (dimensionless); higher = stranger."""
     known: bool
     """False when the confidence is under the head's threshold or the score above its."""
 

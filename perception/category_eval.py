@@ -154,12 +154,17 @@ def evaluate_categories(
     for t, p in zip(truth, preds):
         counts[t, columns.index(p.category)] += 1
     tiny = 1e-12
+    cal = head.calibration
     out = {
         "num_objects": len(preds),
         "accuracy": float((top1 & known).mean()),
         "accuracy_accepted": float(top1[known].mean()) if known.any() else float("nan"),
         "accuracy_top1": float(top1.mean()),
         "rejection_rate": float(1.0 - known.mean()),
+        "rejected_by": {  # the two reasons overlap: shares of all objects, each on its own
+            "confidence": float(np.mean([p.confidence < cal.min_confidence for p in preds])),
+            "ood_score": float(np.mean([p.ood_score > cal.max_ood_score for p in preds])),
+        },
         "ece": expected_calibration_error(probs, truth),
         "ece_uncalibrated": expected_calibration_error(raw, truth),
         "nll": float(-np.log(probs[np.arange(len(truth)), truth] + tiny).mean()),

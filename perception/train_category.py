@@ -4,17 +4,26 @@ The pose model is loaded and never changed: its encoder runs without gradients, 
 the head (``perception.category.CategoryHead``) learns. Each step draws B objects from the
 training split's shard stream with fresh random subsamples of their 1024 points (the
 estimator's 512), random dropout and jitter (``perception.data.Augment``), and takes an
-AdamW step on the cross-entropy (cosine learning-rate decay). Then:
+AdamW step on the cross-entropy (cosine learning-rate decay). With ``outliers`` (outlier
+exposure), each step also draws ``outlier_batch`` rendered views of fit-only
+out-of-category shapes (``envs.ood_fit``: never the reported families of
+``envs.ood_shapes``), subsampled and augmented alike, and adds ``outlier_weight`` times their
+cross-entropy to the uniform distribution over the known categories, so that strange
+shapes get low confidence. Then:
 
 1. class Gaussians of the head's last hidden layer, from every training object (one fresh
    subsample each, no augmentation), for the OOD score;
 2. on the validation split's fit half (even instance indices, ``perception.category_eval``):
    the temperature (NLL-optimal), and the OOD threshold at the (1 - ood_false_rejection)
-   quantile of those in-distribution objects' scores. No out-of-category shape is used;
+   quantile of those in-distribution objects' scores. No out-of-category shape is used
+   here: the fit-only outliers shape the head's training, never a threshold;
 3. the head is written beside the checkpoint and scored on the report half (odd indices).
 
-About 4 minutes on two CPU cores for the default split and settings; same seed and thread
-count, same head.
+The outlier views are read from ``outliers``, an ``.npz`` with ``points_cam`` (N, P, 3) metres
+that ``flowgrasp train-category`` (``flowgrasp.train_category``) renders first when it is
+missing (perception renders nothing). About 5 minutes on two CPU cores for the default
+split and settings, plus about 3 for a first render of the outliers (the frozen encoder's
+passes dominate); same seed, thread count and outlier file, same head.
 """
 
 from __future__ import annotations
@@ -36,11 +45,11 @@ from perception.category import (
 )
 from perception.category_eval import evaluate_categories, read_objects
 from perception.checkpoint import load_checkpoint
-from perception.data import Augment, ShardStream, Split, load_objects
+from perception.data import Augment, ShardStream, Split, _subsample, load_objects
 from perception.estimator import PoseEstimator
 from perception.networks import RFMPoseModel
 
-__all__ = ["TrainCategoryConfig", "run"]
+__all__ = ["TrainCategoryConfig", "read_outlier_points", "run"]
 
 SHIPPED_CHECKPOINT = "perception/assets/default.safetensors"
 
@@ -80,6 +89,13 @@ class TrainCategoryConfig:
     """Share of in-distribution validation objects the OOD threshold rejects."""
     min_confidence: float = 0.5
     """Below this calibrated confidence an object is unknown (more likely wrong than right)."""
+    outliers: str | None = "data/ood_fit/outliers.npz"
+    """Rendered views of fit-only out-of-category shapes for outlier exposure (``.npz`` with
+    ``points_cam`` (N, P, 3) metres), or None to train on the known categories only."""
+    outlier_batch: int = 32
+    """Outlier views per step (with ``outliers``)."""
+    outlier_weight: float = 0.5
+    """Weight of the outliers' cross-entropy to the uniform distribution in the loss."""
     seed: int = 0
     """Seed of the head's initialisation, the data order, subsamples and augmentation."""
     num_threads: int = 2
@@ -88,7 +104,7 @@ class TrainCategoryConfig:
     """Show a progress bar."""
 
     def __post_init__(self) -> None:
-        counts = ("steps", "batch", "stats_batches", "num_threads")
+        counts = ("steps", "batch", "outlier_batch", "stats_batches", "num_threads")
         bad = {name: getattr(self, name) for name in counts if getattr(self, name) < 1}
         if bad:
             raise ValueError(f"these options must be >= 1: {bad}")
@@ -97,6 +113,7 @@ class TrainCategoryConfig:
         ranges = {  # name -> (low, high, low allowed, high allowed)
             "lr": (0.0, math.inf, False, False),
             "weight_decay": (0.0, math.inf, True, False),
+            "outlier_weight": (0.0, math.inf, True, False),
             "jitter": (0.0, math.inf, True, False),
             "max_dropout": (0.0, 1.0, True, False),
             "shrinkage": (0.0, 1.0, True, False),
@@ -121,6 +138,27 @@ def _features(model: RFMPoseModel, points_cam: torch.Tensor, chunk: int = 512) -
         )
 
 
+def read_outlier_points(path: str) -> np.ndarray:
+    """(N, P, 3) float32 metres: the outlier views stored at ``path``."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            points = data["points_cam"].astype(np.float32)
+    except FileNotFoundError:
+        raise FileNotFoundError(
+            f"outlier views not found: {path} (flowgrasp train-category renders them)"
+        ) from None
+    except (KeyError, ValueError, OSError) as err:
+        raise ValueError(f"{path}: not an outlier-view file ({type(err).__name__}: {err})") from err
+    if points.ndim != 3 or points.shape[-1] != 3 or len(points) == 0:
+        raise ValueError(f"{path}: points_cam must be (N, P, 3), got {points.shape}")
+    return points
+
+
+def _uniform_cross_entropy(logits: torch.Tensor) -> torch.Tensor:
+    """Mean over (B, K) logits of the cross-entropy from the uniform distribution."""
+    return -torch.log_softmax(logits, dim=-1).mean()
+
+
 def run(cfg: TrainCategoryConfig) -> dict:
     """Trains, calibrates and writes the head; returns the summary (validation figures of
     the report half under "val")."""
@@ -132,16 +170,20 @@ def run(cfg: TrainCategoryConfig) -> dict:
     train_split = Split.read(cfg.train_dir)
     rng = np.random.default_rng(cfg.seed)
     torch.manual_seed(cfg.seed)
+    augment = Augment(jitter=cfg.jitter, max_dropout=cfg.max_dropout)
     stream = iter(
         ShardStream(
             [train_split],
             categories=categories,
             batch_size=cfg.batch,
             num_points=num_points,
-            augment=Augment(jitter=cfg.jitter, max_dropout=cfg.max_dropout),
+            augment=augment,
             rng=rng,
         )
     )
+    outliers = read_outlier_points(cfg.outliers) if cfg.outliers is not None else None
+    # Their own stream, so the known objects' order does not depend on the outliers.
+    outlier_rng = np.random.default_rng([cfg.seed, 1])
     head = CategoryHead(HeadConfig(model.cfg.encoder_dims[-1], tuple(cfg.hidden)), categories)
     batches = [next(stream).points_cam for _ in range(cfg.stats_batches)]
     sample = _features(model, torch.cat(batches))
@@ -157,6 +199,11 @@ def run(cfg: TrainCategoryConfig) -> dict:
         loss = torch.nn.functional.cross_entropy(
             head(_features(model, batch.points_cam)), batch.category
         )
+        if outliers is not None:
+            pick = outliers[outlier_rng.integers(len(outliers), size=cfg.outlier_batch)]
+            points = _subsample(pick, num_points, augment, outlier_rng)
+            loss_out = _uniform_cross_entropy(head(_features(model, torch.from_numpy(points))))
+            loss = loss + cfg.outlier_weight * loss_out
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -195,6 +242,7 @@ def run(cfg: TrainCategoryConfig) -> dict:
         "config": asdict(cfg),
         "categories": list(categories),
         "fit_objects": len(labels),
+        "outlier_views": 0 if outliers is None else len(outliers),
         "train_s": round(train_s, 1),
         "calibration": asdict(head.calibration),
     }

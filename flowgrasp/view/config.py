@@ -5,7 +5,10 @@ from __future__ import annotations
 import socket
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal, get_args
 
+PerceptionName = Literal["predicted", "oracle"]
+"""``flowgrasp.perceivers.PerceptionName``, spelled out so the options load no model code."""
 MAX_OBJECTS = 6
 """Most objects a scene holds (``flowgrasp.pipeline.scene_instances``)."""
 
@@ -66,6 +69,9 @@ class ViewConfig:
     """Number of objects in the first scene."""
     num_candidates: int = 50
     """Pose candidates per object (the panel's slider starts here)."""
+    perception: PerceptionName = "predicted"
+    """Where the instance masks and categories come from: 'predicted' (segmentation of the
+    frame and the category head) or 'oracle' (the simulator's masks and categories)."""
     export: Path | None = None
     """If set, also write the ready scene to this standalone HTML file."""
     export_dir: Path = Path("runs/view")
@@ -76,6 +82,10 @@ class ViewConfig:
     def __post_init__(self) -> None:
         check_port(self.port)
         check_scene_options(self.objects, self.num_candidates)
+        if self.perception not in get_args(PerceptionName):
+            raise ValueError(
+                f"unknown perception {self.perception!r}; expected 'predicted' or 'oracle'"
+            )
         if self.export is not None and Path(self.export).is_dir():
             raise ValueError(f"export {self.export} is a directory; give an .html file name")
         if Path(self.export_dir).is_file():

@@ -29,6 +29,20 @@ _VIRIDIS = np.array(
 CHOSEN_GRASP_RGB = (255, 0, 255)
 FUSED_POSE_RGB = (230, 25, 25)
 TRUE_POSE_RGB = (20, 20, 20)
+WRONG_CATEGORY_RGB = (200, 0, 0)
+
+# Mask colours of instances 1, 2, ...: saturated, and each at least 40 away in some channel
+# from the viridis stops and the highlight colours above, so a mask never reads as a score.
+INSTANCE_PALETTE: tuple[tuple[int, int, int], ...] = (
+    (0, 114, 255),
+    (0, 200, 80),
+    (255, 60, 160),
+    (0, 220, 230),
+    (120, 0, 255),
+    (0, 0, 160),
+    (0, 90, 60),
+    (170, 120, 255),
+)
 
 # Panda finger geometry (panda.urdf): fingertip pads reach about 5 cm past the palm.
 _FINGER_LENGTH = 0.05
@@ -51,6 +65,11 @@ def colormap(values: np.ndarray) -> np.ndarray:
     i = np.clip(np.floor(x).astype(int), 0, len(_VIRIDIS) - 2)
     w = (x - i)[:, None]
     return np.round((1 - w) * _VIRIDIS[i] + w * _VIRIDIS[i + 1]).astype(np.uint8)
+
+
+def instance_color(instance_id: int) -> tuple[int, int, int]:
+    """The mask colour of instance ``instance_id`` (1, 2, ...): the palette, repeating."""
+    return INSTANCE_PALETTE[(int(instance_id) - 1) % len(INSTANCE_PALETTE)]
 
 
 def box_edges(size: np.ndarray) -> np.ndarray:

@@ -16,7 +16,8 @@ import viser
 from viser.extras import ViserUrdf
 
 from flowgrasp.view import glyphs
-from flowgrasp.view.panel import outcome_text
+from flowgrasp.view.masks import InstanceMasks, label_anchor
+from flowgrasp.view.panel import instance_label, outcome_text
 from flowgrasp.view.robot import load_panda, panda_configuration
 from flowgrasp.view.snapshot import ObjectView, Snapshot
 
@@ -36,6 +37,8 @@ LAYERS: tuple[Layer, ...] = (
     Layer("robot", "Robot"),
     Layer("camera", "Camera"),
     Layer("points", "Point cloud"),
+    Layer("instances", "Instances"),
+    Layer("categories", "Categories"),
     Layer("candidates", "Pose candidates"),
     Layer("fused", "Fused pose"),
     Layer("truth", "Ground truth"),
@@ -46,6 +49,8 @@ LAYERS: tuple[Layer, ...] = (
 
 POINT_SIZE = 0.004
 """Point-cloud splat size, metres."""
+OUTCOME_LIFT = 0.15
+"""Height of the outcome label above the target, metres."""
 
 
 def _fingerprint(*parts: object) -> bytes:
@@ -80,6 +85,7 @@ class SceneLayers:
         self._panda_q: np.ndarray | None = None
         self._drawn: dict[str, bytes] = {}
         self._objects: dict[str, tuple[bytes, viser.MeshHandle]] = {}
+        self._instances = InstanceMasks(self._scene)
 
     def set_visible(self, key: str, visible: bool) -> None:
         self.frames[key].visible = visible
@@ -91,6 +97,7 @@ class SceneLayers:
         self._draw_robot(snapshot)
         self._draw_camera(snapshot)
         self._draw_points(snapshot)
+        self._draw_instances(snapshot)
         self._draw_poses(snapshot, selected)
         self._draw_grasps(snapshot)
         self._draw_outcome(snapshot)
@@ -200,6 +207,13 @@ class SceneLayers:
             precision="float32",
         )
 
+    def _draw_instances(self, snapshot: Snapshot) -> None:
+        instances = snapshot.instances
+        camera = None if snapshot.camera is None else snapshot.camera.T_world_cam[:3, 3]
+        key = [(i.id, i.points_world, i.color, instance_label(i)) for i in instances]
+        if self._changed("instances", camera, *(part for parts in key for part in parts)):
+            self._instances.draw(instances, camera_world=camera)
+
     def _draw_poses(self, snapshot: Snapshot, selected: str | None) -> None:
         pose = snapshot.pose_of(selected)
         if pose is None:
@@ -278,11 +292,21 @@ class SceneLayers:
 
     def _draw_outcome(self, snapshot: Snapshot) -> None:
         outcome = outcome_text(snapshot.panel)
-        target = next((o for o in snapshot.objects if o.name == snapshot.target), None)
-        anchor = None if target is None else target.T_world_obj[:3, 3] + [0.0, 0.0, 0.15]
+        anchor = _target_position(snapshot)
+        if anchor is not None:
+            anchor = anchor + [0.0, 0.0, OUTCOME_LIFT]
         if not self._changed("outcome", outcome, anchor):
             return
         if outcome is None or anchor is None:
             self._clear("/outcome/label")
             return
         self._scene.add_label("/outcome/label", text=outcome, position=anchor)
+
+
+def _target_position(snapshot: Snapshot) -> np.ndarray | None:
+    """(3,) where the target is: its object's true position, else its instance's top."""
+    target = next((o for o in snapshot.objects if o.name == snapshot.target), None)
+    if target is not None:
+        return target.T_world_obj[:3, 3]
+    instance = snapshot.instance_of(snapshot.target)
+    return None if instance is None else label_anchor(instance)

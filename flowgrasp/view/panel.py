@@ -1,15 +1,32 @@
-"""The text panel beside the scene: pose errors, scores, timings and the outcome, as markdown."""
+"""The text panel beside the scene: instances, pose errors, scores, timings and the outcome,
+as markdown; and the label text of an instance."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from flowgrasp.view.snapshot import Panel, Snapshot
+from flowgrasp.view.snapshot import UNKNOWN_CATEGORY, InstanceView, Panel, Snapshot
 
 LEGEND = (
     "Colours: candidates and grasps by log-likelihood / robustness, dark purple (low) to "
-    "yellow (high); fused pose red, ground truth black, chosen grasp magenta."
+    "yellow (high); fused pose red, ground truth black, chosen grasp magenta; instances in "
+    "their mask colours, a dark red ball over a category the truth contradicts."
 )
+RIGHT_MARK = "\u2713"
+WRONG_MARK = "\u2717"
+
+
+def instance_label(instance: InstanceView) -> str:
+    """Category and confidence, and where the truth is known, whether it is right:
+    'mug 0.97 \u2713', 'box 0.62 \u2717 (truly can)', 'unknown (best 0.41, truly bowl)'."""
+    truth = instance.true_category
+    if not instance.known:
+        best = f"best {instance.confidence:.2f}" + (f", truly {truth}" if truth else "")
+        return f"{UNKNOWN_CATEGORY} ({best})"
+    text = f"{instance.category} {instance.confidence:.2f}"
+    if truth is None:
+        return text
+    return f"{text} {WRONG_MARK} (truly {truth})" if instance.wrong else f"{text} {RIGHT_MARK}"
 
 
 def outcome_text(panel: Panel) -> str | None:
@@ -29,6 +46,7 @@ def render_panel(
         [f"Serving on **{url}** (port {port}) to {num_clients} browser{plural}."],
         [f"**Status:** {status}" + (f" · stage: {panel.stage}" if panel.stage else "")],
         _scene_lines(snapshot),
+        _instance_lines(snapshot),
         _pose_lines(snapshot, selected),
         _grasp_lines(snapshot),
     ]
@@ -42,13 +60,36 @@ def render_panel(
         blocks.append([f"**Outcome:** {outcome_text(panel)}"])
     blocks.append([f"_{LEGEND}_"])
     # Two trailing spaces end a markdown line inside a block; a blank line ends a block.
-    return "\n\n".join("  \n".join(lines) for lines in blocks)
+    return "\n\n".join("  \n".join(lines) for lines in blocks if lines)
 
 
 def _scene_lines(snapshot: Snapshot) -> list[str]:
     n = len(snapshot.objects)
     target = f", target {snapshot.target}" if snapshot.target else ""
     return [f"**Scene:** {n} object{'s' if n != 1 else ''}{target}"]
+
+
+def _instance_lines(snapshot: Snapshot) -> list[str]:
+    instances = snapshot.instances
+    source = snapshot.panel.perception
+    if source is None and not instances:
+        return []
+    by = f" ({source} perception)" if source else ""
+    if not instances:
+        return [f"**Instances**{by}: none found"]
+    counts = [f"{len(instances)} found"]
+    wrong = sum(i.wrong for i in instances)
+    unknown = sum(not i.known for i in instances)
+    if wrong:
+        counts.append(f"{wrong} {WRONG_MARK} wrong category")
+    if unknown:
+        counts.append(f"{unknown} unknown")
+    lines = [f"**Instances**{by}: " + ", ".join(counts)]
+    for inst in instances:
+        # With the objects known, an instance that matches none is a false find.
+        matched = inst.object_name or ("matches no object" if snapshot.objects else None)
+        lines.append(f"#{inst.id} {instance_label(inst)}" + (f" · {matched}" if matched else ""))
+    return lines
 
 
 def _pose_lines(snapshot: Snapshot, selected: str | None) -> list[str]:

@@ -6,6 +6,10 @@ construction, so a wrong shape fails where the snapshot is built, with the field
 instead of as a broken scene in a browser.
 
 Shapes: V vertices, F faces, N points, M pose candidates, G grasp candidates.
+
+Objects are the scene's truth; instances are what perception found in the frame. A pose
+distribution goes by the name of the object it is, where the truth knows one, else by its
+instance's name, ``instance_<id>``.
 """
 
 from __future__ import annotations
@@ -21,6 +25,8 @@ PANDA_JOINT_NAMES: tuple[str, ...] = (
     "panda_finger_joint2",
 )
 """Order of :attr:`RobotView.joint_positions`: the 9 movable joints of ``panda.urdf``."""
+UNKNOWN_CATEGORY = "unknown"
+"""The category of an instance the category head does not recognise."""
 
 
 def _array(
@@ -177,10 +183,63 @@ class PointCloud:
 
 
 @dataclass(frozen=True)
+class InstanceView:
+    """One instance perception found in the frame: its points, category and confidence."""
+
+    id: int
+    """Its label in the frame, >= 1 (also picks its mask colour)."""
+    category: str
+    """Predicted category; ``UNKNOWN_CATEGORY`` when none is recognised."""
+    confidence: float
+    """Calibrated probability of ``category`` (of the best category, for an unknown one)."""
+    points_world: np.ndarray
+    """(N, 3) its observed points, metres."""
+    color: tuple[int, int, int]
+    """Its mask colour."""
+    true_category: str | None = None
+    """Evaluation only: the category of the object it truly is, where known."""
+    object_name: str | None = None
+    """Evaluation only: the :class:`ObjectView` it matches, if any."""
+
+    @property
+    def name(self) -> str:
+        """The matched object's name, else ``instance_<id>``."""
+        return self.object_name if self.object_name is not None else f"instance_{self.id}"
+
+    @property
+    def known(self) -> bool:
+        return self.category != UNKNOWN_CATEGORY
+
+    @property
+    def wrong(self) -> bool:
+        """A recognised category that the truth contradicts."""
+        return self.known and self.true_category not in (None, self.category)
+
+    def __post_init__(self) -> None:
+        where = f"InstanceView {self.id!r}"
+        if isinstance(self.id, bool) or not isinstance(self.id, int | np.integer) or self.id < 1:
+            raise ValueError(f"{where}.id: expected an integer >= 1")
+        _set(self, "id", int(self.id))
+        if not isinstance(self.category, str) or not self.category:
+            raise ValueError(f"{where}.category: expected a category name, got {self.category!r}")
+        truth = self.true_category
+        if truth is not None and (not isinstance(truth, str) or truth in ("", UNKNOWN_CATEGORY)):
+            raise ValueError(f"{where}.true_category: expected a known category, got {truth!r}")
+        confidence = float(self.confidence)
+        # A float32 softmax may round a certain class a hair above 1.
+        if not 0.0 <= confidence <= 1.0 + 1e-6:
+            raise ValueError(f"{where}.confidence: expected a probability, got {confidence}")
+        _set(self, "confidence", min(confidence, 1.0))
+        _set(self, "points_world", _array(self.points_world, (None, 3), f"{where}.points_world"))
+        _set(self, "color", _rgb(self.color, f"{where}.color"))
+
+
+@dataclass(frozen=True)
 class PoseCandidates:
-    """The estimator's pose distribution for one object, in the world frame."""
+    """The estimator's pose distribution for one instance, in the world frame."""
 
     object_name: str
+    """The instance's name (:attr:`InstanceView.name`): the object it matches, if known."""
     # Named like PoseEstimate.samples_T_world_obj: frame names keep their capital T.
     samples_T_world_obj: np.ndarray  # noqa: N815
     """(M, 4, 4) pose samples."""
@@ -260,6 +319,8 @@ class Panel:
     """Whether the outcome counts as a success (colours the outcome)."""
     notes: Mapping[str, str] = field(default_factory=dict)
     """Further key -> value lines (scores, seeds, ...), shown as given."""
+    perception: str | None = None
+    """Where the instances and categories came from, e.g. 'predicted' or 'oracle'."""
 
     def __post_init__(self) -> None:
         _set(self, "pose_errors", dict(self.pose_errors))
@@ -276,26 +337,61 @@ class Snapshot:
     robot: RobotView | None = None
     camera: CameraView | None = None
     point_cloud: PointCloud | None = None
+    instances: tuple[InstanceView, ...] = ()
+    """What perception found, each matching at most one object and each object at most one."""
     poses: tuple[PoseCandidates, ...] = ()
-    """Pose distributions, at most one per object."""
+    """Pose distributions, at most one per object or instance."""
     grasps: GraspCandidates | None = None
     target: str | None = None
-    """The object being picked; its candidates are shown by default."""
+    """The object (or instance) being picked; its candidates are shown by default."""
     panel: Panel = field(default_factory=Panel)
 
     def __post_init__(self) -> None:
         _set(self, "objects", tuple(self.objects))
+        _set(self, "instances", tuple(self.instances))
         _set(self, "poses", tuple(self.poses))
         names = [o.name for o in self.objects]
         if len(set(names)) != len(names):
             raise ValueError(f"Snapshot.objects: duplicate object names in {names}")
+        ids = [i.id for i in self.instances]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"Snapshot.instances: duplicate instance ids in {ids}")
+        self._check_matches()
+        shown = [*names, *(i.name for i in self.instances if i.object_name is None)]
         pose_names = [p.object_name for p in self.poses]
         if len(set(pose_names)) != len(pose_names):
             raise ValueError(f"Snapshot.poses: more than one distribution for {pose_names}")
         for name in [*pose_names, *([self.target] if self.target is not None else [])]:
-            if name not in names:
-                raise ValueError(f"Snapshot: {name!r} is not one of the objects {names}")
+            if name not in shown:
+                raise ValueError(
+                    f"Snapshot: {name!r} is not one of the objects or instances {shown}"
+                )
+
+    def _check_matches(self) -> None:
+        categories = {o.name: o.category for o in self.objects}
+        matched = [i.object_name for i in self.instances if i.object_name is not None]
+        if len(set(matched)) != len(matched):
+            raise ValueError(f"Snapshot.instances: an object is matched twice in {matched}")
+        for inst in self.instances:
+            where = f"InstanceView {inst.id}"
+            if inst.object_name is None:
+                if inst.name in categories:
+                    raise ValueError(f"{where}: its name {inst.name!r} is an object's name")
+            elif inst.object_name not in categories:
+                raise ValueError(
+                    f"{where}.object_name: {inst.object_name!r} is not one of the objects "
+                    f"{list(categories)}"
+                )
+            elif inst.true_category not in (None, categories[inst.object_name]):
+                raise ValueError(
+                    f"{where}.true_category: {inst.true_category!r}, but its object "
+                    f"{inst.object_name!r} is a {categories[inst.object_name]!r}"
+                )
 
     def pose_of(self, name: str | None) -> PoseCandidates | None:
-        """The pose distribution of object ``name``, if the snapshot has one."""
+        """The pose distribution of object or instance ``name``, if the snapshot has one."""
         return next((p for p in self.poses if p.object_name == name), None)
+
+    def instance_of(self, name: str | None) -> InstanceView | None:
+        """The instance called ``name`` (or matching object ``name``), if any."""
+        return next((i for i in self.instances if i.name == name), None)

@@ -25,5 +25,10 @@ def test_bench_reports_every_row_with_what_it_timed(tmp_path):
     # The first scene only warms up; each timed plan found a grasp on these seeds, so the
     # plan time is that of a full plan (a failure returns early).
     assert result["pipeline"]["scenes"] == 2 and result["pipeline"]["planned"] == 2
+    # The frame rows time the predicted perception of 5-object scenes: it found them.
+    frame = result["frame_perception"]
+    assert frame["frames"] == 2 and frame["instances_found_median"] >= 4
+    stages = ("segment", "classify", "estimate")
+    assert frame["perceive_ms"] >= max(frame[f"{s}_ms"] for s in stages)
     rows = [line for line in out.with_suffix(".md").read_text().splitlines() if line[:2] == "| "]
-    assert len(rows) == 1 + 4 + 1 + 3 + 3
+    assert len(rows) == 1 + 4 + 1 + 3 + 4 + 3

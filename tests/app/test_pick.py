@@ -73,7 +73,9 @@ def _picks(tmp_path: Path, *args: str) -> tuple[list[dict], tuple[int, int, int]
 
 
 def test_oracle_pick_succeeds_with_zero_pose_error(tmp_path):
-    printed, counts, record = _picks(tmp_path, "--seed", "0", "--estimator", "oracle", "--perception", "oracle")
+    printed, counts, record = _picks(
+        tmp_path, "--seed", "0", "--estimator", "oracle", "--perception", "oracle"
+    )
     assert counts == (1, 1, 1)
     (pick,) = printed
     assert pick["outcome"] == "SUCCESS"

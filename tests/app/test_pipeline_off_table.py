@@ -63,6 +63,7 @@ def test_an_object_that_falls_off_at_reset_is_not_placed(pipeline, monkeypatch):
         return scene
 
     monkeypatch.setattr(Pipeline, "new_scene", dropping)
+
     def execute(scene, perceived, plan, instance_id):  # the physics: it holds its target
         held = perceived.object(instance_id).body_id
         return ExecutionResult(Outcome.SUCCESS, "", held_body=held)

@@ -7,12 +7,15 @@ development-range instances (``envs.heldout``: nothing held out is looked at her
 
 from __future__ import annotations
 
+import json
+
 import pytest
 import torch
 
 from envs.categories import CATEGORY_NAMES, instance_seed, make_instance
 from envs.object_views import render_object_points
 from envs.ood_shapes import make_ood_instance
+from flowgrasp import fingerprint
 from flowgrasp.pipeline import DEFAULT_CHECKPOINT
 from perception.category import UNKNOWN, category_head_paths, checkpoint_sha256
 from perception.estimator import PoseEstimator
@@ -33,16 +36,17 @@ def test_the_head_ships_beside_the_model_it_was_fitted_on(estimator):
     assert set(estimator.category_head.categories) == set(CATEGORY_NAMES)
     weights, config = category_head_paths(DEFAULT_CHECKPOINT)
     assert weights.stat().st_size + config.stat().st_size < 1_000_000
-    import json
-
     stored = json.loads(config.read_text())
     assert stored["pose_checkpoint_sha256"] == checkpoint_sha256(DEFAULT_CHECKPOINT)
+    # The same hash as the evaluations' fingerprints record for the checkpoint.
+    assert stored["pose_checkpoint_sha256"] == fingerprint.checkpoint_sha256(DEFAULT_CHECKPOINT)
 
 
 def test_the_shipped_head_names_known_objects_and_rejects_unknown_ones(estimator, tmp_path):
     known = [make_instance(c, instance_seed("test", i)) for c in CATEGORY_NAMES for i in range(4)]
-    strange = [make_ood_instance(f, instance_seed("train", i)) for f in REJECTED_FAMILIES
-               for i in range(3)]  # fmt: skip
+    strange = [
+        make_ood_instance(f, instance_seed("train", i)) for f in REJECTED_FAMILIES for i in range(3)
+    ]
     clouds = render_object_points(known + strange, seed=11, cache_dir=tmp_path)
     assert all(c is not None for c in clouds)
     preds = estimator.classify_batch(clouds, generator=torch.Generator().manual_seed(0))

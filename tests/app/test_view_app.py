@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
 import socket
 import threading
 
+import numpy as np
 import pytest
 from test_view_synthetic import SyntheticController
 
-from flowgrasp.view import ViewConfig, run
-from flowgrasp.view.snapshot import Snapshot
+from flowgrasp.view import ViewConfig, glyphs, run
+from flowgrasp.view.masks import LABEL_LIFT, TOWARDS_CAMERA, label_anchor
+from flowgrasp.view.panel import instance_label
+from flowgrasp.view.snapshot import InstanceView, Panel, PoseCandidates, Snapshot
 
 
 @pytest.fixture
@@ -107,3 +111,90 @@ def test_run_without_a_pipeline_controller_says_so(monkeypatch):
     monkeypatch.setattr(view, "_DEFAULT_CONTROLLER", "flowgrasp._no_such_controller")
     with pytest.raises(RuntimeError, match="controller"):
         view.run(ViewConfig(serve=False))
+
+
+def _perceived_instances(num_objects: int = 3) -> Snapshot:
+    controller = SyntheticController(instances=True)
+    controller.new_scene(seed=3, category=None, num_objects=num_objects)
+    return controller.run_perception(num_candidates=8)
+
+
+def test_each_instance_is_drawn_in_its_palette_colour_with_its_label(app):
+    snapshot = _perceived_instances()
+    app.show(snapshot)
+    scene = app.server.scene
+    camera = snapshot.camera.T_world_cam[:3, 3]
+    for inst in snapshot.instances:
+        cloud = scene.get_handle_by_name(f"/instances/{inst.id}")
+        assert np.array_equal(cloud.colors, glyphs.instance_color(inst.id))
+        assert len(cloud.points) == len(inst.points_world) > 0
+        # Drawn a little in front of the RGB points, towards the camera that saw them.
+        seen = np.linalg.norm(inst.points_world - camera, axis=1)
+        drawn = np.linalg.norm(cloud.points.astype(float) - camera, axis=1)
+        assert np.allclose(drawn, seen - TOWARDS_CAMERA, atol=1e-4)
+        label = scene.get_handle_by_name(f"/categories/{inst.id}/label")
+        assert label.text == instance_label(inst)
+        assert f"{inst.confidence:.2f}" in label.text
+        assert np.allclose(label.position, label_anchor(inst) + [0, 0, LABEL_LIFT], atol=1e-3)
+        ball = scene.get_handle_by_name(f"/categories/{inst.id}/wrong")
+        assert (ball is not None) == inst.wrong
+    right, wrong, unknown = snapshot.instances
+    assert scene.get_handle_by_name("/categories/1/label").text.startswith(f"{right.category} ")
+    assert scene.get_handle_by_name("/categories/2/label").text == (
+        f"{wrong.category} 0.62 \u2717 (truly {wrong.true_category})"
+    )
+    assert scene.get_handle_by_name("/categories/3/label").text.startswith("unknown (best 0.41")
+    panel = app.controls.panel.content
+    assert "**Instances** (predicted perception): 3 found, 1 \u2717 wrong category" in panel
+    assert f"#2 {instance_label(wrong)} · {wrong.object_name}" in panel
+
+    app.show(dataclasses.replace(snapshot, instances=()))
+    assert scene.get_handle_by_name("/instances/1") is None
+    assert scene.get_handle_by_name("/categories/2/wrong") is None
+
+
+def test_the_instance_layers_toggle_apart_from_the_rgb_cloud(app):
+    app.show(_perceived_instances())
+    checkboxes = app.controls.layers
+    assert {"points", "instances", "categories"} <= set(checkboxes)
+    frames = app._layers.frames
+    assert frames["instances"].visible and frames["categories"].visible
+    app._layers.set_visible("instances", False)
+    assert not frames["instances"].visible and frames["points"].visible
+    assert app.server.scene.get_handle_by_name("/instances/1") is not None
+
+
+def test_an_unmatched_instance_offers_its_candidates_and_anchors_the_outcome(app):
+    snapshot = _perceived_instances(num_objects=1)
+    stray = InstanceView(
+        id=7,
+        category="can",
+        confidence=0.8,
+        points_world=np.array([[0.4, 0.2, 0.0], [0.4, 0.2, 0.1]]),
+        color=glyphs.instance_color(7),
+    )
+    pose = snapshot.poses[0]
+    stray_pose = PoseCandidates(
+        "instance_7", pose.samples_T_world_obj, pose.log_likelihoods, pose.T_world_fused, pose.size
+    )
+    app.show(
+        dataclasses.replace(
+            snapshot,
+            instances=(*snapshot.instances, stray),
+            poses=(pose, stray_pose),
+            target="instance_7",
+            panel=Panel(outcome="success", success=True),
+        )
+    )
+    assert tuple(app.controls.selected.options) == (pose.object_name, "instance_7")
+    assert app.controls.selected.value == "instance_7"
+    assert "**Pose** of instance_7" in app.controls.panel.content
+    assert "#7 can 0.80 · matches no object" in app.controls.panel.content
+    outcome = app.server.scene.get_handle_by_name("/outcome/label")
+    assert np.allclose(outcome.position, [0.4, 0.2, 0.25])
+
+
+def test_view_config_refuses_an_unknown_perception():
+    assert ViewConfig(perception="oracle").perception == "oracle"
+    with pytest.raises(ValueError, match="unknown perception 'truth'"):
+        ViewConfig(perception="truth")

@@ -2,7 +2,7 @@
 
 The viewer's camera is placed by the test, so every check knows where a thing projects on
 screen and looks for its colour there: the target's orange point cloud, the chosen
-grasp's magenta glyph. Screenshots land in ``test-artifacts/``.
+grasp's magenta glyph, each instance's mask colour. Screenshots land in ``test-artifacts/``.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from test_view_synthetic import TARGET_POINTS_RGB, SyntheticController, ready_sn
 
 from flowgrasp.view import ViewConfig
 from flowgrasp.view.glyphs import CHOSEN_GRASP_RGB, box_edges, gripper_edges, posed_segments
+from flowgrasp.view.panel import instance_label
 from flowgrasp.view.snapshot import Snapshot
 
 pytestmark = pytest.mark.browser
@@ -45,6 +46,8 @@ LOOK_AT_WORLD = np.array([0.5, 0.0, 0.12])
 FOV_DEG = 50.0
 EXECUTE_STEPS = 30
 RENDER_TIMEOUT_S = 60.0
+MASK_TOL = 30
+"""Mask colours are drawn unlit: a pixel within this of one, per channel, is that mask's."""
 
 
 def _free_port() -> int:
@@ -140,6 +143,17 @@ def _scene_is_drawn(regions: dict[str, tuple[slice, slice]]) -> Callable[[np.nda
         return points >= 30 and chosen >= 30
 
     return ok
+
+
+def _masks_drawn(snapshot: Snapshot, least: int = 30) -> Callable[[np.ndarray], bool]:
+    def ok(image: np.ndarray) -> bool:
+        return all(_near(image, i.color, MASK_TOL).sum() >= least for i in snapshot.instances)
+
+    return ok
+
+
+def _toggle_layer(page, label: str) -> None:
+    page.get_by_role("checkbox", name=label, exact=True).click()
 
 
 @pytest.fixture(scope="module")
@@ -275,9 +289,47 @@ def test_exported_page_renders_from_file_without_a_server(browser, tmp_path):
     _assert_in_region(_near(image, CHOSEN_GRASP_RGB), regions["chosen"], "chosen grasp")
 
 
+def test_predicted_instances_show_in_their_mask_colours_with_their_labels(browser):
+    controller = SyntheticController(instances=True)
+    snapshot = ready_snapshot(controller)
+    right, wrong = snapshot.instances
+    assert wrong.wrong and not right.wrong
+    app = _viewer(controller, snapshot)
+    try:
+        page = browser.new_page()
+        page.goto(app.url)
+        page.wait_for_selector("canvas", timeout=30_000)
+        page.get_by_text("predicted perception").wait_for(timeout=30_000)
+        _dismiss_software_rendering_notice(page)
+        image = _wait_for(page, "view_instances.png", _masks_drawn(snapshot))
+        _assert_not_blank(image)
+        panel = page.inner_text("body")
+        for inst in snapshot.instances:
+            mask = _near(image, inst.color, MASK_TOL)
+            _assert_in_region(mask, _region(inst.points_world), f"instance {inst.id}")
+            # Labels are drawn into the canvas: their text is checked on the server's node.
+            label = app.server.scene.get_handle_by_name(f"/categories/{inst.id}/label")
+            assert label.text == instance_label(inst)
+            assert f"#{inst.id} {instance_label(inst)}" in panel
+        assert "\u2717 (truly" in instance_label(wrong)
+        # The masks cover the RGB points; the plain cloud is one checkbox away.
+        assert _near(image, TARGET_POINTS_RGB)[_target_regions(snapshot)["points"]].sum() < 30
+        _toggle_layer(page, "Instances")
+
+        def rgb_back(im: np.ndarray) -> bool:
+            masks = sum(_near(im, i.color, MASK_TOL).sum() for i in snapshot.instances)
+            return masks < 10 and _scene_is_drawn(_target_regions(snapshot))(im)
+
+        assert rgb_back(_wait_for(page, "view_instances_off.png", rgb_back))
+        page.close()
+    finally:
+        app.close()
+
+
 def test_real_pipeline_in_the_browser(browser):
     """The UI on the real pick pipeline (shipped model, PyBullet scene, planner): the
-    ready scene shows the chosen grasp, and "Run perception" re-estimates in the page."""
+    ready scene shows the chosen grasp and the predicted instances in their mask colours,
+    and "Run perception" re-estimates in the page."""
     from flowgrasp.pick_controller import make_controller
     from flowgrasp.view.app import ViewerApp
 
@@ -296,11 +348,34 @@ def test_real_pipeline_in_the_browser(browser):
         page.wait_for_selector("canvas", timeout=30_000)
         page.get_by_text("Pose error").wait_for(timeout=30_000)
         _dismiss_software_rendering_notice(page)
+        assert ready.instances and ready.panel.perception == "predicted"
+        masks = _masks_drawn(ready)
         image = _wait_for(
-            page, "view_pipeline.png", lambda im: _near(im, CHOSEN_GRASP_RGB).sum() > 30
+            page,
+            "view_pipeline.png",
+            lambda im: _near(im, CHOSEN_GRASP_RGB).sum() > 30 and masks(im),
         )
         _assert_not_blank(image)
         assert _near(image, CHOSEN_GRASP_RGB).sum() > 30, "the chosen grasp is not on screen"
+        shown = {i.id: int(_near(image, i.color, MASK_TOL).sum()) for i in ready.instances}
+        assert masks(image), f"mask colour pixels per instance: {shown}"
+        panel = page.inner_text("body")
+        assert "predicted perception" in panel
+        for inst in ready.instances:
+            assert f"#{inst.id} {instance_label(inst)}" in panel
+        # The colours are the masks' (not an object's that happens to look alike): they go
+        # with the layer.
+        _toggle_layer(page, "Instances")
+        off = _wait_for(
+            page,
+            "view_pipeline_masks_off.png",
+            lambda im: all(
+                _near(im, i.color, MASK_TOL).sum() < shown[i.id] / 2 for i in ready.instances
+            ),
+        )
+        for inst in ready.instances:
+            assert _near(off, inst.color, MASK_TOL).sum() < shown[inst.id] / 2, inst
+        _toggle_layer(page, "Instances")
 
         page.get_by_role("button", name="Run perception").click()
         deadline = time.monotonic() + 120

@@ -4,17 +4,20 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import typing
 
 import numpy as np
 import pytest
 import trimesh
 
 from flowgrasp.view import glyphs
-from flowgrasp.view.panel import render_panel
+from flowgrasp.view.panel import instance_label, render_panel
 from flowgrasp.view.snapshot import (
     PANDA_JOINT_NAMES,
+    UNKNOWN_CATEGORY,
     CameraView,
     GraspCandidates,
+    InstanceView,
     ObjectView,
     Panel,
     PointCloud,
@@ -53,6 +56,17 @@ def _candidates(M=4, **changes) -> PoseCandidates:
         size=[0.1, 0.1, 0.1],
     )
     return PoseCandidates(**{**fields, **changes})
+
+
+def _instance(id=1, **changes) -> InstanceView:
+    fields = dict(
+        id=id,
+        category="box",
+        confidence=0.97,
+        points_world=np.zeros((5, 3)),
+        color=glyphs.instance_color(id),
+    )
+    return InstanceView(**{**fields, **changes})
 
 
 def _grasps(G=3, **changes) -> GraspCandidates:
@@ -99,11 +113,112 @@ def test_a_valid_snapshot_keeps_converted_arrays():
         (lambda: Snapshot(objects=(_object(), _object())), "duplicate object names"),
         (lambda: Snapshot(objects=(_object(),), target="mug_9"), "'mug_9' is not one of"),
         (lambda: Snapshot(poses=(_candidates(),)), "'cube_0' is not one of"),
+        (lambda: _instance(id=0), r"InstanceView 0\.id: expected an integer >= 1"),
+        (lambda: _instance(id=True), r"\.id: expected an integer"),
+        (lambda: _instance(category=""), r"InstanceView 1\.category"),
+        (lambda: _instance(true_category=UNKNOWN_CATEGORY), r"true_category: expected a known"),
+        (lambda: _instance(confidence=1.2), r"confidence: expected a probability"),
+        (lambda: _instance(points_world=np.zeros((5, 2))), r"points_world: .*\(\*, 3\)"),
+        (lambda: _instance(color=(0, 0, 256)), r"InstanceView 1\.color: expected an RGB"),
+        (lambda: Snapshot(instances=(_instance(), _instance())), "duplicate instance ids"),
+        (
+            lambda: Snapshot(instances=(_instance(object_name="mug_9"),)),
+            r"object_name: 'mug_9' is not one of the objects",
+        ),
+        (
+            lambda: Snapshot(
+                objects=(_object(),),
+                instances=(_instance(object_name="cube_0"), _instance(2, object_name="cube_0")),
+            ),
+            "an object is matched twice",
+        ),
+        (
+            lambda: Snapshot(
+                objects=(_object(),),
+                instances=(_instance(object_name="cube_0", true_category="can"),),
+            ),
+            r"true_category: 'can', but its object 'cube_0' is a 'box'",
+        ),
+        (
+            lambda: Snapshot(objects=(_object(name="instance_1"),), instances=(_instance(),)),
+            r"its name 'instance_1' is an object's name",
+        ),
+        (
+            lambda: Snapshot(
+                instances=(_instance(),), poses=(_candidates(object_name="instance_2"),)
+            ),
+            r"'instance_2' is not one of the objects or instances \['instance_1'\]",
+        ),
+        (
+            # A matched instance goes by its object's name, not its own.
+            lambda: Snapshot(
+                objects=(_object(),),
+                instances=(_instance(object_name="cube_0"),),
+                poses=(_candidates(object_name="instance_1"),),
+            ),
+            "'instance_1' is not one of",
+        ),
     ],
 )
 def test_bad_inputs_fail_with_the_field_named(build, message):
     with pytest.raises(ValueError, match=message):
         build()
+
+
+def test_unmatched_instances_carry_their_own_pose_distributions_and_targets():
+    matched = _instance(1, object_name="cube_0", true_category="box")
+    stray = _instance(4, category="can", confidence=0.55)
+    snapshot = Snapshot(
+        objects=(_object(),),
+        instances=(matched, stray),
+        poses=(_candidates(), _candidates(object_name="instance_4")),
+        target="instance_4",
+    )
+    assert (matched.name, stray.name) == ("cube_0", "instance_4")
+    assert snapshot.pose_of("instance_4") is snapshot.poses[1]
+    assert snapshot.instance_of("cube_0") is matched and snapshot.instance_of("x") is None
+    assert _instance(confidence=1.0 + 1e-7).confidence == 1.0
+
+
+def test_instance_labels_show_category_confidence_and_the_truth():
+    assert instance_label(_instance()) == "box 0.97"
+    assert instance_label(_instance(true_category="box")) == "box 0.97 \u2713"
+    wrong = _instance(confidence=0.62, true_category="can")
+    assert wrong.wrong and instance_label(wrong) == "box 0.62 \u2717 (truly can)"
+    unknown = _instance(category=UNKNOWN_CATEGORY, confidence=0.41, true_category="bowl")
+    assert not unknown.known and not unknown.wrong
+    assert instance_label(unknown) == "unknown (best 0.41, truly bowl)"
+    assert instance_label(_instance(category=UNKNOWN_CATEGORY, confidence=0.41)) == (
+        "unknown (best 0.41)"
+    )
+
+
+def test_the_view_names_the_perceptions_unknown_category():
+    from flowgrasp.perceivers import PerceptionName
+    from flowgrasp.view.config import PerceptionName as ViewPerceptionName
+    from perception.category import UNKNOWN
+
+    assert UNKNOWN == UNKNOWN_CATEGORY
+    assert typing.get_args(ViewPerceptionName) == typing.get_args(PerceptionName)
+
+
+def test_instance_palette_is_deterministic_and_distinct():
+    colors = [glyphs.instance_color(i) for i in range(1, len(glyphs.INSTANCE_PALETTE) + 1)]
+    assert len(set(colors)) == len(colors)
+    assert glyphs.instance_color(1 + len(colors)) == colors[0]
+    # Every mask colour stays clear of the score colours and the highlights.
+    others = np.array(
+        [
+            *glyphs.colormap(np.linspace(0.0, 1.0, 33)),
+            glyphs.CHOSEN_GRASP_RGB,
+            glyphs.FUSED_POSE_RGB,
+            glyphs.TRUE_POSE_RGB,
+            glyphs.WRONG_CATEGORY_RGB,
+        ],
+        dtype=int,
+    )
+    for color in colors:
+        assert np.abs(others - np.array(color)).max(axis=1).min() >= 40, color
 
 
 def test_robot_view_from_arm_splits_the_width_between_the_fingers():
@@ -201,6 +316,29 @@ def test_panel_reports_port_errors_scores_timings_and_outcome():
         "\u2714 success",
     ):
         assert expected in text
+
+
+def test_panel_lists_the_instances_with_their_marks_and_the_perception():
+    objects = (_object(), _object(name="can_1", category="can"))
+    instances = (
+        _instance(1, object_name="cube_0", true_category="box"),
+        _instance(2, confidence=0.62, object_name="can_1", true_category="can"),
+        _instance(3, category=UNKNOWN_CATEGORY, confidence=0.41),
+    )
+    snapshot = Snapshot(
+        objects=objects, instances=instances, panel=Panel(stage="perception", perception="oracle")
+    )
+    text = render_panel(snapshot, selected=None, url="u", port=1, status="", num_clients=1)
+    for expected in (
+        "**Instances** (oracle perception): 3 found, 1 \u2717 wrong category, 1 unknown",
+        "#1 box 0.97 \u2713 · cube_0",
+        "#2 box 0.62 \u2717 (truly can) · can_1",
+        "#3 unknown (best 0.41) · matches no object",
+    ):
+        assert expected in text
+    none = Snapshot(panel=Panel(perception="predicted"))
+    text = render_panel(none, selected=None, url="u", port=1, status="", num_clients=1)
+    assert "**Instances** (predicted perception): none found" in text
 
 
 def test_panel_of_an_empty_snapshot_says_what_is_missing():

@@ -2,8 +2,9 @@
 
 ``SyntheticController`` is a stand-in pipeline for the UI's tests and for a look at the UI
 (``python tests/app/test_view_synthetic.py`` serves it): ground-truth-like snapshots of
-trimesh primitives with perturbed pose candidates and top-down grasps. It is not the pick
-pipeline and nothing in the package uses it.
+trimesh primitives with perturbed pose candidates and top-down grasps, and on request the
+instances a perception found (one right, one wrong, one unknown category, in turn). It is
+not the pick pipeline and nothing in the package uses it.
 """
 
 from __future__ import annotations
@@ -16,11 +17,13 @@ from collections.abc import Callable
 import numpy as np
 import trimesh
 
-from flowgrasp.view import ViewConfig, run
+from flowgrasp.view import ViewConfig, glyphs, run
 from flowgrasp.view.controller import ViewController
 from flowgrasp.view.snapshot import (
+    UNKNOWN_CATEGORY,
     CameraView,
     GraspCandidates,
+    InstanceView,
     ObjectView,
     Panel,
     PointCloud,
@@ -37,6 +40,8 @@ OTHER_POINTS_RGB = (0, 150, 160)
 HOME_Q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.04, 0.04])
 CAMERA_POSITION_WORLD = np.array([1.05, 0.0, 0.55])
 TABLE_TOP_Z = 0.0
+CONFIDENCES = (0.93, 0.62, 0.41)
+"""Category confidence of instance 1, 2, 3, ...: right, wrong, unknown, in turn."""
 
 
 def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -65,13 +70,17 @@ class SyntheticController:
         execute_steps: int = 20,
         step_delay_s: float = 0.0,
         hold_after_first_step: threading.Event | None = None,
+        instances: bool = False,
     ) -> None:
         """``hold_after_first_step``: if given, execution pauses after its first step until
-        the event is set, so a test knows the pick is under way."""
+        the event is set, so a test knows the pick is under way. ``instances``: perception
+        also finds the objects' instances (predicted, the truth known)."""
+        self.instances = instances
         self.execute_steps = execute_steps
         self.step_delay_s = step_delay_s
         self.hold_after_first_step = hold_after_first_step
         self.steps_done = 0
+        self._points: list[np.ndarray] = []
         self.calls: list[str] = []
         self._snapshot = Snapshot()
         self._rng = np.random.default_rng(0)
@@ -139,11 +148,36 @@ class SyntheticController:
             )
         timing = {"perception": 1000 * (time.perf_counter() - start)}
         self._replace(
+            instances=self._instances() if self.instances else (),
             poses=tuple(poses),
             grasps=None,
-            panel=Panel(stage="perception", pose_errors=errors, timings_ms=timing),
+            panel=Panel(
+                stage="perception",
+                pose_errors=errors,
+                timings_ms=timing,
+                perception="predicted" if self.instances else None,
+            ),
         )
         return self._snapshot
+
+    def _instances(self) -> tuple[InstanceView, ...]:
+        """Instance k + 1 is object k, its category right, wrong or unknown as k % 3."""
+        views = []
+        for k, (obj, points) in enumerate(zip(self._snapshot.objects, self._points)):
+            other = next(c for c in self.categories if c != obj.category)
+            category = (obj.category, other, UNKNOWN_CATEGORY)[k % 3]
+            views.append(
+                InstanceView(
+                    id=k + 1,
+                    category=category,
+                    confidence=CONFIDENCES[k % 3],
+                    points_world=points,
+                    color=glyphs.instance_color(k + 1),
+                    true_category=obj.category,
+                    object_name=obj.name,
+                )
+            )
+        return tuple(views)
 
     def plan(self) -> Snapshot:
         self.calls.append("plan")
@@ -163,10 +197,8 @@ class SyntheticController:
         panel = self._snapshot.panel
         self._replace(
             grasps=grasps,
-            panel=Panel(
-                stage="plan",
-                pose_errors=panel.pose_errors,
-                timings_ms={**panel.timings_ms, "planning": 5.0},
+            panel=dataclasses.replace(
+                panel, stage="plan", timings_ms={**panel.timings_ms, "planning": 5.0}
             ),
         )
         return self._snapshot
@@ -201,13 +233,7 @@ class SyntheticController:
             time.sleep(self.step_delay_s)
         panel = self._snapshot.panel
         self._replace(
-            panel=Panel(
-                stage="done",
-                pose_errors=panel.pose_errors,
-                timings_ms=panel.timings_ms,
-                outcome="success",
-                success=True,
-            )
+            panel=dataclasses.replace(panel, stage="done", outcome="success", success=True)
         )
         return self._snapshot
 
@@ -221,6 +247,7 @@ class SyntheticController:
             points.append(points_world[facing])
             rgb = TARGET_POINTS_RGB if i == 0 else OTHER_POINTS_RGB
             colors.append(np.tile(np.array(rgb, dtype=np.uint8), (int(facing.sum()), 1)))
+        self._points = points
         return PointCloud(np.concatenate(points), np.concatenate(colors))
 
     def _replace(self, **changes: object) -> None:
@@ -251,6 +278,22 @@ def test_synthetic_controller_follows_the_protocol():
     assert final.objects[0].T_world_obj[2, 3] > snapshot.objects[0].T_world_obj[2, 3] + 0.09
 
 
+def test_synthetic_instances_are_right_wrong_and_unknown_in_turn():
+    controller = SyntheticController(instances=True)
+    controller.new_scene(seed=3, category=None, num_objects=3)
+    snapshot = controller.run_perception(num_candidates=4)
+    right, wrong, unknown = snapshot.instances
+    assert [i.name for i in snapshot.instances] == [o.name for o in snapshot.objects]
+    assert not right.wrong and right.known
+    assert wrong.wrong and wrong.true_category != wrong.category
+    assert not unknown.known and not unknown.wrong
+    assert snapshot.panel.perception == "predicted"
+    assert SyntheticController().new_scene(seed=3, category=None, num_objects=2).instances == ()
+
+
 if __name__ == "__main__":
     # A look at the UI without the pick pipeline.
-    run(ViewConfig(), controller_factory=lambda _: SyntheticController(step_delay_s=0.05))
+    run(
+        ViewConfig(),
+        controller_factory=lambda _: SyntheticController(step_delay_s=0.05, instances=True),
+    )

@@ -200,7 +200,6 @@ def test_classify_is_seeded_and_one_prediction_per_object(tiny_estimator):
         estimator.classify_batch(clouds, generator=3)
 
 
-@pytest.mark.slow
 def test_training_is_seeded_calibrates_and_evaluates(tmp_path, synthetic_splits, tiny_estimator):
     train, val = synthetic_splits
     ckpt = tmp_path / "ckpt"

@@ -1,0 +1,158 @@
+"""`flowgrasp estimate` on captures from files: export -> estimate -> compare with gt.json,
+the shipped example, the README's Python quick start, and bad captures."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from flowgrasp.cli import main
+from flowgrasp.estimate import EstimateConfig, estimate_capture, result_json
+from flowgrasp.export_capture import ExportCaptureConfig
+from flowgrasp.export_capture import run as export
+from perception.metrics import rotation_error
+from perception.symmetry import Symmetry
+
+ROOT = Path(__file__).resolve().parents[2]
+EXAMPLE = ROOT / "docs" / "examples" / "capture"
+SYMMETRY = {
+    "mug": Symmetry.none(),
+    "bowl": Symmetry.continuous((0.0, 0.0, 1.0), flip=False),
+    "bottle": Symmetry.continuous((0.0, 0.0, 1.0), flip=False),
+    "can": Symmetry.continuous((0.0, 0.0, 1.0), flip=True),
+    "box": Symmetry.box(),
+}
+
+
+def _compare(estimated: list[dict], truth: list[dict]) -> list[tuple[str, str, float, float]]:
+    """For each true object, the estimated object nearest to it: (true category, estimated
+    category, rotation error deg, translation error cm)."""
+    known = [o for o in estimated if o["T_cam_obj"] is not None]
+    out = []
+    for t in truth:
+        T_true = np.array(t["T_cam_obj"])
+        near = min(
+            known, key=lambda o: np.linalg.norm(np.array(o["T_cam_obj"])[:3, 3] - T_true[:3, 3])
+        )
+        T = np.array(near["T_cam_obj"])
+        rot = np.degrees(rotation_error(T_true[:3, :3], T[:3, :3], SYMMETRY[t["category"]]))
+        out.append(
+            (t["category"], near["category"], rot, 100 * np.linalg.norm(T[:3, 3] - T_true[:3, 3]))
+        )
+    return out
+
+
+@pytest.mark.parametrize("seed", [31, 32])
+def test_export_then_estimate_matches_the_truth(tmp_path, seed):
+    out = tmp_path / "capture"
+    export(ExportCaptureConfig(out=out, seed=seed, kind="clutter", num_objects=3))
+    truth = json.loads((out / "gt.json").read_text())["objects"]
+    capture, result = estimate_capture(EstimateConfig(capture=out, use_mask=False))
+    payload = result_json(capture, result, samples=False, use_mask=False)
+    assert payload["instances"] == "segmented" and payload["categories"] == "predicted"
+    seen = [t for t in truth if t["num_points"] >= 200]
+    rows = _compare(payload["objects"], seen)
+    assert len(rows) == len(seen) >= 2
+    for category, guessed, rot, trans in rows:
+        assert guessed == category, rows
+        assert rot < 15.0 and trans < 2.0, rows
+
+
+def test_the_capture_mask_and_categories_are_used_when_given():
+    capture, result = estimate_capture(EstimateConfig(capture=EXAMPLE))
+    payload = result_json(capture, result, samples=True)
+    truth = json.loads((EXAMPLE / "gt.json").read_text())["objects"]
+    assert payload["instances"] == "capture mask" and payload["categories"] == "capture"
+    assert [o["id"] for o in payload["objects"]] == [t["id"] for t in truth]
+    assert [o["category"] for o in payload["objects"]] == [t["category"] for t in truth]
+    for o in payload["objects"]:
+        assert len(o["samples_T_cam_obj"]) == 50 and len(o["log_likelihoods"]) == 50
+        assert np.allclose(np.array(o["T_cam_obj"])[3], [0, 0, 0, 1])
+
+
+def test_cli_writes_json_and_an_overlay_of_the_capture_size(tmp_path, capsys):
+    out, overlay = tmp_path / "est.json", tmp_path / "overlay.png"
+    code = main(
+        ["estimate", "--capture", str(EXAMPLE), "--json", str(out), "--overlay", str(overlay)]
+    )
+    assert code == 0
+    payload = json.loads(out.read_text())
+    assert set(payload) >= {"objects", "timing_ms"}
+    for o in payload["objects"]:
+        assert set(o) == {
+            "id",
+            "category",
+            "category_confidence",
+            "T_cam_obj",
+            "size",
+            "num_points",
+        }
+    image = cv2.imread(str(overlay))
+    color = cv2.imread(str(EXAMPLE / "color.png"))
+    assert image.shape == color.shape and not np.array_equal(image, color)
+
+
+def test_the_readme_python_quick_start_runs_and_finds_the_example_objects(monkeypatch):
+    monkeypatch.chdir(ROOT)  # its paths are the repository's, as a user runs it
+    text = (ROOT / "README.md").read_text()
+    block = re.search(r"<!-- quickstart -->\n```python\n(.*?)```", text, re.S)
+    assert block, "the README's quick start block is missing its <!-- quickstart --> marker"
+    namespace: dict = {}
+    exec(compile(block.group(1), "README quick start", "exec"), namespace)
+    found = [o.category for o in namespace["result"].objects if o.category != "unknown"]
+    truth = [t["category"] for t in json.loads((EXAMPLE / "gt.json").read_text())["objects"]]
+    assert sorted(found) == sorted(truth)
+
+
+def _bad_capture(tmp_path: Path, *, depth_scale: float | None = None, depth=None) -> Path:
+    out = tmp_path / "bad"
+    shutil.copytree(EXAMPLE, out)
+    for name in ("mask.png", "categories.json", "gt.json"):
+        (out / name).unlink()
+    meta = json.loads((out / "meta.json").read_text())
+    if depth_scale is not None:
+        meta["depth_scale"] = depth_scale
+    if depth is not None:  # float metres in depth.npy: no scale applies
+        meta.pop("depth_scale", None)
+    (out / "meta.json").write_text(json.dumps(meta))
+    if depth is not None:
+        (out / "depth.png").unlink()
+        np.save(out / "depth.npy", depth)
+    return out
+
+
+@pytest.mark.parametrize(
+    "make, message",
+    [
+        (lambda p: p / "nowhere", "nowhere"),
+        (lambda p: _bad_capture(p, depth_scale=1.0), "millimetres"),
+        (lambda p: _bad_capture(p, depth=np.zeros((240, 320), np.float32)), "zero"),
+    ],
+    ids=["missing", "millimetres-as-metres", "all-zero-depth"],
+)
+def test_bad_captures_end_in_one_error_line(tmp_path, capsys, make, message):
+    code = main(["estimate", "--capture", str(make(tmp_path))])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "\n" not in err and err.startswith("flowgrasp estimate: error:")
+    assert message in err.lower(), err
+
+
+def test_an_empty_table_gives_an_empty_result_with_its_reason(tmp_path, capsys):
+    meta = json.loads((EXAMPLE / "meta.json").read_text())
+    K = np.array([[meta["fx"], 0, meta["cx"]], [0, meta["fy"], meta["cy"]], [0, 0, 1.0]])
+    v, u = np.mgrid[0:240, 0:320]
+    # A tilted plane seen from 0.8 m, nothing on it.
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u, float)])
+    normal, d = np.array([0.0, -0.6, -0.8]), 0.8
+    depth = (d / -(np.tensordot(normal, rays, axes=1))).astype(np.float32)
+    out = _bad_capture(tmp_path, depth=depth)
+    code = main(["estimate", "--capture", str(out), "--json", str(tmp_path / "e.json")])
+    assert code == 0
+    payload = json.loads((tmp_path / "e.json").read_text())
+    assert payload["objects"] == [] and "nothing above the table" in payload["reason"]

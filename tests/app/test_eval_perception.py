@@ -1,0 +1,62 @@
+"""eval-perception: segmentation, categories and poses of predicted vs oracle perception on
+the same rendered frames, saved per frame and resumed only with the same settings."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import pytest
+
+from flowgrasp.eval_perception import EvalPerceptionConfig, perception_table, run
+
+BASE = EvalPerceptionConfig(scene="clutter", frames=2, objects=4, seed=40, num_candidates=20)
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval_perception") / "clutter.json"
+    assert run(replace(BASE, json=out)) == 0
+    return out, json.loads(out.read_text())
+
+
+def test_both_perceptions_are_scored_on_the_same_frames(report):
+    _, rep = report
+    assert rep["perception"] == ["predicted", "oracle"] and rep["frames"] == 2
+    assert rep["seeds"] == {"range": "development", "first": 40, "last": 41}
+    seg = rep["segmentation"]
+    assert seg["recall"] >= 0.8 and seg["precision"] >= 0.8
+    assert rep["categories"]["matched"] >= 0.8 * rep["objects_visible"]
+    for metric in ("5deg2cm", "10deg5cm"):
+        entry = rep["poses"][metric]
+        assert set(entry) == {"predicted", "oracle", "predicted_minus_oracle"}
+        # The oracle masks and categories of these objects are right: its poses mostly are.
+        assert entry["oracle"]["rate"] >= 60.0
+        diff = entry["predicted_minus_oracle"]
+        assert diff["diff"] == pytest.approx(entry["predicted"]["rate"] - entry["oracle"]["rate"])
+    table = perception_table(rep)
+    assert "predicted minus oracle" in table and "precision / recall" in table
+
+
+def test_records_are_saved_per_frame_and_resumed(report):
+    out, _ = report
+    records = out.with_suffix(".records.jsonl").read_text().splitlines()
+    assert len(records) == 2
+    # The same settings: nothing reruns, nothing is appended.
+    assert run(replace(BASE, json=out)) == 0
+    assert out.with_suffix(".records.jsonl").read_text().splitlines() == records
+
+
+def test_a_rerun_with_other_settings_is_refused_naming_them(report):
+    out, _ = report
+    with pytest.raises(SystemExit, match="num_candidates: 20 -> 30"):
+        run(replace(BASE, json=out, num_candidates=30))
+
+
+@pytest.mark.parametrize(
+    "fields, message",
+    [({"frames": 0}, "at least 1"), ({"objects": 9}, "objects must be 2 to 6")],
+)
+def test_bad_options_are_refused(fields, message):
+    with pytest.raises(ValueError, match=message):
+        EvalPerceptionConfig(**fields)
