@@ -100,6 +100,7 @@ def extrusion(rng: np.random.Generator) -> Shape:
     """A random star polygon (5-9 corners) extruded upright: one convex wedge per corner."""
     corners = int(rng.integers(5, 10))
     angle = np.sort(rng.uniform(0, 2 * np.pi, corners))
+    # Halfway to even spacing: the corners stay in order and no wedge spans half a turn.
     angle = np.linspace(0, 2 * np.pi, corners, endpoint=False) * 0.5 + angle * 0.5
     radius = rng.uniform(0.3, 1.0, corners) * _u(rng, 0.025, 0.07)
     ring = np.column_stack([radius * np.cos(angle), radius * np.sin(angle)])

@@ -93,12 +93,15 @@ def _thinned(count: int) -> np.ndarray:
     return np.linspace(0, count - 1, MAX_CLOUD_POINTS).astype(int)
 
 
-def _instance_views(
-    scene: TabletopScene, perceived: Perceived, points_world: np.ndarray, labels: np.ndarray
-) -> tuple[InstanceView, ...]:
-    """Every instance perception found, with its points of the cloud (``points_world``
-    (N, 3) and their instance ``labels`` (N,)), and for the evaluation the object it
-    matches and that object's category."""
+def _instance_views(scene: TabletopScene, perceived: Perceived) -> tuple[InstanceView, ...]:
+    """Every instance perception found, with its points (all of them, thinned together like
+    the cloud), and for the evaluation the object it matches and that object's category."""
+    rgbd = perceived.rgbd
+    # The instances are a small part of the frame: thinned apart from the cloud, their masks
+    # keep every point of most frames and show solid.
+    found = (rgbd.depth > 0) & (perceived.found.labels > 0)
+    keep = _thinned(int(found.sum()))
+    points, labels = rgbd.points_world(found)[keep], perceived.found.labels[found][keep]
     present = {o.body_id for o in scene.objects}
     views = []
     for o in perceived.objects:
@@ -108,7 +111,7 @@ def _instance_views(
                 id=o.id,
                 category=o.category,
                 confidence=o.instance.confidence,
-                points_world=points_world[labels == o.id],
+                points_world=points[labels == o.id],
                 color=glyphs.instance_color(o.id),
                 true_category=scene.object(o.body_id).category if matched else None,
                 object_name=_name(scene, o.body_id) if matched else None,
@@ -124,7 +127,7 @@ def perception_parts(pipeline: Pipeline, scene: TabletopScene, perceived: Percei
     valid = rgbd.depth > 0
     keep = _thinned(int(valid.sum()))
     points, colors = rgbd.points_world(valid)[keep], rgbd.rgb[valid][keep]
-    instances = _instance_views(scene, perceived, points, perceived.found.labels[valid][keep])
+    instances = _instance_views(scene, perceived)
     K = pipeline.intrinsics
     poses, errors = [], {}
     for o, view in zip(perceived.objects, instances):

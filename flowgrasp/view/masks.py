@@ -35,9 +35,9 @@ def _towards(points_world: np.ndarray, camera_world: np.ndarray | None) -> np.nd
     """(N, 3) points moved TOWARDS_CAMERA towards ``camera_world``.
 
     A mask's splats sit where the RGB cloud's do and on the object's mesh; at equal depth
-    the browser draws whichever comes last. The points were seen from that camera, so
-    whoever sees them looks from its side of the surface, and a few millimetres towards it
-    put the mask in front.
+    the browser draws whichever comes last. The points were seen from that camera, so a
+    viewer of them looks from its side of the surface, where a few millimetres towards it
+    are in front.
     """
     if camera_world is None or len(points_world) == 0:
         return points_world

@@ -802,6 +802,113 @@ EXECUTABLE = _prefixed(
     ],
 )
 
+CAPTURE_CLI = _prefixed(
+    "estimate",
+    [
+        Cell(
+            "capture-missing",
+            "--capture names nothing",
+            ONE_LINE,
+            "no such capture folder",
+            _c("estimate --capture {tmp}/nope"),
+        ),
+        Cell(
+            "capture-empty",
+            "a capture folder without its files",
+            ONE_LINE,
+            "missing color: color.png",
+            _c("estimate --capture {tmp}/empty", files={"empty/readme.txt": "notes"}),
+        ),
+        Cell(
+            "candidates-0",
+            "--num-candidates 0",
+            ONE_LINE,
+            "num_candidates must be >= 1, got 0",
+            _c("estimate --capture {tmp} --num-candidates 0"),
+        ),
+        Cell(
+            "overlay-dir",
+            "a directory as --overlay",
+            ONE_LINE,
+            "is a directory; give a file name",
+            _c("estimate --capture {tmp} --overlay {tmp}"),
+        ),
+    ],
+)
+
+EXPORT_CAPTURE = _prefixed(
+    "export-capture",
+    [
+        Cell(
+            "not-empty",
+            "an --out folder that holds other files",
+            ONE_LINE,
+            "is not empty; pass --overwrite",
+            _c("export-capture --out {tmp}/out", files={"out/notes.txt": "mine"}),
+        ),
+        Cell(
+            "objects-0",
+            "--num-objects 0",
+            ONE_LINE,
+            "num_objects must be 1 to 6",
+            _c("export-capture --out {tmp}/c --num-objects 0"),
+        ),
+    ],
+)
+
+EVAL_PERCEPTION = _prefixed(
+    "eval-perception",
+    [
+        Cell(
+            "frames-0",
+            "--frames 0",
+            ONE_LINE,
+            "--frames and --num-candidates must be at least 1",
+            _c("eval-perception --frames 0"),
+        ),
+        Cell(
+            "objects-9",
+            "--objects 9",
+            ONE_LINE,
+            "objects must be 2 to 6",
+            _c("eval-perception --objects 9"),
+        ),
+    ],
+)
+
+TRAIN_CATEGORY = _prefixed(
+    "train-category",
+    [
+        Cell(
+            "checkpoint-missing",
+            "a --checkpoint that does not exist",
+            ONE_LINE,
+            "checkpoint file not found",
+            _c("train-category --checkpoint {tmp}/nope.safetensors"),
+        ),
+    ],
+)
+
+PERCEPTION = _prefixed(
+    "perception",
+    [
+        Cell(
+            "compare-perception",
+            "an eval-grasp column with an unknown perception",
+            ONE_LINE,
+            "PLANNER:ESTIMATOR[:PERCEPTION]",
+            _c("eval-grasp --compare robust:rfm:magic"),
+        ),
+        Cell(
+            "oracle-estimator-predicted-masks",
+            "the oracle estimator (true poses) with the predicted perception",
+            ONE_LINE,
+            "needs the true masks too",
+            _c("pick --estimator oracle"),
+        ),
+    ],
+)
+
 MATRIX = [
     ("flowgrasp (no or unknown subcommand)", "test_cli", TOP),
     ("--config FILE.yaml (any subcommand)", "test_cli", YAML),
@@ -813,6 +920,11 @@ MATRIX = [
     ("flowgrasp bench", "test_cli", BENCH),
     ("flowgrasp pick", "test_cli", PICK),
     ("flowgrasp view", "test_cli", VIEW),
+    ("flowgrasp estimate", "test_cli", CAPTURE_CLI),
+    ("flowgrasp export-capture", "test_cli", EXPORT_CAPTURE),
+    ("flowgrasp eval-perception", "test_cli", EVAL_PERCEPTION),
+    ("flowgrasp train-category", "test_cli", TRAIN_CATEGORY),
+    ("--perception (pick, eval-grasp)", "test_cli", PERCEPTION),
     ("the installed flowgrasp executable", "test_executable", EXECUTABLE),
 ]
 

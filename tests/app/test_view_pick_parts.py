@@ -103,18 +103,19 @@ def test_every_instance_comes_with_its_colour_points_and_truth():
     assert pick_controller._target_name(parts, 2) == "can_1"
 
 
-def test_instance_points_are_thinned_with_the_cloud(monkeypatch):
+def test_instance_points_are_thinned_like_the_cloud(monkeypatch):
     monkeypatch.setattr(pick_controller, "MAX_CLOUD_POINTS", 500)
     scene, perceived = _perceived()
     parts = pick_controller.perception_parts(
         SimpleNamespace(intrinsics=INTRINSICS), scene, perceived
     )
-    cloud = parts["point_cloud"].points_world
-    assert len(cloud) == 500
-    shown = {tuple(p) for p in np.round(cloud, 6)}
+    assert len(parts["point_cloud"].points_world) == 500
+    assert sum(len(v.points_world) for v in parts["instances"]) == 500
     for view in parts["instances"]:
-        assert 0 < len(view.points_world) < np.count_nonzero(perceived.found.labels == view.id)
-        assert {tuple(p) for p in np.round(view.points_world, 6)} <= shown
+        mask = perceived.found.labels == view.id
+        assert 0 < len(view.points_world) < np.count_nonzero(mask)
+        own = {tuple(p) for p in np.round(perceived.rgbd.points_world(mask), 6)}
+        assert {tuple(p) for p in np.round(view.points_world, 6)} <= own
 
 
 def test_the_view_builds_the_pipeline_with_its_perception(monkeypatch):

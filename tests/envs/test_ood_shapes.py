@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from envs import ood_fit, ood_shapes
 from envs.camera import look_at
 from envs.categories import (
     CATEGORIES,
@@ -14,8 +15,17 @@ from envs.categories import (
     is_known_category,
     make_instance,
 )
+from envs.heldout import HELDOUT_FIRST_SEED
 from envs.object_views import render_object_points
 from envs.observation import observe
+from envs.ood_fit import (
+    FIT_FAMILIES,
+    FIT_PREFIX,
+    fit_category,
+    make_fit_instance,
+    read_outlier_views,
+    render_outlier_views,
+)
 from envs.ood_shapes import (
     MAX_EXTENT_RANGE,
     MIN_EXTENT,
@@ -102,3 +112,53 @@ def test_mixed_scene_and_single_views(cache_dir):
     for cloud, same in zip(clouds, again):
         assert cloud.shape == (1024, 3) and np.array_equal(cloud, same)
         assert 0.3 < np.median(cloud[:, 2]) < 1.5  # metres in front of the camera
+
+
+def test_fit_only_families_are_not_the_reported_ones():
+    """Outlier exposure trains on other shapes than the rejection rates are reported on:
+    other names, other category names, other generator functions."""
+    assert FIT_FAMILIES and not set(FIT_FAMILIES) & set(OOD_FAMILIES)
+    reported = {ood_category(f) for f in OOD_FAMILIES}
+    assert not {fit_category(f) for f in FIT_FAMILIES} & reported
+    assert all(fit_category(f).startswith(FIT_PREFIX) for f in FIT_FAMILIES)
+    fit_functions = set(ood_fit._GENERATORS.values())
+    reported_functions = set(ood_shapes._GENERATORS.values())
+    assert not fit_functions & reported_functions
+    assert not {f.__module__ for f in fit_functions} & {f.__module__ for f in reported_functions}
+    for family in FIT_FAMILIES:
+        with pytest.raises(ValueError, match="unknown OOD family"):
+            make_ood_instance(family, 1)
+    for family in OOD_FAMILIES:
+        with pytest.raises(ValueError, match="unknown fit family"):
+            make_fit_instance(family, 1)
+
+
+@pytest.mark.parametrize("family", FIT_FAMILIES)
+def test_fit_families_are_seeded_solid_and_tabletop_sized(family):
+    a, b = make_fit_instance(family, 4), make_fit_instance(family, 4)
+    assert a.key == b.key and np.array_equal(a.visual.vertices, b.visual.vertices)
+    assert a.key != make_fit_instance(family, 6).key and ":" not in a.key
+    assert not is_known_category(a.category)
+    for index in range(20):
+        inst = make_fit_instance(family, instance_seed("train", index))
+        lo, hi = inst.visual.bounds
+        np.testing.assert_allclose(0.5 * (lo + hi), 0.0, atol=1e-9)
+        assert MAX_EXTENT_RANGE[0] <= inst.size.max() <= MAX_EXTENT_RANGE[1], inst.size
+        assert inst.size.min() >= MIN_EXTENT, inst.size
+        assert inst.visual.is_watertight and inst.visual.volume > 0
+        pieces = np.concatenate(inst.collision_pieces)
+        np.testing.assert_allclose(pieces.min(0), lo, atol=1e-6)
+        np.testing.assert_allclose(pieces.max(0), hi, atol=1e-6)
+
+
+def test_outlier_views_are_cached_and_development_only(tmp_path, cache_dir):
+    path = tmp_path / "outliers.npz"
+    views = render_outlier_views(path, families=FIT_FAMILIES[:2], per_family=2, cache_dir=cache_dir)
+    assert views.points_cam.shape[1:] == (1024, 3) and len(views.points_cam) >= 3
+    assert set(views.family.tolist()) <= {0, 1} and np.all(views.instance_seed % 2 == 0)
+    stamp = path.stat().st_mtime_ns
+    again = render_outlier_views(path, families=FIT_FAMILIES[:2], per_family=2, cache_dir=cache_dir)
+    assert path.stat().st_mtime_ns == stamp and np.array_equal(again.points_cam, views.points_cam)
+    assert read_outlier_views(path).settings == views.settings
+    with pytest.raises(ValueError, match="development"):
+        render_outlier_views(path, scene_seed=HELDOUT_FIRST_SEED - 2, cache_dir=cache_dir)

@@ -23,7 +23,7 @@ from perception.category import (
 from perception.category_eval import evaluate_categories, expected_calibration_error
 from perception.checkpoint import save_checkpoint
 from perception.estimator import PoseEstimator
-from perception.train_category import TrainCategoryConfig, run
+from perception.train_category import TrainCategoryConfig, read_outlier_points, run
 
 CATS = ("can", "box", "mug")
 
@@ -212,6 +212,7 @@ def test_training_is_seeded_calibrates_and_evaluates(tmp_path, synthetic_splits,
         batch=32,
         stats_batches=2,
         hidden=(16,),
+        outliers=None,
         num_threads=1,
         progress=False,
     )
@@ -235,3 +236,36 @@ def test_training_is_seeded_calibrates_and_evaluates(tmp_path, synthetic_splits,
         TrainCategoryConfig(steps=0)
     with pytest.raises(ValueError, match="ood_false_rejection must be in"):
         TrainCategoryConfig(ood_false_rejection=1.0)
+
+
+def test_outlier_exposure_lowers_the_confidence_on_outliers_only(
+    tmp_path, synthetic_splits, tiny_estimator
+):
+    train, val = synthetic_splits
+    outliers = tmp_path / "outliers.npz"
+    np.savez(outliers, points_cam=np.stack([_cloud(100 + k) for k in range(32)]).astype(np.float32))
+    np.testing.assert_allclose(read_outlier_points(str(outliers))[0], _cloud(100), atol=1e-6)
+    confidence, top1 = {}, {}
+    for name, path in (("plain", None), ("exposed", str(outliers))):
+        ckpt = tmp_path / name
+        save_checkpoint(ckpt, model=tiny_estimator.model, meta=tiny_estimator.meta)
+        cfg = TrainCategoryConfig(
+            checkpoint=str(ckpt), train_dir=str(train), val_dir=str(val), steps=60, batch=32,
+            stats_batches=2, hidden=(16,), outliers=path, outlier_weight=1.0, num_threads=1,
+            progress=False,
+        )  # fmt: skip
+        summary = run(cfg)
+        assert summary["outlier_views"] == (0 if path is None else 32)
+        estimator = PoseEstimator.from_checkpoint(ckpt)
+        # Unseen clouds of the outliers' kind (other seeds than the 32 trained on).
+        clouds = [_cloud(500 + k) for k in range(16)]
+        preds = estimator.classify_batch(clouds, generator=torch.Generator().manual_seed(0))
+        confidence[name] = np.mean([p.confidence for p in preds])
+        top1[name] = summary["val"]["accuracy_top1"]
+    assert confidence["exposed"] < confidence["plain"] - 0.2, confidence
+    assert top1["exposed"] > 0.6, top1  # the known categories are still told apart
+    with pytest.raises(FileNotFoundError, match="outlier views not found"):
+        read_outlier_points(str(tmp_path / "missing.npz"))
+    np.savez(tmp_path / "flat.npz", points_cam=np.zeros((4, 3), np.float32))
+    with pytest.raises(ValueError, match=r"must be \(N, P, 3\)"):
+        read_outlier_points(str(tmp_path / "flat.npz"))
