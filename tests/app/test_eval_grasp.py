@@ -98,6 +98,8 @@ def test_killed_evaluation_resumes_to_the_same_result(tmp_path):
         "oracle",
         "--estimator",
         "oracle",
+        "--perception",
+        "oracle",
         "--episodes",
         "4",
         "--workers",

@@ -105,7 +105,7 @@ def test_a_model_retrained_into_the_same_folder_is_refused(tmp_path):
 def test_records_made_before_fingerprints_are_refused(tmp_path):
     out = tmp_path / "old.json"
     records = out.with_suffix(".records.jsonl")
-    old = {"column": "robust:rfm", "episode": 0, "seed": 0, "placed": 1, "attempts": []}
+    old = {"column": "robust:rfm:predicted", "episode": 0, "seed": 0, "placed": 1, "attempts": []}
     records.write_text(json.dumps(old) + "\n")
     with pytest.raises(SystemExit, match="made before fingerprints were recorded"):
         run(replace(BASE, json=out))

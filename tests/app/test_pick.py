@@ -17,7 +17,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 LINE = re.compile(
-    r"pick (\d+): (\w+)\s+pose error ([\d.]+) deg, ([\d.]+) cm \| grasp (.+?) \| (\w+)"
+    r"pick (\d+): (\w+) ([\d.]+)(?:, truly (\w+))?\s+pose error ([\d.]+) deg, ([\d.]+) cm "
+    r"\| grasp (.+?) \| (\w+)"
 )
 SUMMARY = re.compile(r"picked (\d+) of (\d+) object\(s\) in (\d+) attempt")
 
@@ -45,11 +46,13 @@ def _picks(tmp_path: Path, *args: str) -> tuple[list[dict], tuple[int, int, int]
     for line in lines:
         match = LINE.match(line)
         assert match, line
-        index, category, rot, trans, grasp, outcome = match.groups()
+        index, category, confidence, truly, rot, trans, grasp, outcome = match.groups()
         printed.append(
             {
                 "index": int(index),
                 "category": category,
+                "confidence": float(confidence),
+                "truly": truly,
                 "rot_deg": float(rot),
                 "trans_cm": float(trans),
                 "grasp": grasp,
@@ -63,7 +66,11 @@ def _picks(tmp_path: Path, *args: str) -> tuple[list[dict], tuple[int, int, int]
     assert len(record["attempts"]) == len(printed) == counts[2]
     for shown, attempt in zip(printed, record["attempts"]):
         assert shown["index"] == attempt["attempt"] + 1
-        assert shown["category"] == attempt["category"]
+        assert shown["category"] == attempt["predicted_category"]
+        assert shown["confidence"] == pytest.approx(attempt["category_confidence"], abs=0.0051)
+        assert shown["truly"] == (
+            None if shown["category"] == attempt["category"] else attempt["category"]
+        )
         assert shown["outcome"] == attempt["outcome"]
         assert shown["rot_deg"] == pytest.approx(attempt["rot_err_deg"], abs=0.051)
         assert shown["trans_cm"] == pytest.approx(attempt["trans_err_cm"], abs=0.0051)
