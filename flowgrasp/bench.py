@@ -89,6 +89,7 @@ def _pipeline_latency(cfg: BenchConfig) -> dict:
         "scenes": len(total),
         "planned": planned,
         "planner": cfg.planner,
+        "perception": "predicted",
     }
 
 
@@ -114,6 +115,7 @@ def _frame_perception(cfg: BenchConfig) -> dict:
             times[stage].append(perceived.timing_ms[stage])
         found.append(len(perceived.objects))
     return {
+        "perception": "predicted",
         **{f"{s}_ms": statistics.median(v) for s, v in times.items()},
         "frames": len(found),
         "objects_placed": 5,

@@ -130,19 +130,54 @@ def run(cfg: EstimateConfig) -> int:
 
 
 def _serve(cfg: EstimateConfig, capture, result) -> None:
-    """The web UI on the capture: its coloured points (world frame if it has a camera pose,
-    else the camera's) and each object's pose distribution."""
+    """The web UI on the capture until Ctrl-C."""
     import time
 
     from flowgrasp.view.app import ViewerApp
     from flowgrasp.view.config import ViewConfig
-    from flowgrasp.view.snapshot import ObjectView, Panel, PointCloud, PoseCandidates, Snapshot
+
+    app = ViewerApp(None, cfg=ViewConfig(host=cfg.host, port=cfg.port))
+    app.show(capture_snapshot(capture, result))
+    print(f"web UI: {app.url} (Ctrl-C to stop)", flush=True)
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        app.close()
+
+
+def capture_snapshot(capture, result):
+    """The UI's snapshot of a capture: its coloured points (world frame if it has a camera
+    pose, else the camera's), each instance in its mask colour with its category, and each
+    known object's box and pose distribution."""
+    from flowgrasp.view.glyphs import instance_color
+    from flowgrasp.view.snapshot import (
+        InstanceView,
+        ObjectView,
+        Panel,
+        PointCloud,
+        PoseCandidates,
+        Snapshot,
+    )
 
     T_world_cam = np.eye(4) if capture.T_world_cam is None else capture.T_world_cam
     valid = capture.depth > 0
     points = capture.points_cam(valid) @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
-    objects, poses = [], []
+    objects, poses, instances = [], [], []
     for o in result.objects:
+        mask = (result.labels == o.id) & valid
+        instances.append(
+            InstanceView(
+                id=o.id,
+                category=o.category,
+                confidence=float(o.category_confidence),
+                points_world=capture.points_cam(mask) @ T_world_cam[:3, :3].T + T_world_cam[:3, 3],
+                color=instance_color(o.id),
+                object_name=f"{o.category}_{o.id}" if o.estimate is not None else None,
+            )
+        )
         if o.estimate is None:
             continue
         name = f"{o.category}_{o.id}"
@@ -167,22 +202,13 @@ def _serve(cfg: EstimateConfig, capture, result) -> None:
                 size=world.size,
             )
         )
-    snapshot = Snapshot(
+    return Snapshot(
         objects=tuple(objects),
         point_cloud=PointCloud(points_world=points, colors=capture.color[valid]),
         poses=tuple(poses),
+        instances=tuple(instances),
         panel=Panel(stage="estimate", timings_ms=result.timing_ms),
     )
-    app = ViewerApp(None, cfg=ViewConfig(host=cfg.host, port=cfg.port))
-    app.show(snapshot)
-    print(f"web UI: {app.url} (Ctrl-C to stop)", flush=True)
-    try:
-        while True:
-            time.sleep(1.0)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        app.close()
 
 
 def _box_mesh(size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -156,3 +156,15 @@ def test_an_empty_table_gives_an_empty_result_with_its_reason(tmp_path, capsys):
     assert code == 0
     payload = json.loads((tmp_path / "e.json").read_text())
     assert payload["objects"] == [] and "nothing above the table" in payload["reason"]
+
+
+def test_the_view_of_a_capture_holds_every_instance_and_known_pose():
+    from flowgrasp.estimate import capture_snapshot
+
+    capture, result = estimate_capture(EstimateConfig(capture=EXAMPLE, use_mask=False))
+    snapshot = capture_snapshot(capture, result)
+    assert [i.id for i in snapshot.instances] == [o.id for o in result.objects]
+    known = [o for o in result.objects if o.estimate is not None]
+    assert len(snapshot.poses) == len(snapshot.objects) == len(known) >= 4
+    for inst, o in zip(snapshot.instances, result.objects):
+        assert inst.category == o.category and len(inst.points_world) == o.num_points
