@@ -93,8 +93,9 @@ results: $(STAMP)
 	$(VENV)/bin/flowgrasp eval-pose --set occluded --max-objects 500 --compare icp $(LEARNED) --candidates 10 30 100
 	for set in clutter noisy; do $(VENV)/bin/flowgrasp eval-pose --set $$set --max-objects 500 --compare icp $(LEARNED) || exit 1; done
 	for scene in single clutter; do $(VENV)/bin/flowgrasp eval-perception --scene $$scene --frames 100 --seed $(HELDOUT_SEED) || exit 1; done
-	$(VENV)/bin/flowgrasp eval-grasp --scene single --episodes 100 --seed $(HELDOUT_SEED) --compare robust:rfm:oracle mean:rfm oracle:rfm robust:icp
-	$(VENV)/bin/flowgrasp eval-grasp --scene clutter --episodes 20 --seed $(HELDOUT_SEED) --compare robust:rfm:oracle mean:rfm oracle:rfm
+	$(VENV)/bin/flowgrasp eval-category
+	$(VENV)/bin/flowgrasp eval-grasp --scene single --episodes 100 --seed $(HELDOUT_SEED) --compare robust:rfm:oracle oracle:rfm robust:icp
+	$(VENV)/bin/flowgrasp eval-grasp --scene clutter --episodes 20 --seed $(HELDOUT_SEED) --compare robust:rfm:oracle oracle:rfm
 
 # The soak: 1000 seeded episodes of the real pipeline (3 single : 1 clutter of 2-4 objects)
 # on 2 workers, 2 of them SIGKILLed mid-run; fails if any episode crashed (~30 min).

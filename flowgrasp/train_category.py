@@ -1,12 +1,14 @@
 """``flowgrasp train-category``: render the fit-only outlier views if need be, then train.
 
-Perception renders nothing, so the composition lives here: ``envs.ood_fit`` renders (or
-reuses, when its settings match) the views of fit-only out-of-category shapes that
-``cfg.outliers`` names, from development seeds only, and ``perception.train_category``
-trains, calibrates and writes the head.
+Perception renders nothing, so the composition lives here: when ``cfg.outliers`` names a
+file that does not exist yet, ``envs.ood_fit`` renders the views of fit-only
+out-of-category shapes into it (default settings, development seeds only); an existing file
+is used as it is. ``perception.train_category`` then trains, calibrates and writes the head.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 from envs.ood_fit import render_outlier_views
 from perception import train_category
@@ -16,7 +18,7 @@ __all__ = ["TrainCategoryConfig", "run"]
 
 
 def run(cfg: TrainCategoryConfig) -> dict:
-    """Renders the outlier views when missing or stale, trains the head; its summary."""
-    if cfg.outliers is not None:
+    """Renders the outlier views when missing, trains the head; returns its summary."""
+    if cfg.outliers is not None and not Path(cfg.outliers).is_file():
         render_outlier_views(cfg.outliers)
     return train_category.run(cfg)

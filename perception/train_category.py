@@ -21,9 +21,11 @@ shapes get low confidence. Then:
 
 The outlier views are read from ``outliers``, an ``.npz`` with ``points_cam`` (N, P, 3) metres
 that ``flowgrasp train-category`` (``flowgrasp.train_category``) renders first when it is
-missing (perception renders nothing). About 5 minutes on two CPU cores for the default
-split and settings, plus about 3 for a first render of the outliers (the frozen encoder's
-passes dominate); same seed, thread count and outlier file, same head.
+missing (perception renders nothing). The shipped head has none: with outliers the fit-only
+shapes were rejected far more often, but so were 3.5 % of held-out known renders, over the
+2 % the head allows itself. About 3-4 minutes on two CPU cores for the default split and
+settings (the frozen encoder's passes dominate; outliers add about a third, and a first
+render of them about 3 minutes); same seed, thread count and outlier file, same head.
 """
 
 from __future__ import annotations
@@ -89,12 +91,14 @@ class TrainCategoryConfig:
     """Share of in-distribution validation objects the OOD threshold rejects."""
     min_confidence: float = 0.5
     """Below this calibrated confidence an object is unknown (more likely wrong than right)."""
-    outliers: str | None = "data/ood_fit/outliers.npz"
+    outliers: str | None = None
     """Rendered views of fit-only out-of-category shapes for outlier exposure (``.npz`` with
-    ``points_cam`` (N, P, 3) metres), or None to train on the known categories only."""
+    ``points_cam`` (N, P, 3) metres; e.g. ``data/ood_fit/outliers.npz``, which
+    ``flowgrasp train-category`` renders when missing), or None (the shipped head) to
+    train on the known categories only."""
     outlier_batch: int = 32
     """Outlier views per step (with ``outliers``)."""
-    outlier_weight: float = 0.5
+    outlier_weight: float = 0.25
     """Weight of the outliers' cross-entropy to the uniform distribution in the loss."""
     seed: int = 0
     """Seed of the head's initialisation, the data order, subsamples and augmentation."""
