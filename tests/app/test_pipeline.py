@@ -103,3 +103,23 @@ def test_obstacles_are_the_observed_points_without_the_target_and_the_robot():
 def test_an_oracle_estimator_needs_the_oracle_perception():
     with pytest.raises(ValueError, match="perception 'oracle'"):
         PipelineConfig(estimator="oracle")
+
+
+def test_an_object_of_no_known_category_is_not_picked_but_reported():
+    from envs.categories import instance_seed
+    from envs.ood_shapes import make_ood_instance
+
+    pipeline = Pipeline(PipelineConfig())
+    seed = 12
+    scene = pipeline.new_scene(seed, kind="single")
+    try:
+        # A bracket (rejected by the shipped head in 9 of 10 held-out views) alone.
+        scene.reset(seed, instances=[make_ood_instance("bracket", instance_seed("test", 3))])
+        q_before = scene.panda.joint_positions()
+        record = pipeline.attempt(scene, seed=seed, index=0, rng=np.random.default_rng(0))
+        assert record.outcome == "UNKNOWN_OBJECT", record
+        assert record.predicted_category is None and "no known category" in record.reason
+        np.testing.assert_allclose(scene.panda.joint_positions(), q_before, atol=1e-6)
+        assert len(scene.objects) == 1  # nothing was attempted, nothing taken away
+    finally:
+        scene.close()
