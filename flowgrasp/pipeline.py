@@ -467,6 +467,14 @@ class Pipeline:
         refusal = nothing_to_pick(perceived)
         if refusal is not None:
             record = Attempt(seed, index, "", *refusal)
+            # For the records: the largest instance that is an object (its true category,
+            # and what perception called it), so per-category rates count the refusal.
+            seen = [o for o in perceived.objects if o.body_id is not None]
+            if seen:
+                top = max(seen, key=lambda o: len(o.points_cam))
+                record.category = scene.object(top.body_id).category
+                record.predicted_category = top.category
+                record.category_confidence = top.instance.confidence
             record.timing_ms.update(perceived.timing_ms)
             if observer is not None:
                 observer.finished(scene, record)

@@ -118,7 +118,7 @@ def test_an_object_of_no_known_category_is_not_picked_but_reported():
         q_before = scene.panda.joint_positions()
         record = pipeline.attempt(scene, seed=seed, index=0, rng=np.random.default_rng(0))
         assert record.outcome == "UNKNOWN_OBJECT", record
-        assert record.predicted_category is None and "no known category" in record.reason
+        assert record.predicted_category == "unknown" and "no known category" in record.reason
         np.testing.assert_allclose(scene.panda.joint_positions(), q_before, atol=1e-6)
         assert len(scene.objects) == 1  # nothing was attempted, nothing taken away
     finally:
