@@ -26,13 +26,11 @@ import trimesh
 from envs.categories import (
     UNKNOWN_PREFIX,
     ObjectInstance,
-    instance_from_shape,
     instance_seed,
-    instance_streams,
-    random_rgba,
 )
 from envs.heldout import HELDOUT_FIRST_SEED
 from envs.object_views import render_object_points
+from envs.ood_shapes import shape_instance
 from envs.shapes import Shape, hull_mesh, union_mesh
 
 __all__ = [
@@ -47,8 +45,6 @@ __all__ = [
 
 FIT_PREFIX = UNKNOWN_PREFIX + "fit-"
 """Category prefix of a fit-only instance: 'unknown:fit-<family>'."""
-_MASS = (0.05, 0.4)
-_FRICTION = (0.5, 0.8)
 
 
 def _u(rng: np.random.Generator, low: float, high: float) -> float:
@@ -170,20 +166,7 @@ def fit_category(family: str) -> str:
 
 def make_fit_instance(family: str, seed: int) -> ObjectInstance:
     """Instance ``seed`` (>= 0) of a fit-only family, canonical frame = bbox centre (pure)."""
-    category = fit_category(family)
-    if seed < 0:
-        raise ValueError(f"instance seed must be >= 0, got {seed}")
-    shape_rng, material = instance_streams(category, seed)
-    shape = _GENERATORS[family](shape_rng)
-    return instance_from_shape(
-        category,
-        seed,
-        shape,
-        mass=float(material.uniform(*_MASS)),
-        friction=float(material.uniform(*_FRICTION)),
-        rgba=random_rgba(material),
-        params=dict(shape.params, family=family),
-    )
+    return shape_instance(fit_category(family), family, seed, _GENERATORS[family])
 
 
 @dataclass(frozen=True)

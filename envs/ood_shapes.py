@@ -191,11 +191,18 @@ def make_ood_instance(family: str, seed: int) -> ObjectInstance:
     Same seed, same object; ``envs.categories.instance_seed(split, index)`` picks seeds of
     the development ('train') or test stream.
     """
-    category = ood_category(family)
+    return shape_instance(ood_category(family), family, seed, _GENERATORS[family])
+
+
+def shape_instance(
+    category: str, family: str, seed: int, generate: Callable[[np.random.Generator], Shape]
+) -> ObjectInstance:
+    """Instance ``seed`` of a shape family of no known category (pure): its shape from
+    ``generate``, mass, friction and colour drawn like a known category's."""
     if seed < 0:
         raise ValueError(f"instance seed must be >= 0, got {seed}")
     shape_rng, material = instance_streams(category, seed)
-    shape = _GENERATORS[family](shape_rng)
+    shape = generate(shape_rng)
     return instance_from_shape(
         category,
         seed,

@@ -131,21 +131,12 @@ def run(cfg: EstimateConfig) -> int:
 
 def _serve(cfg: EstimateConfig, capture, result) -> None:
     """The web UI on the capture until Ctrl-C."""
-    import time
-
     from flowgrasp.view.app import ViewerApp
     from flowgrasp.view.config import ViewConfig
 
     app = ViewerApp(None, cfg=ViewConfig(host=cfg.host, port=cfg.port))
     app.show(capture_snapshot(capture, result))
-    print(f"web UI: {app.url} (Ctrl-C to stop)", flush=True)
-    try:
-        while True:
-            time.sleep(1.0)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        app.close()
+    app.serve_until_interrupted(f"web UI: {app.url} (Ctrl-C to stop)")
 
 
 def capture_snapshot(capture, result):

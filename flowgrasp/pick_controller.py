@@ -360,14 +360,7 @@ class LiveViewer:
 
     def hold(self) -> None:
         """Keep serving the last state until interrupted (Ctrl-C)."""
-        print(f"serving the result on {self.url}; Ctrl-C to stop", flush=True)
-        try:
-            while True:
-                time.sleep(1.0)
-        except KeyboardInterrupt:
-            pass
-        finally:
-            self.app.close()
+        self.app.serve_until_interrupted(f"serving the result on {self.url}; Ctrl-C to stop")
 
 
 def live_viewer(pipeline: Pipeline, *, host: str, port: int) -> LiveViewer:

@@ -165,6 +165,17 @@ class ViewerApp:
         os.replace(partial, path)
         return path
 
+    def serve_until_interrupted(self, message: str) -> None:
+        """Print ``message`` and keep serving until Ctrl-C; then close."""
+        print(message, flush=True)
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.close()
+
     def close(self) -> None:
         """Let a running call finish, then stop the server."""
         self._worker.shutdown(wait=True)
