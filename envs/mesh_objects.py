@@ -1,6 +1,7 @@
 """Objects loaded from the user's own mesh files (OBJ, STL, GLB, ...), as a known category.
 
-The user supplies the category, a scale (file units -> metres) and a (4, 4) transform that
+The user supplies the category, a scale (file units -> metres; detected from the mesh's size
+when left out, with a warning unless it reads as metres) and a (4, 4) transform that
 aligns the scaled mesh with the category's canonical axes (+z up / symmetry axis, a mug's
 handle along +x); the mesh is then re-centred on its bbox, as every canonical frame is. The
 result is an ``ObjectInstance`` like a generated one. Collision pieces come from PyBullet's
@@ -16,6 +17,7 @@ import math
 import numbers
 import os
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +40,7 @@ def load_mesh_object(
     path: str | Path,
     category: str,
     *,
-    scale: float = 1.0,
+    scale: float | None = None,
     T_canon_mesh: np.ndarray | None = None,
     mass: float | None = None,
     friction: float | None = None,
@@ -51,7 +53,9 @@ def load_mesh_object(
     Args:
         path: mesh file trimesh can read (OBJ, STL, GLB, PLY, ...).
         category: a known category; the object gets its symmetry.
-        scale: multiplies the file's coordinates to give metres (0.001 for millimetres).
+        scale: multiplies the file's coordinates to give metres (0.001 for millimetres);
+            None detects it from the mesh's size (``detect_scale``), warning when the file
+            is read as centimetres or millimetres.
         T_canon_mesh: (4, 4) rigid transform from the scaled file frame to the canonical
             axes; identity if None. The translation part is irrelevant (the mesh is
             re-centred on its bbox afterwards).
@@ -70,11 +74,13 @@ def load_mesh_object(
         raise ValueError(f"{path} is a directory, not a mesh file")
     if not path.is_file():
         raise FileNotFoundError(f"mesh file not found: {path}")
-    if not (isinstance(scale, numbers.Real) and 0 < scale < math.inf):
+    if scale is not None and not (isinstance(scale, numbers.Real) and 0 < scale < math.inf):
         raise ValueError(f"scale must be a positive finite number, got {scale!r}")
     T = _checked_transform(T_canon_mesh)
     _check_physics(mass, friction, rgba, vhacd_resolution)
     visual = _read_mesh(path)
+    if scale is None:
+        scale = detect_scale(float(np.max(visual.extents)), name=path.name)
     visual.apply_scale(scale)
     visual.apply_transform(T)
     visual.apply_translation(-0.5 * (visual.bounds[0] + visual.bounds[1]))
@@ -98,6 +104,36 @@ def load_mesh_object(
         rgba=tuple(float(v) for v in rgba),
         key=key,
         params=dict(source=str(path), scale=scale, T_canon_mesh=T.tolist()),
+    )
+
+
+UNIT_RANGES = (
+    ("metres", 1.0, 0.6),
+    ("centimetres", 0.01, 30.0),
+    ("millimetres", 0.001, 600.0),
+)
+"""(unit, scale to metres, largest extent in file units read as that unit). A tabletop
+object is 1-60 cm across: up to 0.6 units it is metres, up to 30 centimetres (a 30-unit
+file is a 30 cm object far more often than a 3 cm one), up to 600 millimetres."""
+
+
+def detect_scale(extent: float, *, name: str = "the mesh") -> float:
+    """The scale (file units -> metres) of a mesh whose largest extent is ``extent`` file
+    units, by ``UNIT_RANGES``; warns when it is not metres, refuses what fits no unit."""
+    if not (math.isfinite(extent) and extent > 0):
+        raise ValueError(f"{name} has no extent ({extent!r}): it is degenerate")
+    for unit, factor, largest in UNIT_RANGES:
+        if extent <= largest:
+            if factor != 1.0:
+                warnings.warn(
+                    f"{name} is {extent:.4g} units across: read as {unit} (scale {factor}); "
+                    "pass scale= to say otherwise",
+                    stacklevel=3,
+                )
+            return factor
+    raise ValueError(
+        f"{name} is {extent:.4g} units across, too large for a tabletop object in metres, "
+        "centimetres or millimetres: pass scale= (file units -> metres)"
     )
 
 

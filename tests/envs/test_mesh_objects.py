@@ -104,3 +104,46 @@ def test_bad_mesh_inputs_raise(tmp_path, cache_dir, mug_files):
         load_mesh_object(paths["obj"], "mug", scale=1.0, cache_dir=cache_dir)
     with pytest.raises(ValueError, match="rigid transform"):
         load_mesh_object(paths["obj"], "mug", scale=0.001, T_canon_mesh=np.diag([1, 1, -1, 1]))
+
+
+def test_a_millimetre_mesh_is_detected_and_warned_about(mug_files, cache_dir):
+    reference, paths, T_canon_mesh = mug_files
+    with pytest.warns(UserWarning, match="read as millimetres \\(scale 0.001\\)"):
+        obj = load_mesh_object(
+            paths["stl"],
+            "mug",
+            T_canon_mesh=T_canon_mesh,
+            cache_dir=cache_dir,
+            vhacd_resolution=RESOLUTION,
+        )
+    np.testing.assert_allclose(obj.size, reference.size, atol=1e-4)
+    assert obj.params["scale"] == 0.001
+
+
+@pytest.mark.parametrize(
+    "extent, unit, scale",
+    [
+        (0.12, None, 1.0),
+        (0.6, None, 1.0),
+        (12.0, "centimetres", 0.01),
+        (150.0, "millimetres", 0.001),
+    ],
+)
+def test_units_follow_the_size_of_a_tabletop_object(extent, unit, scale):
+    import warnings
+
+    from envs.mesh_objects import detect_scale
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert detect_scale(extent) == scale
+    said = [str(w.message) for w in caught]
+    assert (said == []) if unit is None else (len(said) == 1 and unit in said[0]), said
+
+
+@pytest.mark.parametrize("extent", [5000.0, 0.0, float("nan")])
+def test_a_size_no_unit_explains_is_refused(extent):
+    from envs.mesh_objects import detect_scale
+
+    with pytest.raises(ValueError, match="pass scale=|degenerate"):
+        detect_scale(extent, name="thing.stl")
