@@ -90,6 +90,13 @@ def load_mesh_object(
             f"{path.name} is {extent:.4g} m across after scaling by {scale}; objects on the "
             "table must be 5 mm - 1 m (is the scale right, e.g. 0.001 for millimetres?)"
         )
+    thinnest = float(np.min(visual.bounds[1] - visual.bounds[0]))
+    if thinnest < 0.001:
+        # A sheet has no volume: its convex pieces, mass and inertia would be nonsense.
+        raise ValueError(
+            f"{path.name} is {thinnest * 1e3:.3g} mm thick along its thinnest axis: a flat "
+            "sheet, not a solid object (at least 1 mm)"
+        )
     digest = hashlib.sha1(path.read_bytes())
     digest.update(json.dumps([category, scale, T.round(9).tolist(), vhacd_resolution]).encode())
     key = f"mesh_{category}_{digest.hexdigest()[:16]}"

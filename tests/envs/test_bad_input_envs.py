@@ -30,6 +30,12 @@ def meshes(tmp_path_factory) -> dict[str, Path]:
     (folder / "garbage.stl").write_bytes(b"\x00\x01 this is not a mesh")
     (folder / "points.obj").write_text("v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\n")
     (folder / "nan.obj").write_text("v 0 0 0\nv nan 0 0\nv 0 0.1 0\nf 1 2 3\n")
+    (folder / "sheet.obj").write_text(
+        "v 0 0 0\nv 0.1 0 0\nv 0.1 0.1 0\nv 0 0.1 0\nf 1 2 3\nf 1 3 4\n"
+    )
+    (folder / "huge.obj").write_text(
+        "v 0 0 0\nv 5000 0 0\nv 0 5000 0\nv 0 0 5000\nf 1 2 3\nf 1 3 4\n"
+    )
     np.savez(folder / "array.stl", points=np.zeros((4, 3)))  # np.savez adds .npz
     (folder / "folder.obj").mkdir()
     return {p.name: p for p in folder.iterdir()}
@@ -96,6 +102,20 @@ MESH = [
         "box_mm.stl is 100 m across after scaling by 1.0; objects on the table must be "
         "5 mm - 1 m (is the scale right, e.g. 0.001 for millimetres?)",
         _mesh("box_mm.stl", scale=1.0),
+    ),
+    Cell(
+        "flat-sheet",
+        "a flat sheet (no thickness)",
+        "ValueError",
+        "a flat sheet, not a solid object",
+        _mesh("sheet.obj", scale=1.0),
+    ),
+    Cell(
+        "no-unit-fits",
+        "no scale, and a size no unit explains (5000 units across)",
+        "ValueError",
+        "too large for a tabletop object in metres, centimetres or millimetres",
+        _mesh("huge.obj"),
     ),
     Cell(
         "scale-0",

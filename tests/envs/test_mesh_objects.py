@@ -26,13 +26,13 @@ def mug_files(tmp_path_factory):
     mesh = reference.visual.copy()
     mesh.apply_scale(1000.0)
     mesh.apply_transform(make_T(rot_x(-np.pi / 2), [40.0, -7.0, 3.0]))
-    paths = {ext: folder / f"mug.{ext}" for ext in ("obj", "stl", "glb")}
+    paths = {ext: folder / f"mug.{ext}" for ext in ("obj", "stl", "glb", "ply")}
     for path in paths.values():
         mesh.export(path)
     return reference, paths, make_T(rot_x(np.pi / 2), [0.0, 0.0, 0.0])
 
 
-@pytest.mark.parametrize("ext", ["obj", "stl", "glb"])
+@pytest.mark.parametrize("ext", ["obj", "stl", "glb", "ply"])
 def test_loaded_mesh_is_in_the_canonical_frame(mug_files, cache_dir, ext):
     reference, paths, T_canon_mesh = mug_files
     obj = load_mesh_object(
@@ -147,3 +147,13 @@ def test_a_size_no_unit_explains_is_refused(extent):
 
     with pytest.raises(ValueError, match="pass scale=|degenerate"):
         detect_scale(extent, name="thing.stl")
+
+
+def test_a_flat_sheet_is_refused(tmp_path, cache_dir):
+    sheet = trimesh.Trimesh(
+        vertices=[[0, 0, 0], [0.1, 0, 0], [0.1, 0.1, 0], [0, 0.1, 0]], faces=[[0, 1, 2], [0, 2, 3]]
+    )
+    path = tmp_path / "sheet.stl"
+    sheet.export(path)
+    with pytest.raises(ValueError, match="a flat sheet, not a solid object"):
+        load_mesh_object(path, "box", scale=1.0, cache_dir=cache_dir)
