@@ -183,6 +183,9 @@ class ObjectInstance:
     fingerprint of the geometry)."""
     params: dict = field(default_factory=dict)
     """Generator parameters (metres), or the source file, scale and alignment of a mesh."""
+    symmetry_override: Symmetry | None = None
+    """This object's own symmetry where it has more than its category's (a carton with a
+    square cross-section is a box with the dihedral group); the metrics score with it."""
 
     @property
     def size(self) -> np.ndarray:
@@ -191,8 +194,11 @@ class ObjectInstance:
 
     @property
     def symmetry(self) -> Symmetry:
-        """The category's symmetry; none for an object of no known category (nothing
-        estimates its pose, so no equivalence between its poses is declared)."""
+        """The object's own symmetry if it declares one, else its category's; none for an
+        object of no known category (nothing estimates its pose, so no equivalence between
+        its poses is declared)."""
+        if self.symmetry_override is not None:
+            return self.symmetry_override
         spec = CATEGORIES.get(self.category)
         return Symmetry.none() if spec is None else spec.symmetry
 

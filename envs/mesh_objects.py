@@ -34,6 +34,7 @@ from envs.object_cache import (
     read_pieces_obj,
     write_visual_obj,
 )
+from perception.symmetry import Symmetry
 
 
 def load_mesh_object(
@@ -47,6 +48,7 @@ def load_mesh_object(
     rgba: tuple[float, float, float, float] = (0.7, 0.7, 0.7, 1.0),
     cache_dir: str | Path = DEFAULT_CACHE_DIR,
     vhacd_resolution: int = 200_000,
+    symmetry: Symmetry | dict | None = None,
 ) -> ObjectInstance:
     """Load a mesh file as an object of ``category``.
 
@@ -65,6 +67,10 @@ def load_mesh_object(
         cache_dir: where the convex decomposition is cached.
         vhacd_resolution: V-HACD voxel budget (finer = more faithful, slower; only the first
             load of a file pays it).
+        symmetry: the object's own symmetry (a ``Symmetry`` or its ``to_dict`` form, as an
+            object-set YAML gives it) where it has more than its category's, e.g.
+            ``Symmetry.dihedral('x', 4)`` for a box whose two short sides tie; the
+            category's if None. Its group must contain the category's.
     Returns:
         The object, in its canonical frame.
     """
@@ -78,6 +84,7 @@ def load_mesh_object(
         raise ValueError(f"scale must be a positive finite number, got {scale!r}")
     T = _checked_transform(T_canon_mesh)
     _check_physics(mass, friction, rgba, vhacd_resolution)
+    own = _checked_symmetry(symmetry, spec.symmetry)
     visual = _read_mesh(path)
     if scale is None:
         scale = detect_scale(float(np.max(visual.extents)), name=path.name)
@@ -111,7 +118,33 @@ def load_mesh_object(
         rgba=tuple(float(v) for v in rgba),
         key=key,
         params=dict(source=str(path), scale=scale, T_canon_mesh=T.tolist()),
+        symmetry_override=own,
     )
+
+
+def _checked_symmetry(symmetry, category_symmetry: Symmetry) -> Symmetry | None:
+    """The object's own symmetry, checked to contain its category's group; None if none."""
+    if symmetry is None:
+        return None
+    if isinstance(symmetry, dict):
+        symmetry = Symmetry.from_dict(symmetry)
+    if not isinstance(symmetry, Symmetry):
+        raise ValueError(f"symmetry must be a Symmetry or its dict form, got {symmetry!r}")
+    if symmetry.kind == "discrete" and category_symmetry.kind in ("discrete", "none"):
+        own = symmetry.rotation_matrices()
+        for g in category_symmetry.rotation_matrices():
+            if not np.any(np.abs(own - g).max(axis=(1, 2)) < 1e-6):
+                raise ValueError(
+                    "the object's symmetry must contain its category's group (every pose "
+                    "the category calls equivalent must stay so); it lacks "
+                    f"{np.round(g, 3).tolist()}"
+                )
+    elif symmetry.kind != category_symmetry.kind and category_symmetry.kind != "none":
+        raise ValueError(
+            f"the object's symmetry ({symmetry.kind}) must contain its category's "
+            f"({category_symmetry.kind})"
+        )
+    return symmetry
 
 
 UNIT_RANGES = (

@@ -127,7 +127,9 @@ def evaluate_frame(pipelines: dict[str, Pipeline], cfg: EvalPerceptionConfig, se
             entry = {"category": o.category, "confidence": o.instance.confidence}
             if o.estimate is not None:
                 T_true = true_T_cam_obj(scene, o.body_id, rgbd.T_world_cam)
-                entry["rot_err_deg"], entry["trans_err_cm"] = pose_error(o.estimate, T_true)
+                entry["rot_err_deg"], entry["trans_err_cm"] = pose_error(
+                    o.estimate, T_true, scene.object(o.body_id).symmetry
+                )
             per_body[o.body_id][name] = entry
     record["objects"] = list(per_body.values())
     return record

@@ -147,7 +147,7 @@ def perception_parts(pipeline: Pipeline, scene: TabletopScene, perceived: Percei
             )
         )
         if known:
-            rot, trans = pose_error(o.estimate, o.T_cam_obj_true)
+            rot, trans = pose_error(o.estimate, o.T_cam_obj_true, scene.object(o.body_id).symmetry)
             errors[view.name] = PoseError(rotation_deg=rot, translation_cm=trans)
     return {
         "camera": CameraView(

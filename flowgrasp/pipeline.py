@@ -41,6 +41,7 @@ from grasping.plan_types import GraspPlan, PlanFailure, PlanFailureReason
 from grasping.planners import make_planner, oracle_estimate
 from perception.estimator import PoseEstimate
 from perception.metrics import rotation_error
+from perception.symmetry import Symmetry
 
 EstimatorName = Literal["rfm", "icp", "oracle"]
 SceneKind = Literal["single", "clutter"]
@@ -510,7 +511,7 @@ class Pipeline:
         record.category_confidence = target.instance.confidence
         if target.estimate is not None and target.T_cam_obj_true is not None:
             record.rot_err_deg, record.trans_err_cm = pose_error(
-                target.estimate, target.T_cam_obj_true
+                target.estimate, target.T_cam_obj_true, scene.object(target.body_id).symmetry
             )
         if isinstance(plan, GraspPlan):
             record.grasp, record.robustness = plan.name, float(plan.robustness)
@@ -533,10 +534,15 @@ def nothing_to_pick(perceived: Perceived) -> tuple[str, str] | None:
     return Outcome.EMPTY_ESTIMATE.name, f"every object has fewer than {MIN_POINTS} points"
 
 
-def pose_error(estimate: PoseEstimate, T_cam_obj_true: np.ndarray) -> tuple[float, float]:
+def pose_error(
+    estimate: PoseEstimate, T_cam_obj_true: np.ndarray, symmetry: Symmetry | None = None
+) -> tuple[float, float]:
     """Symmetry-aware rotation error (deg) and translation error (cm) of the fused pose of a
-    camera-frame estimate against the true ``T_cam_obj_true`` (4, 4)."""
-    rot = rotation_error(T_cam_obj_true[:3, :3], estimate.T_cam_obj[:3, :3], estimate.symmetry)
+    camera-frame estimate against the true ``T_cam_obj_true`` (4, 4). ``symmetry``: the
+    object's own (``ObjectInstance.symmetry``, which may be larger than its category's);
+    the estimate's category symmetry if None."""
+    group = estimate.symmetry if symmetry is None else symmetry
+    rot = rotation_error(T_cam_obj_true[:3, :3], estimate.T_cam_obj[:3, :3], group)
     trans = np.linalg.norm(T_cam_obj_true[:3, 3] - estimate.T_cam_obj[:3, 3])
     return float(np.degrees(rot)), float(100.0 * trans)
 

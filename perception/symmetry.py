@@ -99,6 +99,21 @@ class Symmetry:
             [np.eye(3), _rot_about("x", np.pi), _rot_about("y", np.pi), _rot_about("z", np.pi)]
         )
 
+    @staticmethod
+    def dihedral(axis: str, order: int) -> Symmetry:
+        """The 2 * ``order`` rotations of a prism whose cross-section about object axis
+        ``axis`` ('x', 'y' or 'z') has ``order``-fold symmetry and two alike ends: turns of
+        2 pi k / order about it, each also flipped 180 deg about a perpendicular axis (a box
+        whose two short sides tie: ``dihedral('x', 4)``, 8 elements)."""
+        if axis not in ("x", "y", "z"):
+            raise ValueError(f"dihedral axis must be 'x', 'y' or 'z', got {axis!r}")
+        if not (isinstance(order, int) and order >= 2):
+            raise ValueError(f"dihedral order must be an integer >= 2, got {order!r}")
+        perpendicular = "y" if axis != "y" else "z"
+        flip = _rot_about(perpendicular, np.pi)
+        turns = [_rot_about(axis, 2 * np.pi * k / order) for k in range(order)]
+        return Symmetry.discrete(turns + [t @ flip for t in turns])
+
     # -- views ------------------------------------------------------------------------------
     def rotation_matrices(self) -> np.ndarray:
         """Kind 'discrete': (G, 3, 3) group elements; 'none': the identity, (1, 3, 3)."""

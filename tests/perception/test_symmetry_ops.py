@@ -146,3 +146,17 @@ def test_pairing_to_a_matrix_reference_minimises_the_frobenius_distance(symmetry
     found = (paired - X0).square().sum(dim=(-1, -2))
     assert (found <= brute + 1e-9).all()
     assert torch.allclose(found, brute, atol=1e-4)
+
+
+@pytest.mark.parametrize("axis, order", [("x", 4), ("z", 2), ("y", 6)])
+def test_a_dihedral_group_is_a_group_of_2n_rotations_about_its_axis(axis, order):
+    group = Symmetry.dihedral(axis, order).rotation_matrices()
+    assert len(group) == 2 * order
+    # Closed under composition: every product is (numerically) one of the elements.
+    for a in group:
+        for b in group:
+            assert np.min(np.abs(group - a @ b).max(axis=(1, 2))) < 1e-9
+    # The turns keep the axis, the flips reverse it.
+    k = "xyz".index(axis)
+    along = group[:, k, k]
+    assert np.allclose(sorted(along), [-1.0] * order + [1.0] * order)
