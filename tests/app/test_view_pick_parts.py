@@ -61,7 +61,10 @@ def _perceived() -> tuple[SimpleNamespace, Perceived]:
             PerceivedObject(instance, rgbd.points_cam(labels == i), estimate, body, truth)
         )
     found = Found(labels, [o.instance for o in objects], None, "", np.zeros(shape, bool))
-    scene_objects = [SimpleNamespace(body_id=b, category=c) for b, c in BODIES.items()]
+    scene_objects = [
+        SimpleNamespace(body_id=b, category=c, symmetry=CATEGORIES[c].symmetry)
+        for b, c in BODIES.items()
+    ]
     scene = SimpleNamespace(
         objects=scene_objects, object=lambda b: next(o for o in scene_objects if o.body_id == b)
     )
