@@ -223,14 +223,9 @@ def deproject(
         depth: (H, W) metric depth, metres.
         mask: optional (H, W) bool.
     """
-    valid = depth > 0
-    if mask is not None:
-        valid &= mask
-    v, u = np.nonzero(valid)
-    z = depth[v, u].astype(np.float64)
-    x = (u - intrinsics.cx) * z / intrinsics.fx
-    y = (v - intrinsics.cy) * z / intrinsics.fy
-    return np.column_stack([x, y, z])
+    from perception import capture  # the one pinhole deprojection
+
+    return capture.deproject(depth, intrinsics.K, mask)
 
 
 def project(points_cam: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:

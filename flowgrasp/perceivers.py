@@ -42,6 +42,8 @@ class FoundInstance:
     """Its label in ``Found.labels`` (1..K)."""
     mask: np.ndarray
     """(H, W) bool, its pixels with valid depth."""
+    points_cam: np.ndarray
+    """(N, 3) those pixels' points, camera frame, metres (row-major pixel order)."""
     category: str
     """Predicted (or, for the oracle, true) category; ``UNKNOWN`` if none is recognised."""
     confidence: float
@@ -122,8 +124,8 @@ class PredictedPerception:
             generator=generator,
         )
         instances = [
-            FoundInstance(id=i, mask=m, category=category, confidence=confidence)
-            for i, m, category, confidence in found
+            FoundInstance(id=i, mask=m, points_cam=p, category=category, confidence=confidence)
+            for i, m, p, category, confidence in found
         ]
         return Found(
             labels=seg.labels,
@@ -159,7 +161,15 @@ class OraclePerception:
             if int(mask.sum()) < self.min_pixels:
                 continue
             labels[mask] = k
-            instances.append(FoundInstance(id=k, mask=mask, category=obj.category, confidence=1.0))
+            instances.append(
+                FoundInstance(
+                    id=k,
+                    mask=mask,
+                    points_cam=rgbd.points_cam(mask),
+                    category=obj.category,
+                    confidence=1.0,
+                )
+            )
         reason = "" if instances else "no object has enough valid depth pixels in this view"
         return Found(
             labels=labels,

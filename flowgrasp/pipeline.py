@@ -286,7 +286,7 @@ class Pipeline:
         found = self.perception.find(rgbd, scene, generator=generator)
         t2 = time.perf_counter()
         objects = [
-            PerceivedObject(instance=inst, points_cam=rgbd.points_cam(inst.mask), estimate=None)
+            PerceivedObject(instance=inst, points_cam=inst.points_cam, estimate=None)
             for inst in found.instances
         ]
         self._estimate(scene, rgbd, objects, generator)

@@ -147,13 +147,19 @@ class Capture:
     def points_cam(self, mask: np.ndarray | None = None) -> np.ndarray:
         """(N, 3) float64 camera-frame points, metres, of the pixels with depth > 0 (and in
         ``mask``, (H, W) bool), in row-major pixel order."""
-        valid = self.depth > 0
-        if mask is not None:
-            valid &= np.asarray(mask, dtype=bool)
-        v, u = np.nonzero(valid)
-        z = self.depth[v, u].astype(np.float64)
-        k = self.intrinsics
-        return np.column_stack([(u - k.cx) * z / k.fx, (v - k.cy) * z / k.fy, z])
+        return deproject(self.depth, self.intrinsics.K, mask)
+
+
+def deproject(depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """(N, 3) float64 camera-frame points, metres, of the pixels of ``depth`` ((H, W)
+    metres) with depth > 0 (and in ``mask``, (H, W) bool), in row-major pixel order; K:
+    (3, 3) pinhole intrinsics."""
+    valid = depth > 0
+    if mask is not None:
+        valid &= np.asarray(mask, dtype=bool)
+    v, u = np.nonzero(valid)
+    z = depth[v, u].astype(np.float64)
+    return np.column_stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z])
 
 
 def _validate(capture: Capture, names: dict[str, str]) -> None:

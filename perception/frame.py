@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from perception.capture import deproject
 from perception.category import UNKNOWN
 from perception.estimator import PoseEstimate, PoseEstimator
 from perception.segmentation import Segmentation, SegmentationConfig, segment
@@ -99,12 +100,12 @@ def find_instances(
     ignore: np.ndarray | None = None,
     config: SegmentationConfig | None = None,
     generator: torch.Generator | None = None,
-) -> tuple[Segmentation | None, list[tuple[int, np.ndarray, str, float]], dict[str, float]]:
+) -> tuple[Segmentation | None, list[tuple[int, np.ndarray, np.ndarray, str, float]], dict]:
     """Instances and their categories, before any pose.
 
     Returns (the segmentation or None when ``mask`` gave the instances, [(id, (H, W) bool
-    mask, category, confidence)], timing in ms). ``categories`` (id -> name) skips the
-    category head for the ids it names.
+    mask, (N, 3) camera-frame points, category, confidence)], timing in ms). ``categories``
+    (id -> name) skips the category head for the ids it names.
     """
     timing: dict[str, float] = {}
     tick = time.perf_counter()
@@ -112,30 +113,34 @@ def find_instances(
     if mask is None:
         rgb = np.zeros((*depth.shape, 3), np.uint8) if color is None else color
         seg = segment(rgb, depth, K, T_world_cam=T_world_cam, ignore=ignore, config=config)
-        masks = [(inst.id, inst.mask) for inst in seg.instances]
+        masks = [(inst.id, inst.mask, inst.points_cam) for inst in seg.instances]
     else:
         valid = depth > 0
-        masks = [(int(i), (mask == i) & valid) for i in np.unique(mask) if i > 0]
+        masks = []
+        for i in np.unique(mask):
+            if i > 0:
+                m = (mask == i) & valid
+                masks.append((int(i), m, deproject(depth, K, m)))
     timing["segment"] = 1e3 * (time.perf_counter() - tick)
     tick = time.perf_counter()
     given = categories or {}
-    ask = [(i, m) for i, m in masks if i not in given and np.count_nonzero(m) >= MIN_POINTS]
+    ask = [(i, p) for i, _, p in masks if i not in given and len(p) >= MIN_POINTS]
     predicted: dict[int, tuple[str, float]] = {}
     if ask:
         if estimator is None:
             raise ValueError("categories are missing for some instances and no estimator was given")
-        points = [_points(depth, K, m) for _, m in ask]
+        points = [p for _, p in ask]
         for (i, _), p in zip(ask, estimator.classify_batch(points, generator=generator)):
             predicted[i] = (p.category if p.known else UNKNOWN, float(p.confidence))
     timing["classify"] = 1e3 * (time.perf_counter() - tick)
     out = []
-    for i, m in masks:
+    for i, m, p in masks:
         if i in given:
-            out.append((i, m, given[i], 1.0))
+            out.append((i, m, p, given[i], 1.0))
         elif i in predicted:
-            out.append((i, m, *predicted[i]))
+            out.append((i, m, p, *predicted[i]))
         else:
-            out.append((i, m, UNKNOWN, 0.0))
+            out.append((i, m, p, UNKNOWN, 0.0))
     return seg, out, timing
 
 
@@ -179,14 +184,14 @@ def estimate_frame(
     )
     labels = np.zeros(depth.shape, dtype=np.int32)
     objects = []
-    for i, m, category, confidence in found:
+    for i, m, points, category, confidence in found:
         labels[m] = i
-        objects.append(FrameObject(i, category, confidence, int(np.count_nonzero(m)), None))
+        objects.append(FrameObject(i, category, confidence, len(points), None))
     tick = time.perf_counter()
-    known = [(o, m) for o, (_, m, _, _) in zip(objects, found) if _estimable(o, estimator)]
+    known = [(o, p) for o, (_, _, p, _, _) in zip(objects, found) if _estimable(o, estimator)]
     if known:
         estimates = estimator.estimate_batch(
-            [_points(depth, K, m) for _, m in known],
+            [p for _, p in known],
             [o.category for o, _ in known],
             num_candidates=num_candidates,
             generator=generator,
@@ -211,10 +216,3 @@ def _estimable(obj: FrameObject, estimator: PoseEstimator) -> bool:
         and obj.category in estimator.categories
         and obj.num_points >= MIN_POINTS
     )
-
-
-def _points(depth: np.ndarray, K: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """(N, 3) float64 camera-frame points of the valid depth pixels of ``mask``."""
-    v, u = np.nonzero(mask & (depth > 0))
-    z = depth[v, u].astype(np.float64)
-    return np.column_stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z])

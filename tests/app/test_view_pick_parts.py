@@ -48,7 +48,10 @@ def _perceived() -> tuple[SimpleNamespace, Perceived]:
     rgbd = RGBD(np.full((*shape, 3), 90, np.uint8), depth, seg, T_WORLD_CAM, INTRINSICS)
     objects = []
     for i, (category, _, body) in FOUND.items():
-        instance = FoundInstance(id=i, mask=labels == i, category=category, confidence=0.5 + i / 10)
+        points = rgbd.points_cam(labels == i)
+        instance = FoundInstance(
+            id=i, mask=labels == i, points_cam=points, category=category, confidence=0.5 + i / 10
+        )
         estimate = oracle_estimate(
             category=category,
             symmetry=CATEGORIES[category].symmetry,
@@ -57,9 +60,7 @@ def _perceived() -> tuple[SimpleNamespace, Perceived]:
             size=np.full(3, 0.08),
         )
         truth = None if body is None else _pose(0.82)
-        objects.append(
-            PerceivedObject(instance, rgbd.points_cam(labels == i), estimate, body, truth)
-        )
+        objects.append(PerceivedObject(instance, points, estimate, body, truth))
     found = Found(labels, [o.instance for o in objects], None, "", np.zeros(shape, bool))
     scene_objects = [
         SimpleNamespace(body_id=b, category=c, symmetry=CATEGORIES[c].symmetry)
