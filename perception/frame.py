@@ -113,7 +113,8 @@ def find_instances(
     if mask is None:
         rgb = np.zeros((*depth.shape, 3), np.uint8) if color is None else color
         seg = segment(rgb, depth, K, T_world_cam=T_world_cam, ignore=ignore, config=config)
-        masks = [(inst.id, inst.mask, inst.points_cam) for inst in seg.instances]
+        # float64 from the depth (the segmentation's own points are float32 rays)
+        masks = [(inst.id, inst.mask, deproject(depth, K, inst.mask)) for inst in seg.instances]
     else:
         valid = depth > 0
         masks = []
