@@ -1,11 +1,12 @@
-# Training split of the default model: 24k objects from 500 train instances per category,
-# half clutter, a fifth of the views with square occluders, depth noise on.
+# Training split of the default model: 30k objects from 1000 train instances per category
+# (the wide families of envs/generators.py), half clutter, a fifth of the views with square
+# occluders, depth noise on.
 out: data/train
-num: 24000
+num: 30000
 seed: 0
 split: train
 workers: 2
-num_instances: 500
+num_instances: 1000
 clutter_fraction: 0.5
 occlusion_fraction: 0.2
 depth_noise: true

@@ -50,14 +50,29 @@ class CategorySpec:
     """Upper bounds of the canonical bbox extents (x, y, z) over instances, metres."""
     grasp_width: tuple[float, float]
     """Range of the width the gripper closes across (a rim wall, a handle is ~1 cm, a body
-    diameter, a box's narrow side), metres; always well under the 8 cm opening."""
+    diameter, a bottle's neck, a box's narrowest side), metres; under the 8 cm opening."""
     mass: tuple[float, float]
     """Range of the mass, kg."""
     friction: tuple[float, float]
     """Range of the lateral friction coefficient (PyBullet multiplies it with the finger's)."""
     grasp_note: str = ""
     """How the Panda can hold it."""
+    object_symmetries: tuple[Symmetry, ...] = ()
+    """The other groups its instances may have (``ObjectInstance.symmetry``): a box whose
+    two short or two long sides tie, a cube, a gable-top carton."""
 
+
+GRIPPABLE_WIDTH = 0.075
+"""Widest part the generators mean the 8 cm gripper to close across, metres."""
+
+# Bounds of each family's canonical bbox extents (x, y, z), metres: the generators' ranges
+# (measured over 3,000 instances per category, rounded out to 1 mm; the tests check them).
+MUG_SIZE = ((0.072, 0.055, 0.06), (0.165, 0.13, 0.13))
+BOWL_SIZE = ((0.1, 0.1, 0.02), (0.24, 0.24, 0.12))
+BOTTLE_SIZE = ((0.04, 0.04, 0.058), (0.09, 0.09, 0.32))
+CAN_SIZE = ((0.044, 0.044, 0.045), (0.074, 0.074, 0.17))
+BOX_SIZE = ((0.035, 0.03, 0.015), (0.26, 0.17, 0.075))
+CUP_SIZE = ((0.056, 0.056, 0.06), (0.106, 0.106, 0.15))
 
 CATEGORIES: dict[str, CategorySpec] = {
     spec.name: spec
@@ -67,65 +82,85 @@ CATEGORIES: dict[str, CategorySpec] = {
             symmetry=Symmetry.none(),
             can_lie=False,
             generate=generators.mug,
-            size_min=(0.085, 0.068, 0.075),
-            size_max=(0.15, 0.101, 0.11),
-            grasp_width=(0.003, 0.006),
-            mass=(0.2, 0.4),
+            size_min=MUG_SIZE[0],
+            size_max=MUG_SIZE[1],
+            grasp_width=(0.0025, 0.01),
+            mass=(0.15, 0.5),
             friction=(0.5, 0.8),
-            grasp_note="rim pinch (one finger inside the 3-6 mm wall) or across the handle",
+            grasp_note="rim pinch (one finger inside the 2.5-10 mm wall) or across the handle",
         ),
         CategorySpec(
             name="bowl",
             symmetry=Symmetry.continuous((0.0, 0.0, 1.0), flip=False),
             can_lie=False,
             generate=generators.bowl,
-            size_min=(0.11, 0.11, 0.04),
-            size_max=(0.16, 0.16, 0.07),
-            grasp_width=(0.003, 0.006),
-            mass=(0.15, 0.4),
+            size_min=BOWL_SIZE[0],
+            size_max=BOWL_SIZE[1],
+            grasp_width=(0.0025, 0.008),
+            mass=(0.1, 0.6),
             friction=(0.5, 0.8),
-            grasp_note="rim pinch, one finger inside the 3-6 mm wall",
+            grasp_note="rim pinch, one finger inside the 2.5-8 mm wall",
         ),
         CategorySpec(
             name="bottle",
             symmetry=Symmetry.continuous((0.0, 0.0, 1.0), flip=False),
             can_lie=True,
             generate=generators.bottle,
-            size_min=(0.049, 0.049, 0.15),
-            size_max=(0.068, 0.068, 0.23),
-            grasp_width=(0.049, 0.068),
-            mass=(0.1, 0.5),
+            size_min=BOTTLE_SIZE[0],
+            size_max=BOTTLE_SIZE[1],
+            grasp_width=(0.018, GRIPPABLE_WIDTH),
+            mass=(0.1, 0.6),
             friction=(0.4, 0.7),
-            grasp_note="across the body (5-7 cm) or the neck",
+            grasp_note="across the body where it is under 7.5 cm, else across the neck or cap",
         ),
         CategorySpec(
             name="can",
             symmetry=Symmetry.continuous((0.0, 0.0, 1.0), flip=True),
             can_lie=True,
             generate=generators.can,
-            size_min=(0.051, 0.051, 0.07),
-            size_max=(0.068, 0.068, 0.13),
-            grasp_width=(0.051, 0.068),
-            mass=(0.1, 0.4),
+            size_min=CAN_SIZE[0],
+            size_max=CAN_SIZE[1],
+            grasp_width=(0.044, GRIPPABLE_WIDTH),
+            mass=(0.05, 0.5),
             friction=(0.4, 0.7),
-            grasp_note="across the body (5-7 cm)",
+            grasp_note="across the body (4.4-7.4 cm)",
         ),
         CategorySpec(
             name="box",
             symmetry=Symmetry.box(),
             can_lie=True,
             generate=generators.box,
-            size_min=(0.03 + 2 * generators.BOX_MIN_GAP, 0.03 + generators.BOX_MIN_GAP, 0.03),
-            size_max=(0.15, 0.07, 0.05),
-            grasp_width=(0.03, 0.07),
-            mass=(0.05, 0.5),
+            size_min=BOX_SIZE[0],
+            size_max=BOX_SIZE[1],
+            grasp_width=(0.015, GRIPPABLE_WIDTH),
+            mass=(0.05, 0.6),
             friction=(0.4, 0.8),
-            grasp_note="across a narrow side (z 3-5 cm, or y under 7 cm from the top)",
+            grasp_note="across a side under 7.5 cm from the top; a flat box wider than that "
+            "lying on its face cannot be taken as it lies",
+            object_symmetries=(
+                Symmetry.dihedral("x", 4),
+                Symmetry.dihedral("z", 4),
+                Symmetry.octahedral(),
+                Symmetry.cyclic("x", 2),
+            ),
+        ),
+        CategorySpec(
+            name="cup",
+            symmetry=Symmetry.continuous((0.0, 0.0, 1.0), flip=False),
+            can_lie=False,
+            generate=generators.cup,
+            size_min=CUP_SIZE[0],
+            size_max=CUP_SIZE[1],
+            grasp_width=(0.0015, GRIPPABLE_WIDTH),
+            mass=(0.02, 0.4),
+            friction=(0.5, 0.8),
+            grasp_note="rim pinch (one finger inside the 1.5-8 mm wall), or across the body "
+            "where it is under 7.5 cm",
         ),
     )
 }
 
-CATEGORY_NAMES: tuple[str, ...] = ("mug", "bowl", "bottle", "can", "box")
+CATEGORY_NAMES: tuple[str, ...] = ("mug", "bowl", "bottle", "can", "box", "cup")
 """Fixed category order for one-hot encodings and shard category indices."""
 
 UNKNOWN_PREFIX = "unknown:"
@@ -184,8 +219,9 @@ class ObjectInstance:
     params: dict = field(default_factory=dict)
     """Generator parameters (metres), or the source file, scale and alignment of a mesh."""
     symmetry_override: Symmetry | None = None
-    """This object's own symmetry where it has more than its category's (a carton with a
-    square cross-section is a box with the dihedral group); the metrics score with it."""
+    """This object's own symmetry where it differs from its category's (a carton with a
+    square cross-section is a box with the dihedral group of 8, a gable-top carton one with
+    the turn about x alone); training pairs with it and the metrics score with it."""
 
     @property
     def size(self) -> np.ndarray:
@@ -259,6 +295,7 @@ def make_instance(category: str, seed: int) -> ObjectInstance:
         friction=float(material.uniform(*spec.friction)),
         rgba=random_rgba(material),
         params=params,
+        symmetry=shape.symmetry,
     )
 
 
@@ -278,6 +315,7 @@ def instance_from_shape(
     friction: float,
     rgba: tuple[float, float, float, float],
     params: dict,
+    symmetry: Symmetry | None = None,
 ) -> ObjectInstance:
     """The instance of a generated ``shape`` (construction frame), moved to its canonical
     frame (bbox centre at the origin) and keyed for the object cache."""
@@ -302,13 +340,17 @@ def instance_from_shape(
         rgba=rgba,
         key=f"{name}_{split_of_seed(seed)}_{seed:08d}_{digest.hexdigest()[:10]}",
         params=params,
+        symmetry_override=symmetry,
     )
 
 
 def _grasp_width(category: str, params: dict) -> float:
-    """The width the gripper closes across for a generated instance, metres."""
-    if category in ("mug", "bowl"):
+    """The narrowest width the gripper closes across for a generated instance, metres."""
+    if category in ("mug", "bowl", "cup"):
         return params["wall"]
-    if category in ("bottle", "can"):
+    if category == "bottle":
+        body = 2 * params["radius"]
+        return body if body <= GRIPPABLE_WIDTH else 2 * params["cap_radius"]
+    if category == "can":
         return 2 * params["radius"]
-    return params["extent_z"]
+    return min(params["extent_x"], params["extent_y"], params["extent_z"])

@@ -28,6 +28,7 @@ from envs.object_cache import DEFAULT_CACHE_DIR
 from envs.observation import NothingVisibleError, observe
 from envs.scene import SceneConfig, TabletopScene
 from envs.shards import FORMAT_VERSION, MANIFEST_FILE, shard_file, write_manifest, write_shard
+from perception.symmetry import Symmetry
 
 _SPLIT_STREAM = {"train": 0, "test": 1}
 
@@ -154,6 +155,7 @@ def run(cfg: DatagenConfig) -> int:
         "num_points": cfg.num_points,
         "categories": list(_split_categories(cfg)),
         "symmetries": {n: CATEGORIES[n].symmetry.to_dict() for n in _split_categories(cfg)},
+        "symmetry_groups": [g.to_dict() for g in _symmetry_groups(cfg)],
         "camera": cfg.camera.to_dict(),
         "shards": [{"file": shard_file(k), "num_objects": n} for k, n in enumerate(counts)],
         "options": options,
@@ -170,6 +172,16 @@ def run(cfg: DatagenConfig) -> int:
 def _split_categories(cfg: DatagenConfig) -> tuple[str, ...]:
     """The split's categories in ``CATEGORY_NAMES`` order; shard category indices point here."""
     return tuple(name for name in CATEGORY_NAMES if name in cfg.categories)
+
+
+def _symmetry_groups(cfg: DatagenConfig) -> tuple[Symmetry, ...]:
+    """Every group an object of the split can have: the categories' own (in category order,
+    so that index c is category c's), then the other groups their instances declare. Shard
+    ``symmetry`` indices point here."""
+    groups = [CATEGORIES[n].symmetry for n in _split_categories(cfg)]
+    for name in _split_categories(cfg):
+        groups += [g for g in CATEGORIES[name].object_symmetries if g not in groups]
+    return tuple(groups)
 
 
 def _prepare_out(out: Path, overwrite: bool) -> None:
@@ -245,6 +257,7 @@ _ROW_FIELDS = {
     "T_cam_obj": np.float32,
     "size": np.float32,
     "category": np.int16,
+    "symmetry": np.int16,
     "instance_seed": np.int64,
     "scene_seed": np.int64,
 }
@@ -283,5 +296,6 @@ def _add_view(scene, cfg: DatagenConfig, noise, rng: np.random.Generator, seed: 
         rows["T_cam_obj"].append(obj.T_cam_obj)
         rows["size"].append(obj.size)
         rows["category"].append(_split_categories(cfg).index(obj.category))
+        rows["symmetry"].append(_symmetry_groups(cfg).index(obj.symmetry))
         rows["instance_seed"].append(obj.instance_seed)
         rows["scene_seed"].append(seed)

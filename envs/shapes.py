@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
+from perception.symmetry import Symmetry
+
 SECTIONS = 24
 """Chords per full revolution, shared by the visual mesh and its collision pieces."""
 
@@ -25,11 +27,14 @@ class Shape:
 
     ``visual`` is the watertight-or-union render mesh; ``pieces`` are the (V, 3) vertex sets of
     the convex collision pieces, whose hulls together cover exactly the visual surface.
+    ``symmetry`` is the shape's own group where it differs from its category's (a box whose
+    two short sides tie), None otherwise.
     """
 
     visual: trimesh.Trimesh
     pieces: list[np.ndarray]
     params: dict = field(default_factory=dict)
+    symmetry: Symmetry | None = None
 
 
 def _angles(sections: int) -> np.ndarray:

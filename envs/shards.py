@@ -15,7 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""2 added each object's own symmetry (``symmetry``, an index into the manifest's
+``symmetry_groups``); readers of the estimator's side still take version 1 (every object
+with its category's group)."""
 MANIFEST_FILE = "manifest.json"
 
 SHARD_ARRAYS: dict[str, tuple[np.dtype, str]] = {
@@ -26,6 +29,7 @@ SHARD_ARRAYS: dict[str, tuple[np.dtype, str]] = {
     "T_cam_obj": (np.dtype(np.float32), "S44"),
     "size": (np.dtype(np.float32), "S3"),
     "category": (np.dtype(np.int16), "S"),
+    "symmetry": (np.dtype(np.int16), "S"),
     "instance_seed": (np.dtype(np.int64), "S"),
     "scene_seed": (np.dtype(np.int64), "S"),
 }

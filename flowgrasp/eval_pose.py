@@ -166,12 +166,29 @@ def _load_set(path: Path) -> dict:
             raise ValueError(f"{shard}: not a readable data shard ({err})") from err
     out = {k: np.concatenate(v) for k, v in arrays.items()}
     out["category_name"] = np.array([split.categories[i] for i in out["category"]])
-    out["symmetries"] = split.symmetries
+    # Each object is scored with its own group (format 2 records it; format 1: its
+    # category's, the first len(categories) entries of the table).
+    groups = list(split.groups) or [split.symmetries[c] for c in split.categories]
+    if split.groups:
+        out["symmetry"] = np.concatenate(
+            [_read_array(shard, "symmetry") for shard in split.shards]
+        ).astype(np.int64)
+    else:
+        out["symmetry"] = out["category"].astype(np.int64)
     index = np.nonzero(out["num_visible"] >= 32)[0]
     return {
         **{k: v[index] for k, v in out.items() if isinstance(v, np.ndarray)},
-        "symmetries": out["symmetries"],
+        "symmetries": split.symmetries,
+        "groups": groups,
     }
+
+
+def _read_array(shard: Path, key: str) -> np.ndarray:
+    try:
+        with np.load(shard) as data:
+            return data[key]
+    except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as err:
+        raise ValueError(f"{shard}: not a readable data shard ({err})") from err
 
 
 def _handle_visible(points_obj: np.ndarray, size: np.ndarray) -> bool:
@@ -236,7 +253,7 @@ def column_fingerprint(col: Column, cfg: EvalPoseConfig, set_sha256: str, hashes
 def _record(col: Column, i: int, est, data: dict, cfg: EvalPoseConfig, ms: float) -> dict:
     T_true, size_true = data["T_cam_obj"][i].astype(np.float64), data["size"][i].astype(np.float64)
     category = str(data["category_name"][i])
-    symmetry: Symmetry = data["symmetries"][category]
+    symmetry: Symmetry = data["groups"][int(data["symmetry"][i])]
     handle = True
     if category == "mug":
         T_obj_cam = np.linalg.inv(T_true)

@@ -19,7 +19,15 @@ import torch
 
 from perception.symmetry import Symmetry
 
-__all__ = ["Augment", "Batch", "ShardStream", "Split", "load_objects", "merge_categories"]
+__all__ = [
+    "Augment",
+    "Batch",
+    "ShardStream",
+    "Split",
+    "load_objects",
+    "merge_categories",
+    "merge_groups",
+]
 
 MIN_VISIBLE = 32
 """Objects with fewer visible pixels are skipped (the estimator refuses them too)."""
@@ -34,6 +42,9 @@ class Split:
     symmetries: dict[str, Symmetry]
     shards: tuple[Path, ...]
     num_objects: int
+    groups: tuple[Symmetry, ...] = ()
+    """The objects' own groups; shard ``symmetry`` indices point here (format 2). Empty for
+    format 1: every object has its category's group."""
 
     @staticmethod
     def read(path: str | Path) -> Split:
@@ -45,16 +56,18 @@ class Split:
             manifest = json.loads(manifest_path.read_text())
         except (UnicodeDecodeError, json.JSONDecodeError) as err:
             raise ValueError(f"{manifest_path}: not valid JSON ({err})") from err
-        if not isinstance(manifest, dict) or manifest.get("format_version") != 1:
+        if not isinstance(manifest, dict) or manifest.get("format_version") not in (1, 2):
             raise ValueError(f"{manifest_path}: unsupported format_version")
         try:
             categories = tuple(manifest["categories"])
+            groups = manifest["symmetry_groups"] if manifest["format_version"] == 2 else []
             return Split(
                 path=path,
                 categories=categories,
                 symmetries={c: Symmetry.from_dict(manifest["symmetries"][c]) for c in categories},
                 shards=tuple(path / s["file"] for s in manifest["shards"]),
                 num_objects=int(manifest["num_objects"]),
+                groups=tuple(Symmetry.from_dict(g) for g in groups),
             )
         except (KeyError, TypeError, ValueError) as err:
             # A hand-edited or foreign manifest: name the file rather than a bare KeyError.
@@ -79,6 +92,17 @@ def merge_categories(splits: Sequence[Split]) -> tuple[tuple[str, ...], dict[str
                 names.append(name)
                 symmetries[name] = sym
     return tuple(names), symmetries
+
+
+def merge_groups(
+    splits: Sequence[Split], categories: Sequence[str], symmetries: dict[str, Symmetry]
+) -> tuple[Symmetry, ...]:
+    """The table of object groups a model trains with: its categories' groups in category
+    order (index c is category c's), then every other group the splits' objects have."""
+    table = [symmetries[c] for c in categories]
+    for split in splits:
+        table += [g for g in split.groups if g not in table]
+    return tuple(table)
 
 
 @dataclass(frozen=True)
@@ -106,17 +130,26 @@ class Batch:
     """(B, 3) bounding-box extents, metres."""
     category: torch.Tensor
     """(B,) int64 indices into the model's category list."""
+    symmetry: torch.Tensor
+    """(B,) int64 indices of each object's own group into the training group table
+    (``merge_groups``)."""
 
 
-def _load_shard(path: Path, remap: np.ndarray) -> dict[str, np.ndarray]:
+def _load_shard(path: Path, remap: np.ndarray, group_remap: np.ndarray) -> dict[str, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as data:
             keep = data["num_visible"] >= MIN_VISIBLE
+            category = remap[data["category"][keep].astype(np.int64)]
+            if "symmetry" in data.files:
+                symmetry = group_remap[data["symmetry"][keep].astype(np.int64)]
+            else:
+                symmetry = category  # format 1: the category's group, first in the table
             return {
                 "points_cam": data["points_cam"][keep].astype(np.float32),
                 "T_cam_obj": data["T_cam_obj"][keep].astype(np.float32),
                 "size": data["size"][keep].astype(np.float32),
-                "category": remap[data["category"][keep].astype(np.int64)],
+                "category": category,
+                "symmetry": symmetry,
             }
     except (KeyError, IndexError, ValueError, zipfile.BadZipFile) as err:
         # A truncated shard, a foreign .npz, a category index beyond the manifest's list.
@@ -128,6 +161,14 @@ def _remap(split: Split, categories: Sequence[str]) -> np.ndarray:
     if missing:
         raise ValueError(f"{split.path}: categories {missing} are unknown to the model")
     return np.array([categories.index(c) for c in split.categories], dtype=np.int64)
+
+
+def _group_remap(split: Split, groups: Sequence[Symmetry]) -> np.ndarray:
+    """Split group index -> training table index (``groups``)."""
+    missing = [g.to_dict() for g in split.groups if g not in groups]
+    if missing:
+        raise ValueError(f"{split.path}: object symmetries {missing} are not in the group table")
+    return np.array([list(groups).index(g) for g in split.groups], dtype=np.int64)
 
 
 def _concat(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -170,6 +211,7 @@ def _to_batch(
         t_cam_obj=T[:, :3, 3].contiguous(),
         size=torch.from_numpy(data["size"]),
         category=torch.from_numpy(data["category"]),
+        symmetry=torch.from_numpy(data["symmetry"]),
     )
 
 
@@ -185,8 +227,17 @@ class ShardStream:
         num_points: int,
         augment: Augment | None,
         rng: np.random.Generator,
+        groups: Sequence[Symmetry] | None = None,
     ) -> None:
-        self.shards = [(path, _remap(s, categories)) for s in splits for path in s.shards]
+        """``groups``: the training group table (``merge_groups``); None builds it from the
+        splits and the categories' own groups."""
+        if groups is None:
+            groups = merge_groups(splits, categories, merge_categories(splits)[1])
+        self.shards = [
+            (path, _remap(s, categories), _group_remap(s, groups))
+            for s in splits
+            for path in s.shards
+        ]
         if not self.shards:
             raise ValueError("the training splits hold no shards")
         self.batch_size, self.num_points = batch_size, num_points
@@ -198,8 +249,8 @@ class ShardStream:
             if pool and len(pool["category"]) == 0:
                 raise ValueError("the training shards hold no usable objects")
             for i in self.rng.permutation(len(self.shards)):
-                path, remap = self.shards[i]
-                pool = _concat(pool, _load_shard(path, remap))
+                path, remap, group_remap = self.shards[i]
+                pool = _concat(pool, _load_shard(path, remap, group_remap))
                 pool = _take(pool, self.rng.permutation(len(pool["category"])))
                 # Emit until half the pool is left, which mixes into the next shard.
                 size = len(pool["category"])
@@ -218,13 +269,20 @@ def load_objects(
     max_objects: int,
     num_points: int,
     rng: np.random.Generator,
+    groups: Sequence[Symmetry] | None = None,
 ) -> Batch:
     """Up to ``max_objects`` objects from the first shards of a split, no augmentation
-    (validation)."""
+    (validation). ``groups``: the group table ``Batch.symmetry`` indexes (``merge_groups``;
+    None: this split's categories' groups, then its own)."""
     remap = _remap(split, categories)
+    if groups is None:
+        # A model category this split lacks has no objects here; its slot is a placeholder.
+        own = {c: split.symmetries.get(c, Symmetry.none()) for c in categories}
+        groups = merge_groups([split], categories, own)
+    group_remap = _group_remap(split, groups)
     data: dict[str, np.ndarray] = {}
     for path in split.shards:
-        data = _concat(data, _load_shard(path, remap))
+        data = _concat(data, _load_shard(path, remap, group_remap))
         if len(data["category"]) >= max_objects:
             break
     if not data or len(data["category"]) == 0:

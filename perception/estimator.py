@@ -30,7 +30,7 @@ from perception.fusion import DEFAULT_FUSION, FusionConfig, fuse
 from perception.methods import LikelihoodMode, SamplerConfig, get_method
 from perception.networks import RFMPoseModel
 from perception.solver import SolverMethod
-from perception.symmetry import Symmetry
+from perception.symmetry import Symmetry, symmetry_from_size
 
 __all__ = ["MIN_POINTS", "PoseEstimate", "PoseEstimator"]
 
@@ -62,7 +62,9 @@ class PoseEstimate:
     category: str
     """Category name."""
     symmetry: Symmetry
-    """The category's symmetry: poses differing by it are the same estimate."""
+    """The object's symmetry: poses differing by it are the same estimate. Its category's,
+    or a larger group where the estimated size says two sides tie
+    (``perception.symmetry.symmetry_from_size``: a square-section box has 8 equivalents)."""
     T_frame_obj: np.ndarray
     """(4, 4) fused pose, canonical object frame -> ``frame``."""
     size: np.ndarray
@@ -311,6 +313,26 @@ class PoseEstimator:
             R_fused = torch.stack([f.R for f in fused])
             t_fused = torch.stack([f.t for f in fused])
             sizes = self.model.size(cond, R_fused)
+            # An object may have more symmetry than its category (a box whose short sides
+            # tie): the estimated size decides, and its candidates are fused again with it.
+            groups = [
+                symmetry_from_size(self.meta.symmetries[name], sizes[b].double().numpy())
+                for b, name in enumerate(categories)
+            ]
+            refuse = [
+                b for b, name in enumerate(categories) if groups[b] != self.meta.symmetries[name]
+            ]
+            for b in refuse:
+                again = fuse(
+                    cand.R[b],
+                    cand.t[b],
+                    None if cand.log_likelihood is None else cand.log_likelihood[b],
+                    symmetry=groups[b],
+                    config=fusion,
+                )
+                R_fused[b], t_fused[b] = again.R, again.t
+            if refuse:
+                sizes[refuse] = self.model.size(cond[refuse], R_fused[refuse])
             timing["fuse"] = _ms(tick)
         t_cam = self.model.to_camera(cand.t, centroid[:, None])
         if cand.log_likelihood is None:
@@ -325,7 +347,7 @@ class PoseEstimator:
         return [
             PoseEstimate(
                 category=name,
-                symmetry=self.meta.symmetries[name],
+                symmetry=groups[b],
                 T_frame_obj=T_fused[b],
                 size=sizes[b].double().numpy(),
                 samples_T_frame_obj=T_samples[b],

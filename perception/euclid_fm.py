@@ -40,13 +40,14 @@ class EuclideanFlowMatching:
         cond: torch.Tensor,
         R1: torch.Tensor,
         t1: torch.Tensor,
-        category_index: torch.Tensor,
+        symmetry_index: torch.Tensor,
         *,
         symmetries: Sequence[Symmetry],
         config: ObjectiveConfig,
         generator: torch.Generator | None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
-        """cond: (B, C); R1: (B, 3, 3); t1: (B, 3) normalised; category_index: (B,)
+        """cond: (B, C); R1: (B, 3, 3); t1: (B, 3) normalised; symmetry_index: (B,), each
+        row's group in ``symmetries`` (its object's own)
         -> (scalar loss, {"rot", "trans"}), K = ``config.draws`` draws per object."""
         B, K = cond.shape[0], config.draws
         X0 = torch.randn((B, K, 3, 3), generator=generator)
@@ -56,7 +57,7 @@ class EuclideanFlowMatching:
             X1 = nearest_equivalent_by_category(
                 X1.reshape(-1, 3, 3),
                 reference=X0.reshape(-1, 3, 3),
-                category_index=category_index.repeat_interleave(K),
+                category_index=symmetry_index.repeat_interleave(K),
                 symmetries=symmetries,
             ).reshape(B, K, 3, 3)
         s = sample_times((B, K), late_bias=config.late_bias, generator=generator)

@@ -82,9 +82,10 @@ def pair_targets(
 ) -> torch.Tensor:
     """Symmetry-aware Riemannian OT pairing: each noise sample's nearest equivalent target.
 
-    ``R1* = argmin_g d(R0, R1 g)`` per row, with G the row's category symmetry.
+    ``R1* = argmin_g d(R0, R1 g)`` per row, with G the row's symmetry: its object's own
+    group (a box whose short sides tie has 8), ``symmetries[category_index[row]]``.
 
-    R0, R1: (B, 3, 3); category_index: (B,) -> R1* (B, 3, 3).
+    R0, R1: (B, 3, 3); category_index: (B,) index into ``symmetries`` -> R1* (B, 3, 3).
     """
     return nearest_equivalent_by_category(
         R1, reference=R0, category_index=category_index, symmetries=symmetries

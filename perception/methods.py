@@ -73,13 +73,14 @@ class Method(Protocol):
         cond: torch.Tensor,
         R1: torch.Tensor,
         t1: torch.Tensor,
-        category_index: torch.Tensor,
+        symmetry_index: torch.Tensor,
         *,
         symmetries: Sequence[Symmetry],
         config: ObjectiveConfig,
         generator: torch.Generator | None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
-        """cond: (B, C); R1: (B, 3, 3); t1: (B, 3) normalised; category_index: (B,)
+        """cond: (B, C); R1: (B, 3, 3); t1: (B, 3) normalised; symmetry_index: (B,), each
+        row's group in ``symmetries`` (its object's own)
         -> (scalar loss, logged components)."""
         ...
 

@@ -28,13 +28,14 @@ class RiemannianFlowMatching:
         cond: torch.Tensor,
         R1: torch.Tensor,
         t1: torch.Tensor,
-        category_index: torch.Tensor,
+        symmetry_index: torch.Tensor,
         *,
         symmetries: Sequence[Symmetry],
         config: ObjectiveConfig,
         generator: torch.Generator | None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
-        """cond: (B, C); R1: (B, 3, 3); t1: (B, 3) normalised; category_index: (B,)
+        """cond: (B, C); R1: (B, 3, 3); t1: (B, 3) normalised; symmetry_index: (B,), each
+        row's group in ``symmetries`` (its object's own)
         -> (scalar loss, {"rot", "trans"}). Each object gets K = ``config.draws`` draws."""
         B, K = cond.shape[0], config.draws
         R0, t0 = sample_prior((B, K), sigma=model.cfg.prior_sigma, generator=generator)
@@ -43,7 +44,7 @@ class RiemannianFlowMatching:
             paired = pair_targets(
                 R0.reshape(-1, 3, 3),
                 R1k.reshape(-1, 3, 3),
-                category_index=category_index.repeat_interleave(K),
+                category_index=symmetry_index.repeat_interleave(K),
                 symmetries=symmetries,
             )
             R1k = paired.reshape(B, K, 3, 3)

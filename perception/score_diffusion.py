@@ -135,13 +135,14 @@ class ScoreDiffusion:
         cond: torch.Tensor,
         R1: torch.Tensor,
         t1: torch.Tensor,
-        category_index: torch.Tensor,
+        symmetry_index: torch.Tensor,
         *,
         symmetries: Sequence[Symmetry],
         config: ObjectiveConfig,
         generator: torch.Generator | None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
-        """cond: (B, C); R1: (B, 3, 3); t1: (B, 3) normalised; category_index: (B,)
+        """cond: (B, C); R1: (B, 3, 3); t1: (B, 3) normalised; symmetry_index: (B,), each
+        row's group in ``symmetries`` (its object's own)
         -> (scalar loss, {"rot", "trans"}), K = ``config.draws`` noise levels per object."""
         B, K = cond.shape[0], config.draws
         x1 = torch.cat((R1.flatten(-2), t1), dim=-1)[:, None].expand(B, K, 12)

@@ -114,6 +114,34 @@ class Symmetry:
         turns = [_rot_about(axis, 2 * np.pi * k / order) for k in range(order)]
         return Symmetry.discrete(turns + [t @ flip for t in turns])
 
+    @staticmethod
+    def cyclic(axis: str, order: int) -> Symmetry:
+        """The ``order`` turns of 2 pi k / order about object axis ``axis`` ('x', 'y' or
+        'z'), without a flip (a gable-top carton: ``cyclic('x', 2)``)."""
+        if axis not in ("x", "y", "z"):
+            raise ValueError(f"cyclic axis must be 'x', 'y' or 'z', got {axis!r}")
+        if not (isinstance(order, int) and order >= 2):
+            raise ValueError(f"cyclic order must be an integer >= 2, got {order!r}")
+        return Symmetry.discrete([_rot_about(axis, 2 * np.pi * k / order) for k in range(order)])
+
+    @staticmethod
+    def octahedral() -> Symmetry:
+        """The 24 rotations of a cube: the signed permutation matrices of determinant +1."""
+        mats = [np.eye(3)]
+        for perm in ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)):
+            for signs in np.ndindex(2, 2, 2):
+                m = np.zeros((3, 3))
+                for row, (col, sign) in enumerate(zip(perm, signs)):
+                    m[row, col] = -1.0 if sign else 1.0
+                if np.linalg.det(m) > 0 and not np.allclose(m, np.eye(3)):
+                    mats.append(m)
+        return Symmetry.discrete(mats)
+
+    @property
+    def order(self) -> float:
+        """Number of group elements (inf for a continuous symmetry)."""
+        return np.inf if self.kind == "axis" else len(self.rotation_matrices())
+
     # -- views ------------------------------------------------------------------------------
     def rotation_matrices(self) -> np.ndarray:
         """Kind 'discrete': (G, 3, 3) group elements; 'none': the identity, (1, 3, 3)."""
@@ -163,6 +191,39 @@ class Symmetry:
         if kind == "discrete":
             return Symmetry.discrete(d["rotations"])
         raise ValueError(f"cannot read a symmetry spec from {d!r}")
+
+
+TIE_TOLERANCE = 0.07
+"""Two box extents whose log ratio is under this (about 7%) tie: the estimated size then
+decides the larger group (``symmetry_from_size``). Generated boxes meant to be distinct
+differ by at least 1 cm (over 15% at the sizes where it matters), and the estimated sizes
+err by a few percent."""
+
+
+def symmetry_from_size(
+    symmetry: Symmetry, size: np.ndarray, tolerance: float = TIE_TOLERANCE
+) -> Symmetry:
+    """The group of an object of a box-like category given its (estimated) extents.
+
+    A category with the 4-element box group (``Symmetry.box``) has objects whose sides tie:
+    the two short ones (a square-section carton: ``dihedral('x', 4)``), the two long ones (a
+    square tile: ``dihedral('z', 4)``) or all three (a cube: ``octahedral``). Any other
+    symmetry is returned unchanged. ``size``: (3,) extents x >= y >= z of the canonical
+    frame, metres (an estimate's may not be sorted: then no tie is read into it).
+    """
+    if symmetry != Symmetry.box():
+        return symmetry
+    x, y, z = (float(v) for v in np.asarray(size, dtype=float).reshape(3))
+    if min(x, y, z) <= 0 or not (x >= y >= z):
+        return symmetry
+    short, long = np.log(y / z) < tolerance, np.log(x / y) < tolerance
+    if short and long:
+        return Symmetry.octahedral()
+    if short:
+        return Symmetry.dihedral("x", 4)
+    if long:
+        return Symmetry.dihedral("z", 4)
+    return symmetry
 
 
 def _axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:

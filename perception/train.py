@@ -27,7 +27,15 @@ from perception.checkpoint import (
     save_checkpoint,
     save_train_state,
 )
-from perception.data import Augment, Batch, ShardStream, Split, load_objects, merge_categories
+from perception.data import (
+    Augment,
+    Batch,
+    ShardStream,
+    Split,
+    load_objects,
+    merge_categories,
+    merge_groups,
+)
 from perception.estimator import PoseEstimator
 from perception.methods import ObjectiveConfig, get_method
 from perception.networks import ModelConfig, RFMPoseModel
@@ -184,9 +192,11 @@ def _scale_loss(
     rng: np.random.Generator,
     generator: torch.Generator,
 ) -> torch.Tensor:
-    """Squared log-extent error on a random symmetric equivalent of the noisy GT rotation,
-    so that the scale network never depends on which equivalent it is shown."""
-    g = np.stack([symmetries[int(c)].sample(1, rng)[0] for c in batch.category])
+    """Squared log-extent error on a random symmetric equivalent (of the object's own group,
+    ``symmetries`` indexed by ``batch.symmetry``) of the noisy GT rotation, so that the
+    scale network never depends on which equivalent it is shown. Every element of an
+    object's group maps its bbox onto itself, so the target extents stay valid."""
+    g = np.stack([symmetries[int(i)].sample(1, rng)[0] for i in batch.symmetry])
     R = batch.R_cam_obj @ torch.from_numpy(g).float()
     sigma = math.radians(cfg.scale_rotation_noise_deg) / math.sqrt(3.0)
     R_noisy = R @ Exp(sigma * torch.randn(R.shape[:-2] + (3,), generator=generator))
@@ -223,7 +233,11 @@ def run(cfg: TrainConfig) -> dict:
         step, elapsed = int(state["step"]), float(state["elapsed_s"])
     rng = np.random.default_rng([cfg.seed, step])
     generator = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
-    sym_list = [symmetries[c] for c in categories]
+    val_split = Split.read(cfg.val_dir) if cfg.val_dir is not None else None
+    # The objects' own groups (a box whose short sides tie pairs with its 8 equivalents).
+    groups = merge_groups(
+        splits + ([val_split] if val_split is not None else []), categories, symmetries
+    )
     objective = ObjectiveConfig(
         draws=cfg.draws,
         ot_pairing=cfg.ot_pairing,
@@ -238,16 +252,18 @@ def run(cfg: TrainConfig) -> dict:
             num_points=cfg.num_points,
             augment=Augment(jitter=cfg.jitter, max_dropout=cfg.max_dropout),
             rng=rng,
+            groups=groups,
         )
     )
     val_batch = None
-    if cfg.val_dir is not None:
+    if val_split is not None:
         val_batch = load_objects(
-            Split.read(cfg.val_dir),
+            val_split,
             categories=categories,
             max_objects=cfg.val_objects,
             num_points=cfg.num_points,
             rng=np.random.default_rng(cfg.seed),
+            groups=groups,
         )
     summary: dict = {"config": asdict(cfg), "categories": list(categories)}
 
@@ -279,12 +295,12 @@ def run(cfg: TrainConfig) -> dict:
             cond,
             batch.R_cam_obj,
             t1,
-            batch.category,
-            symmetries=sym_list,
+            batch.symmetry,
+            symmetries=groups,
             config=objective,
             generator=generator,
         )
-        scale = _scale_loss(model, cond, batch, sym_list, cfg, rng, generator)
+        scale = _scale_loss(model, cond, batch, groups, cfg, rng, generator)
         total = loss + cfg.scale_weight * scale
         optimizer.zero_grad(set_to_none=True)
         total.backward()
@@ -306,7 +322,7 @@ def run(cfg: TrainConfig) -> dict:
             log.flush()
             bar.set_postfix(loss=f"{means['loss']:.3f}", rot=f"{means['rot']:.3f}")
         if val_batch is not None and (step % cfg.val_interval == 0 or step == cfg.steps):
-            metrics = validate(PoseEstimator(ema, meta()), val_batch)
+            metrics = validate(PoseEstimator(ema, meta()), val_batch, groups=groups)
             summary["val"] = {"step": step, **metrics}
             log.write(json.dumps({"step": step, "val": metrics}) + "\n")
             log.flush()

@@ -7,6 +7,7 @@ likelihoods, to be cheap enough to run every few minutes of training.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -15,6 +16,7 @@ from perception.data import Batch
 from perception.estimator import PoseEstimator
 from perception.fusion import FusionConfig
 from perception.methods import LikelihoodMode
+from perception.symmetry import Symmetry
 from perception.symmetry_ops import symmetric_rotation_error
 
 __all__ = ["validate"]
@@ -32,10 +34,13 @@ def validate(
     fusion: FusionConfig = _CLUSTER,
     chunk: int = 32,
     seed: int = 0,
+    groups: Sequence[Symmetry] | None = None,
 ) -> dict[str, float]:
     """Accuracy of ``estimator`` on ``batch``: percentages per category and their mean.
 
-    The defaults (no likelihoods, clustering of all candidates) keep it cheap.
+    The defaults (no likelihoods, clustering of all candidates) keep it cheap. ``groups`` is
+    the table ``batch.symmetry`` indexes: each object is scored with its own group (None:
+    with its category's).
 
     -> {"5deg2cm": .., "10deg5cm": .., "rot_err_deg_median": .., "size_err_median": ..,
     "5deg2cm/<category>": .., ...}.
@@ -59,7 +64,11 @@ def validate(
     rot_err = torch.stack(
         [
             symmetric_rotation_error(
-                T_pred[i, :3, :3], R_gt[i], symmetry=estimator.meta.symmetries[names[i]]
+                T_pred[i, :3, :3],
+                R_gt[i],
+                symmetry=estimator.meta.symmetries[names[i]]
+                if groups is None
+                else groups[int(batch.symmetry[i])],
             )
             for i in range(len(names))
         ]

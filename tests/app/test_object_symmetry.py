@@ -50,3 +50,45 @@ def test_a_square_section_box_is_scored_with_its_dihedral_group(tmp_path, cache_
         load_mesh_object(
             path, "box", scale=1.0, symmetry=Symmetry.dihedral("z", 3), cache_dir=cache_dir
         )
+
+
+def _first_box_of_style(style: str):
+    from envs.categories import instance_seed, make_instance
+
+    for index in range(400):
+        inst = make_instance("box", instance_seed("test", index))
+        if inst.params["style"] == style:
+            return inst
+    raise AssertionError(f"no {style} box in the first 400 test instances")
+
+
+def test_the_shipped_estimator_reads_a_square_section_boxs_group_from_its_size(cache_dir):
+    """A generated carton whose short sides tie: the estimate carries the dihedral group
+    (decided from the estimated size) and its fused pose is right under that group."""
+    import torch
+
+    from envs.camera import look_at
+    from envs.observation import observe
+    from envs.scene import SceneConfig, TabletopScene
+    from flowgrasp.pipeline import DEFAULT_CHECKPOINT, pose_error
+    from perception.estimator import PoseEstimator
+    from perception.symmetry import Symmetry
+
+    carton = _first_box_of_style("square")
+    assert carton.symmetry == Symmetry.dihedral("x", 4)
+    estimator = PoseEstimator.from_checkpoint(DEFAULT_CHECKPOINT, category_head=False)
+    hits, groups = 0, []
+    with TabletopScene(config=SceneConfig(), with_robot=False, cache_dir=cache_dir) as scene:
+        for k in range(4):
+            (obj,) = scene.reset(300 + k, instances=[carton])
+            target = scene.T_world_obj(obj.body_id)[:3, 3]
+            offset = np.array([0.35 * np.cos(k), 0.35 * np.sin(k), 0.3])
+            (seen,) = observe(scene, look_at(target + offset, target)).objects
+            estimate = estimator.estimate(
+                seen.points_cam, "box", generator=torch.Generator().manual_seed(k)
+            )
+            groups.append(estimate.symmetry)
+            rot, trans = pose_error(estimate, seen.T_cam_obj, carton.symmetry)
+            hits += rot < 10 and trans < 2
+    assert groups.count(Symmetry.dihedral("x", 4)) >= 3, groups
+    assert hits >= 3

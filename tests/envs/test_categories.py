@@ -9,12 +9,15 @@ import trimesh
 from envs.categories import (
     CATEGORIES,
     CATEGORY_NAMES,
+    GRIPPABLE_WIDTH,
     get_category,
     instance_seed,
     make_instance,
     split_of_seed,
 )
-from envs.transforms import rot_x, rot_z
+from envs.generators import BOX_MIN_GAP
+from envs.transforms import rot_x, rot_y, rot_z
+from perception.symmetry import Symmetry
 
 SEEDS = [instance_seed("train", 3), instance_seed("test", 7), instance_seed("train", 41)]
 
@@ -26,28 +29,46 @@ def _surface_distance(mesh: trimesh.Trimesh, R: np.ndarray, num: int = 1500) -> 
     return float(distance.max())
 
 
-def _declared_rotations(category: str, rng: np.random.Generator) -> np.ndarray:
-    symmetry = CATEGORIES[category].symmetry
+def _declared_rotations(symmetry: Symmetry, rng: np.random.Generator) -> np.ndarray:
     if symmetry.kind == "axis":
         return symmetry.sample(6, rng)
     return symmetry.rotation_matrices()
 
 
-UNDECLARED = {
-    "mug": rot_z(np.pi / 2),
-    "bowl": rot_x(np.pi),
-    "bottle": rot_x(np.pi),
-    "can": rot_x(np.pi / 2),
-    "box": rot_z(np.pi / 2),
-}
+UNDECLARED_AXIS = {"bowl": rot_x(np.pi), "bottle": rot_x(np.pi), "can": rot_x(np.pi / 2)}
+"""A rotation outside each continuous category group (the cup's is the bowl's)."""
+UNDECLARED_AXIS["cup"] = UNDECLARED_AXIS["bowl"]
+
+
+def _undeclared(category: str, symmetry: Symmetry) -> np.ndarray:
+    """A rotation outside the object's own group."""
+    if symmetry.kind == "axis":
+        return UNDECLARED_AXIS[category]
+    group = symmetry.rotation_matrices()
+    for R in (rot_z(np.pi / 2), rot_x(np.pi / 2), rot_y(np.pi), rot_z(np.pi / 4)):
+        if np.abs(group - R).max(axis=(1, 2)).min() > 1e-6:
+            return R
+    raise AssertionError(f"no test rotation lies outside {symmetry}")
+
+
+def _box_seeds_by_style(count: int = 400) -> dict[str, int]:
+    """The first train seed of each box style."""
+    out: dict[str, int] = {}
+    for index in range(count):
+        seed = instance_seed("train", index)
+        out.setdefault(make_instance("box", seed).params["style"], seed)
+    return out
+
+
+BOX_STYLES = ("plain", "flat", "square", "tile", "cube", "gable")
 
 
 def test_category_order_and_specs():
-    assert CATEGORY_NAMES[:5] == ("mug", "bowl", "bottle", "can", "box")
+    assert CATEGORY_NAMES == ("mug", "bowl", "bottle", "can", "box", "cup")
     assert set(CATEGORY_NAMES) == set(CATEGORIES)
     assert [name for name in CATEGORY_NAMES if CATEGORIES[name].can_lie] == ["bottle", "can", "box"]
     assert CATEGORIES["can"].symmetry.flip and not CATEGORIES["bottle"].symmetry.flip
-    assert not CATEGORIES["bowl"].symmetry.flip
+    assert not CATEGORIES["bowl"].symmetry.flip and not CATEGORIES["cup"].symmetry.flip
     assert CATEGORIES["mug"].symmetry.kind == "none"
     assert len(CATEGORIES["box"].symmetry.rotation_matrices()) == 4
 
@@ -55,19 +76,42 @@ def test_category_order_and_specs():
 @pytest.mark.parametrize("category", CATEGORY_NAMES)
 def test_mesh_is_invariant_under_its_declared_symmetry(category):
     rng = np.random.default_rng(0)
-    for seed in SEEDS[:2]:
-        mesh = make_instance(category, seed).visual
-        for R in _declared_rotations(category, rng):
+    seeds = SEEDS[:2] + (list(_box_seeds_by_style().values()) if category == "box" else [])
+    for seed in seeds:
+        inst = make_instance(category, seed)
+        for R in _declared_rotations(inst.symmetry, rng):
             # Revolved meshes are 24-gons: a rotation off the chord grid moves the surface
-            # by at most r (1 - cos(pi / 24)), under 0.7 mm here.
-            assert _surface_distance(mesh, R) < 1e-3, (category, seed, R)
+            # by at most r (1 - cos(pi / 24)), about 1 mm for the widest bowls.
+            tolerance = 1e-3 if category != "bowl" else 2e-3
+            assert _surface_distance(inst.visual, R) < tolerance, (category, seed, R)
 
 
 @pytest.mark.parametrize("category", CATEGORY_NAMES)
 def test_mesh_is_not_invariant_under_an_undeclared_rotation(category):
-    for seed in SEEDS[:2]:
-        mesh = make_instance(category, seed).visual
-        assert _surface_distance(mesh, UNDECLARED[category]) > 5e-3, (category, seed)
+    seeds = SEEDS[:2] + (list(_box_seeds_by_style().values()) if category == "box" else [])
+    for seed in seeds:
+        inst = make_instance(category, seed)
+        R = _undeclared(category, inst.symmetry)
+        assert _surface_distance(inst.visual, R) > 5e-3, (category, seed)
+
+
+def test_box_styles_declare_their_own_groups():
+    seeds = _box_seeds_by_style()
+    assert set(seeds) == set(BOX_STYLES)
+    expected = {
+        "plain": Symmetry.box(),
+        "flat": Symmetry.box(),
+        "square": Symmetry.dihedral("x", 4),
+        "tile": Symmetry.dihedral("z", 4),
+        "cube": Symmetry.octahedral(),
+        "gable": Symmetry.cyclic("x", 2),
+    }
+    for style, seed in seeds.items():
+        inst = make_instance("box", seed)
+        assert inst.symmetry == expected[style], style
+        assert inst.symmetry in (CATEGORIES["box"].symmetry, *CATEGORIES["box"].object_symmetries)
+    # A flat box is wider than the gripper opens across both of its long sides.
+    assert make_instance("box", seeds["flat"]).size[1] > GRIPPABLE_WIDTH
 
 
 @pytest.mark.parametrize("category", CATEGORY_NAMES)
@@ -80,17 +124,23 @@ def test_canonical_frame_sizes_and_grasp_widths(category):
         assert np.all(inst.size >= np.array(spec.size_min) - 1e-9), inst.size
         assert np.all(inst.size <= np.array(spec.size_max) + 1e-9), inst.size
         assert spec.grasp_width[0] <= inst.params["grasp_width"] <= spec.grasp_width[1]
-        assert inst.params["grasp_width"] < 0.07
-        assert spec.mass[0] <= inst.mass <= spec.mass[1] and 0.05 <= inst.mass <= 0.6
+        assert inst.params["grasp_width"] <= GRIPPABLE_WIDTH
+        assert spec.mass[0] <= inst.mass <= spec.mass[1] and 0.02 <= inst.mass <= 0.6
         assert spec.friction[0] <= inst.friction <= spec.friction[1]
-        if category in ("bottle", "can"):
-            assert max(inst.size[:2]) <= 0.07
 
 
-def test_box_axes_are_sorted_with_a_gap():
-    for index in range(100):
-        x, y, z = make_instance("box", instance_seed("train", index)).size
-        assert x - y >= 0.012 - 1e-9 and y - z >= 0.012 - 1e-9
+def test_box_axes_are_sorted_and_either_distinct_or_tied_with_the_larger_group():
+    for index in range(200):
+        inst = make_instance("box", instance_seed("train", index))
+        x, y, z = inst.size
+        assert x >= y >= z
+        group = inst.symmetry.rotation_matrices()
+        for a, b, turn in ((x, y, rot_z(np.pi / 2)), (y, z, rot_x(np.pi / 2))):
+            declared = np.abs(group - turn).max(axis=(1, 2)).min() < 1e-9
+            if declared:
+                assert np.isclose(a, b, atol=1e-12), (index, inst.size)
+            elif inst.params["style"] != "gable":  # its roof, not its extents, breaks a tie
+                assert a - b >= BOX_MIN_GAP - 1e-9, (index, inst.size)
 
 
 def _mug_axis_x(inst) -> float:

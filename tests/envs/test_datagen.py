@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from envs.categories import CATEGORIES, CATEGORY_NAMES
+from envs.categories import CATEGORIES, CATEGORY_NAMES, make_instance
 from envs.datagen import DatagenConfig, run
 from envs.shards import SHARD_ARRAYS, read_split, shard_file, write_shard
 from perception.symmetry import Symmetry
@@ -46,11 +46,12 @@ def test_manifest_follows_the_contract(split):
         "num_points",
         "categories",
         "symmetries",
+        "symmetry_groups",
         "camera",
         "shards",
         "options",
     }
-    assert manifest["format_version"] == 1 and manifest["split"] == "test" and manifest["seed"] == 3
+    assert manifest["format_version"] == 2 and manifest["split"] == "test" and manifest["seed"] == 3
     assert manifest["num_objects"] == 30 and manifest["num_points"] == 1024
     assert manifest["categories"] == list(CATEGORY_NAMES)
     for name in CATEGORY_NAMES:
@@ -67,6 +68,14 @@ def test_manifest_follows_the_contract(split):
         name: (dtype, 30) for name, (dtype, _) in SHARD_ARRAYS.items()
     }
     assert arrays["points_cam"].shape == (30, 1024, 3) and arrays["T_cam_obj"].shape == (30, 4, 4)
+    # The group table starts with the categories' own, in order, then the other groups a
+    # box can have; each object's index names its own group.
+    groups = [Symmetry.from_dict(g) for g in manifest["symmetry_groups"]]
+    assert groups[: len(CATEGORY_NAMES)] == [CATEGORIES[n].symmetry for n in CATEGORY_NAMES]
+    assert set(groups[len(CATEGORY_NAMES) :]) == set(CATEGORIES["box"].object_symmetries)
+    for i, seed in enumerate(arrays["instance_seed"]):
+        category = CATEGORY_NAMES[arrays["category"][i]]
+        assert groups[arrays["symmetry"][i]] == make_instance(category, int(seed)).symmetry
 
 
 def test_samples_carry_consistent_ground_truth(split):
