@@ -39,7 +39,7 @@ from perception.symmetry import Symmetry
 
 
 def test_families_stay_out_of_the_known_categories():
-    assert CATEGORY_NAMES == ("mug", "bowl", "bottle", "can", "box")
+    assert CATEGORY_NAMES == ("mug", "bowl", "bottle", "can", "box", "cup")
     assert set(CATEGORIES) == set(CATEGORY_NAMES)
     assert len(OOD_FAMILIES) >= 5 and {"torus", "blob", "toy"} <= set(OOD_FAMILIES)
     for family in OOD_FAMILIES:

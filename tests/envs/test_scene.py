@@ -68,7 +68,11 @@ def test_clutter_layout_is_on_the_table_without_overlap(scene):
             assert np.all((centres[:, 0] > 0.3) & (centres[:, 0] < 0.7))
             assert np.all(np.abs(centres[:, 1]) < 0.25)
             for o in objects:
-                assert abs(_lowest_point(scene, o) - TABLE_TOP_Z) < 3e-3
+                # The mesh, not its bbox: a lying bottle may roll a few degrees on its
+                # facets, which lowers a bbox corner below the table without sinking.
+                vertices = np.asarray(o.instance.visual.vertices)
+                lowest = apply(scene.T_world_obj(o.body_id), vertices)[:, 2].min()
+                assert abs(lowest - TABLE_TOP_Z) < 3e-3
                 # Nothing interpenetrates after settling (contacts, if any, are shallow).
                 for other in objects:
                     if other.body_id > o.body_id:

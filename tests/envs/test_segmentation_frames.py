@@ -111,7 +111,18 @@ def _share_with_body(labels, gt, handle) -> float:
     return float((labels[handle] == body).mean()) if body > 0 else 0.0
 
 
-@pytest.mark.parametrize("index", [1, 4, 8])
+def _mugs_with_a_wide_handle(count: int) -> list[int]:
+    """Test-stream mug indices whose handle reaches out at least 2.5 cm (a small ear-shaped
+    handle hides behind the body from this view)."""
+    out = []
+    for index in range(100):
+        params = make_instance("mug", instance_seed("test", index)).params
+        if params["handle_reach"] >= 0.025 and params["handle_style"] in ("c", "d"):
+            out.append(index)
+    return out[:count]
+
+
+@pytest.mark.parametrize("index", _mugs_with_a_wide_handle(3))
 def test_a_mug_keeps_its_handle(scene, index):
     mug = make_instance("mug", instance_seed("test", index))
     _place_upright(scene, [mug], [0.5], [0.0])
