@@ -13,6 +13,7 @@ full. The format is described in ``envs.shards`` and docs/architecture.md.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import multiprocessing
 import time
@@ -23,7 +24,14 @@ import numpy as np
 from tqdm import tqdm
 
 from envs.camera import CameraIntrinsics, DepthNoise, ViewpointSampler
-from envs.categories import CATEGORIES, CATEGORY_NAMES, Split, get_category
+from envs.categories import (
+    CATEGORIES,
+    CATEGORY_NAMES,
+    Split,
+    get_category,
+    instance_seed,
+    make_instance,
+)
 from envs.object_cache import DEFAULT_CACHE_DIR
 from envs.observation import NothingVisibleError, observe
 from envs.scene import SceneConfig, TabletopScene
@@ -156,6 +164,7 @@ def run(cfg: DatagenConfig) -> int:
         "categories": list(_split_categories(cfg)),
         "symmetries": {n: CATEGORIES[n].symmetry.to_dict() for n in _split_categories(cfg)},
         "symmetry_groups": [g.to_dict() for g in _symmetry_groups(cfg)],
+        "families": families_fingerprint(),
         "camera": cfg.camera.to_dict(),
         "shards": [{"file": shard_file(k), "num_objects": n} for k, n in enumerate(counts)],
         "options": options,
@@ -172,6 +181,17 @@ def run(cfg: DatagenConfig) -> int:
 def _split_categories(cfg: DatagenConfig) -> tuple[str, ...]:
     """The split's categories in ``CATEGORY_NAMES`` order; shard category indices point here."""
     return tuple(name for name in CATEGORY_NAMES if name in cfg.categories)
+
+
+def families_fingerprint() -> str:
+    """A short hash of what the object generators make now (the cache keys, which hold a
+    digest of the geometry, of the first test instances of every category): a split
+    rendered by other generators has another, so an evaluation can tell a stale set."""
+    digest = hashlib.sha1()
+    for name in CATEGORY_NAMES:
+        for index in range(3):
+            digest.update(make_instance(name, instance_seed("test", index)).key.encode())
+    return digest.hexdigest()[:16]
 
 
 def _symmetry_groups(cfg: DatagenConfig) -> tuple[Symmetry, ...]:

@@ -16,6 +16,7 @@ index, so an object's result never depends on ``max_objects`` or on where a run 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 import zipfile
@@ -147,10 +148,22 @@ def resolve_set(name: str) -> Path:
 
     config_name = f"{name}.yaml" if name in DEV_SETS else f"test_{name}.yaml"
     data_cfg = load_config(datagen.DatagenConfig, CONFIG_DIR / config_name)
-    if not (Path(data_cfg.out) / "manifest.json").is_file():
+    manifest_path = Path(data_cfg.out) / "manifest.json"
+    if not manifest_path.is_file():
         print(f"rendering test set '{name}' into {data_cfg.out}")
         datagen.run(data_cfg)
+    elif _read_families(manifest_path) != datagen.families_fingerprint():
+        # Rendered by other object generators: its objects are not today's.
+        print(f"re-rendering test set '{name}' into {data_cfg.out}: the object families changed")
+        datagen.run(dataclasses.replace(data_cfg, overwrite=True))
     return Path(data_cfg.out)
+
+
+def _read_families(manifest_path: Path) -> str | None:
+    try:
+        return json.loads(manifest_path.read_text()).get("families")
+    except (OSError, ValueError, AttributeError):
+        return None
 
 
 def _load_set(path: Path) -> dict:

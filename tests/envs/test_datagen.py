@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 
 from envs.categories import CATEGORIES, CATEGORY_NAMES, make_instance
-from envs.datagen import DatagenConfig, run
+from envs.datagen import DatagenConfig, families_fingerprint, run
 from envs.shards import SHARD_ARRAYS, read_split, shard_file, write_shard
 from perception.symmetry import Symmetry
 
@@ -47,6 +48,7 @@ def test_manifest_follows_the_contract(split):
         "categories",
         "symmetries",
         "symmetry_groups",
+        "families",
         "camera",
         "shards",
         "options",
@@ -68,6 +70,7 @@ def test_manifest_follows_the_contract(split):
         name: (dtype, 30) for name, (dtype, _) in SHARD_ARRAYS.items()
     }
     assert arrays["points_cam"].shape == (30, 1024, 3) and arrays["T_cam_obj"].shape == (30, 4, 4)
+    assert manifest["families"] == families_fingerprint()
     # The group table starts with the categories' own, in order, then the other groups a
     # box can have; each object's index names its own group.
     groups = [Symmetry.from_dict(g) for g in manifest["symmetry_groups"]]
@@ -140,3 +143,15 @@ def test_shard_writer_rejects_malformed_arrays(tmp_path):
     with pytest.raises(ValueError, match="points_cam is float64"):
         write_shard(tmp_path / shard_file(1), arrays, 1024)
     assert not (tmp_path / shard_file(1)).exists()
+
+
+def test_the_families_fingerprint_names_what_the_generators_make(monkeypatch):
+    from envs import categories, generators
+
+    before = families_fingerprint()
+    assert before == families_fingerprint() and len(before) == 16
+    # Another can generator: every split it rendered would hold other objects.
+    spec = categories.CATEGORIES["can"]
+    taller = dataclasses.replace(spec, generate=lambda rng: generators.bottle(rng))
+    monkeypatch.setitem(categories.CATEGORIES, "can", taller)
+    assert families_fingerprint() != before
