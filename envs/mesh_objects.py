@@ -1,30 +1,31 @@
-"""Objects loaded from the user's own mesh files (OBJ, STL, GLB, ...), as a known category.
+"""Objects loaded from the user's own mesh files (OBJ, STL, GLB, PLY), as a known category.
 
 The user supplies the category, a scale (file units -> metres; detected from the mesh's size
 when left out, with a warning unless it reads as metres) and a (4, 4) transform that
 aligns the scaled mesh with the category's canonical axes (+z up / symmetry axis, a mug's
 handle along +x); the mesh is then re-centred on its bbox, as every canonical frame is. The
-result is an ``ObjectInstance`` like a generated one. Collision pieces come from PyBullet's
-V-HACD and are cached on disk, keyed by the file's content, the category, scale and transform.
+result is an ``ObjectInstance`` like a generated one. The file is read (and repaired where
+it can be) by ``envs.mesh_files``; its convex collision pieces come from
+``envs.convex_decomposition`` (CoACD by default, which keeps necks and handle holes open)
+and are cached on disk, keyed by the file's content, the category, scale, transform and
+the decomposition's method and settings.
 """
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import math
 import numbers
-import os
-import sys
 import warnings
 from pathlib import Path
 
 import numpy as np
-import pybullet
 import trimesh
 
 from envs.categories import ObjectInstance, get_category
+from envs.convex_decomposition import Decomposition, Method
+from envs.mesh_files import check_solid, read_mesh_file
 from envs.object_cache import (
     COLLISION_FILE,
     DEFAULT_CACHE_DIR,
@@ -32,6 +33,7 @@ from envs.object_cache import (
     new_tmp_dir,
     publish_dir,
     read_pieces_obj,
+    write_pieces_obj,
     write_visual_obj,
 )
 from perception.symmetry import Symmetry
@@ -47,13 +49,18 @@ def load_mesh_object(
     friction: float | None = None,
     rgba: tuple[float, float, float, float] = (0.7, 0.7, 0.7, 1.0),
     cache_dir: str | Path = DEFAULT_CACHE_DIR,
+    decomposition: Method = "coacd",
+    coacd_threshold: float = 0.05,
     vhacd_resolution: int = 200_000,
     symmetry: Symmetry | dict | None = None,
+    name: str | None = None,
 ) -> ObjectInstance:
     """Load a mesh file as an object of ``category``.
 
     Args:
-        path: mesh file trimesh can read (OBJ, STL, GLB, PLY, ...).
+        path: mesh file trimesh can read (OBJ, STL, GLB, PLY, ...); a GLB's scene is
+            flattened with its node transforms. An open mesh is repaired where trimesh can
+            fill its holes, else loaded with a warning.
         category: a known category; the object gets its symmetry.
         scale: multiplies the file's coordinates to give metres (0.001 for millimetres);
             None detects it from the mesh's size (``detect_scale``), warning when the file
@@ -65,12 +72,18 @@ def load_mesh_object(
         friction: lateral friction; the middle of the category's range if None.
         rgba: render colour.
         cache_dir: where the convex decomposition is cached.
-        vhacd_resolution: V-HACD voxel budget (finer = more faithful, slower; only the first
-            load of a file pays it).
+        decomposition: 'coacd' (keeps concavities such as a bottle's neck; on the first load
+            of a file a second for a bottle, about a minute for a mug, longer for a mesh that
+            is not watertight, which CoACD remeshes first) or 'vhacd' (PyBullet's V-HACD).
+        coacd_threshold: CoACD's concavity bound, a fraction of the bbox diagonal (0.01-1;
+            smaller = more pieces, more faithful, slower).
+        vhacd_resolution: V-HACD voxel budget (finer = more faithful, slower).
         symmetry: the object's own symmetry (a ``Symmetry`` or its ``to_dict`` form, as an
-            object-set YAML gives it) where it has more than its category's, e.g.
-            ``Symmetry.dihedral('x', 4)`` for a box whose two short sides tie; the
-            category's if None. Its group must contain the category's.
+            object-set YAML gives it) where it differs from its category's: more (a box
+            whose two short sides tie: ``Symmetry.dihedral('x', 4)``) or less (a gable-top
+            carton: only the 180 deg turn about x); the category's if None. A discrete
+            one must be a group (identity included, closed under composition).
+        name: the object's name (``params['name']``); the file's stem if None.
     Returns:
         The object, in its canonical frame.
     """
@@ -80,12 +93,14 @@ def load_mesh_object(
         raise ValueError(f"{path} is a directory, not a mesh file")
     if not path.is_file():
         raise FileNotFoundError(f"mesh file not found: {path}")
-    if scale is not None and not (isinstance(scale, numbers.Real) and 0 < scale < math.inf):
-        raise ValueError(f"scale must be a positive finite number, got {scale!r}")
-    T = _checked_transform(T_canon_mesh)
-    _check_physics(mass, friction, rgba, vhacd_resolution)
-    own = _checked_symmetry(symmetry, spec.symmetry)
-    visual = _read_mesh(path)
+    check_scale(scale)
+    T = checked_transform(T_canon_mesh)
+    check_physics(mass, friction, rgba)
+    decomposer = Decomposition(
+        method=decomposition, coacd_threshold=coacd_threshold, vhacd_resolution=vhacd_resolution
+    )
+    own = checked_symmetry(symmetry)
+    visual = read_mesh_file(path)
     if scale is None:
         scale = detect_scale(float(np.max(visual.extents)), name=path.name)
     visual.apply_scale(scale)
@@ -104,10 +119,13 @@ def load_mesh_object(
             f"{path.name} is {thinnest * 1e3:.3g} mm thick along its thinnest axis: a flat "
             "sheet, not a solid object (at least 1 mm)"
         )
+    check_solid(visual, name=path.name)
+    identity = [category, scale, T.round(9).tolist(), decomposer.settings()]
     digest = hashlib.sha1(path.read_bytes())
-    digest.update(json.dumps([category, scale, T.round(9).tolist(), vhacd_resolution]).encode())
+    digest.update(json.dumps(identity).encode())
     key = f"mesh_{category}_{digest.hexdigest()[:16]}"
-    pieces = _cached_decomposition(visual, Path(cache_dir), key, vhacd_resolution)
+    meta = dict(source=str(path), category=category, scale=scale, decomposition=identity[-1])
+    pieces = _cached_decomposition(visual, Path(cache_dir), key, decomposer, meta)
     return ObjectInstance(
         category=category,
         seed=-1,
@@ -117,33 +135,51 @@ def load_mesh_object(
         friction=float(np.mean(spec.friction) if friction is None else friction),
         rgba=tuple(float(v) for v in rgba),
         key=key,
-        params=dict(source=str(path), scale=scale, T_canon_mesh=T.tolist()),
+        params=dict(
+            name=path.stem if name is None else str(name),
+            source=str(path),
+            scale=scale,
+            T_canon_mesh=T.tolist(),
+            decomposition=identity[-1],
+        ),
         symmetry_override=own,
     )
 
 
-def _checked_symmetry(symmetry, category_symmetry: Symmetry) -> Symmetry | None:
-    """The object's own symmetry, checked to contain its category's group; None if none."""
+def checked_symmetry(symmetry: Symmetry | dict | None) -> Symmetry | None:
+    """An object's own symmetry, checked to be a group; None if none is given.
+
+    A discrete symmetry must hold the identity, no rotation twice, and the product of any
+    two of its rotations (to 1e-6); 'axis' and 'none' are groups by construction. The
+    category's group is no constraint: an object may have more symmetry than its category
+    or less.
+    """
     if symmetry is None:
         return None
     if isinstance(symmetry, dict):
-        symmetry = Symmetry.from_dict(symmetry)
+        try:
+            symmetry = Symmetry.from_dict(symmetry)
+        except (KeyError, TypeError, ValueError) as err:
+            raise ValueError(f"cannot read a symmetry from {symmetry!r}: {err}") from err
     if not isinstance(symmetry, Symmetry):
         raise ValueError(f"symmetry must be a Symmetry or its dict form, got {symmetry!r}")
-    if symmetry.kind == "discrete" and category_symmetry.kind in ("discrete", "none"):
-        own = symmetry.rotation_matrices()
-        for g in category_symmetry.rotation_matrices():
-            if not np.any(np.abs(own - g).max(axis=(1, 2)) < 1e-6):
+    if symmetry.kind != "discrete":
+        return symmetry
+    group = symmetry.rotation_matrices()
+
+    def index(R: np.ndarray) -> np.ndarray:
+        return np.flatnonzero(np.abs(group - R).max(axis=(1, 2)) < 1e-6)
+
+    for i, g in enumerate(group):
+        if len(index(g)) > 1:
+            raise ValueError(f"the symmetry lists rotation {i} more than once")
+        for h in group:
+            if len(index(g @ h)) == 0:
                 raise ValueError(
-                    "the object's symmetry must contain its category's group (every pose "
-                    "the category calls equivalent must stay so); it lacks "
-                    f"{np.round(g, 3).tolist()}"
+                    "the symmetry's rotations are not a group: the product of "
+                    f"{np.round(g, 3).tolist()} and {np.round(h, 3).tolist()} is not among "
+                    "them (list every composition, e.g. both 90 and 270 deg turns)"
                 )
-    elif symmetry.kind != category_symmetry.kind and category_symmetry.kind != "none":
-        raise ValueError(
-            f"the object's symmetry ({symmetry.kind}) must contain its category's "
-            f"({category_symmetry.kind})"
-        )
     return symmetry
 
 
@@ -177,7 +213,13 @@ def detect_scale(extent: float, *, name: str = "the mesh") -> float:
     )
 
 
-def _checked_transform(T_canon_mesh: np.ndarray | None) -> np.ndarray:
+def check_scale(scale: float | None) -> None:
+    """Refuse a scale that is not None or a positive finite number."""
+    if scale is not None and not (isinstance(scale, numbers.Real) and 0 < scale < math.inf):
+        raise ValueError(f"scale must be a positive finite number, got {scale!r}")
+
+
+def checked_transform(T_canon_mesh: np.ndarray | None) -> np.ndarray:
     """(4, 4) float rigid transform, or a ValueError."""
     message = "T_canon_mesh must be a (4, 4) rigid transform (a proper rotation)"
     try:
@@ -193,7 +235,9 @@ def _checked_transform(T_canon_mesh: np.ndarray | None) -> np.ndarray:
     return T
 
 
-def _check_physics(mass, friction, rgba, vhacd_resolution) -> None:
+def check_physics(mass, friction, rgba) -> None:
+    """Refuse a mass (kg) or friction that is not None or a positive (non-negative) number,
+    and an rgba that is not 4 numbers in [0, 1]."""
     # PyBullet takes a negative mass or friction without complaint and simulates nonsense.
     if mass is not None and not (isinstance(mass, numbers.Real) and 0 < mass < math.inf):
         raise ValueError(f"mass must be a positive number of kg, got {mass!r}")
@@ -204,58 +248,21 @@ def _check_physics(mass, friction, rgba, vhacd_resolution) -> None:
     colour = np.asarray(rgba, dtype=object)
     if colour.shape != (4,) or not all(isinstance(v, numbers.Real) and 0 <= v <= 1 for v in colour):
         raise ValueError(f"rgba must be 4 numbers in [0, 1], got {rgba!r}")
-    # V-HACD's documented voxel range.
-    if not (
-        isinstance(vhacd_resolution, numbers.Integral) and 10_000 <= vhacd_resolution <= 64_000_000
-    ):
-        raise ValueError(
-            f"vhacd_resolution must be an integer in 10000-64000000, got {vhacd_resolution!r}"
-        )
-
-
-def _read_mesh(path: Path) -> trimesh.Trimesh:
-    try:
-        mesh = trimesh.load(path, force="mesh")
-    except Exception as err:
-        raise ValueError(f"cannot read mesh file {path}: {err}") from err
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise ValueError(f"cannot read mesh file {path}: it holds no triangles")
-    if not np.isfinite(mesh.vertices).all():
-        raise ValueError(f"cannot read mesh file {path}: non-finite vertex coordinates")
-    return mesh
 
 
 def _cached_decomposition(
-    visual: trimesh.Trimesh, cache_dir: Path, key: str, resolution: int
+    visual: trimesh.Trimesh, cache_dir: Path, key: str, method: Decomposition, meta: dict
 ) -> list[np.ndarray]:
     final_dir = cache_dir / key
     if not (final_dir / COLLISION_FILE).is_file():
+        pieces = method.run(visual)
+        if not pieces:
+            raise ValueError(
+                f"convex decomposition ({method.method}) of {meta['source']} produced no pieces"
+            )
         tmp_dir = new_tmp_dir(cache_dir, key)
         write_visual_obj(tmp_dir / VISUAL_FILE, visual)
-        with _quiet_stdout():
-            pybullet.vhacd(
-                str(tmp_dir / VISUAL_FILE),
-                str(tmp_dir / COLLISION_FILE),
-                str(tmp_dir / "vhacd.log"),
-                resolution=resolution,
-            )
-        if not (tmp_dir / COLLISION_FILE).is_file() or not read_pieces_obj(
-            tmp_dir / COLLISION_FILE
-        ):
-            raise ValueError(f"convex decomposition of {key} produced no pieces")
+        write_pieces_obj(tmp_dir / COLLISION_FILE, pieces)
+        (tmp_dir / "meta.json").write_text(json.dumps(meta, indent=1))
         publish_dir(tmp_dir, final_dir)
     return read_pieces_obj(final_dir / COLLISION_FILE)
-
-
-@contextlib.contextmanager
-def _quiet_stdout():
-    """Silence C-level stdout (V-HACD prints its progress there)."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    with open(os.devnull, "wb") as devnull:
-        os.dup2(devnull.fileno(), 1)
-    try:
-        yield
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)

@@ -55,6 +55,11 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     ),
     "view": ("flowgrasp.view", "ViewConfig", "Serve the viser web UI on a ready scene."),
     "soak": ("flowgrasp.soak", "SoakConfig", "Many seeded episodes, workers killed on purpose."),
+    "bench-collision": (
+        "envs.collision_bench",
+        "CollisionBenchConfig",
+        "Convex decompositions against meshes with known concavities.",
+    ),
 }
 
 

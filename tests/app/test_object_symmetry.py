@@ -1,4 +1,5 @@
-"""A user's object with more symmetry than its category: loaded with it, scored with it."""
+"""A user's object with its own symmetry (more or less than its category's): loaded with
+it, scored with it; a set of rotations that is not a group is refused."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import trimesh
 from envs.mesh_objects import load_mesh_object
 from envs.transforms import make_T
 
-RESOLUTION = 20_000
+FAST = dict(decomposition="vhacd", vhacd_resolution=20_000)
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +33,7 @@ def test_a_square_section_box_is_scored_with_its_dihedral_group(tmp_path, cache_
         scale=1.0,
         symmetry=own.to_dict(),
         cache_dir=cache_dir,
-        vhacd_resolution=RESOLUTION,
+        **FAST,
     )
     assert obj.symmetry == own and len(own.rotation_matrices()) == 8
     # An estimate a quarter turn off about the long axis: the same carton to the eye.
@@ -45,11 +46,22 @@ def test_a_square_section_box_is_scored_with_its_dihedral_group(tmp_path, cache_
     )
     assert pose_error(estimate, T_true, obj.symmetry)[0] == pytest.approx(0.0, abs=1e-4)
     assert pose_error(estimate, T_true)[0] == pytest.approx(90.0, abs=1e-4)
-    # A group that drops one of the box category's own equivalences is refused.
-    with pytest.raises(ValueError, match="must contain its category's group"):
-        load_mesh_object(
-            path, "box", scale=1.0, symmetry=Symmetry.dihedral("z", 3), cache_dir=cache_dir
-        )
+    # Less symmetry than the box category is fine: a gable-top carton only has the half
+    # turn about its long axis, so a half turn about z is a different pose for it.
+    gable = Symmetry.discrete([np.eye(3), np.diag([1.0, -1.0, -1.0])])
+    carton_obj = load_mesh_object(
+        path, "box", scale=1.0, symmetry=gable.to_dict(), cache_dir=cache_dir, **FAST
+    )
+    half_z = make_T(np.diag([-1.0, -1.0, 1.0]), [0.0, 0.0, 0.7])
+    turned = oracle_estimate(
+        category="box", symmetry=Symmetry.box(), T_frame_obj=half_z, frame="cam", size=obj.size
+    )
+    assert pose_error(turned, T_true, carton_obj.symmetry)[0] == pytest.approx(180.0, abs=1e-4)
+    assert pose_error(turned, T_true, Symmetry.box())[0] == pytest.approx(0.0, abs=1e-4)
+    # A set of rotations that is not closed under composition is no symmetry group.
+    not_closed = Symmetry.discrete([np.eye(3), Symmetry.dihedral("x", 4).rotation_matrices()[1]])
+    with pytest.raises(ValueError, match="rotations are not a group"):
+        load_mesh_object(path, "box", scale=1.0, symmetry=not_closed, cache_dir=cache_dir)
 
 
 def _first_box_of_style(style: str):

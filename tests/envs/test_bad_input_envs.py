@@ -30,6 +30,13 @@ def meshes(tmp_path_factory) -> dict[str, Path]:
     (folder / "garbage.stl").write_bytes(b"\x00\x01 this is not a mesh")
     (folder / "points.obj").write_text("v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\n")
     (folder / "nan.obj").write_text("v 0 0 0\nv nan 0 0\nv 0 0.1 0\nf 1 2 3\n")
+    (folder / "empty.stl").write_bytes(b"")
+    trimesh.PointCloud(np.random.default_rng(0).random((20, 3)) * 0.1).export(folder / "cloud.ply")
+    # Closed but flat: a tilted square split along one diagonal above, the other below.
+    corners = [[0, 0, 0], [0.08, 0, 0.08], [0.08, 0.08, 0.08], [0, 0.08, 0]]
+    trimesh.Trimesh(corners, [[0, 1, 2], [0, 2, 3], [1, 0, 3], [1, 3, 2]]).export(
+        folder / "folded.stl"
+    )
     (folder / "sheet.obj").write_text(
         "v 0 0 0\nv 0.1 0 0\nv 0.1 0.1 0\nv 0 0.1 0\nf 1 2 3\nf 1 3 4\n"
     )
@@ -39,6 +46,10 @@ def meshes(tmp_path_factory) -> dict[str, Path]:
     np.savez(folder / "array.stl", points=np.zeros((4, 3)))  # np.savez adds .npz
     (folder / "folder.obj").mkdir()
     return {p.name: p for p in folder.iterdir()}
+
+
+# The identity and a quarter turn about x, without the half and three-quarter turns.
+_QUARTER_TURN_ONLY = [np.eye(3).tolist(), [[1, 0, 0], [0, 0, -1], [0, 1, 0]]]
 
 
 def _mesh(name: str, category: str = "box", **kwargs):
@@ -85,8 +96,25 @@ MESH = [
         "nan-vertex",
         "an OBJ whose only face has a NaN vertex",
         "ValueError",
-        "nan.obj: it holds no triangles",
+        "nan.obj: non-finite (NaN or infinite) coordinates in 1 of its 3 vertices",
         _mesh("nan.obj"),
+    ),
+    Cell(
+        "empty", "an empty file", "ValueError", "empty.stl: the file is empty", _mesh("empty.stl")
+    ),
+    Cell(
+        "point-cloud",
+        "a PLY point cloud (vertices, no faces)",
+        "ValueError",
+        "cloud.ply: it holds 20 points and no faces (a point cloud, not a surface)",
+        _mesh("cloud.ply"),
+    ),
+    Cell(
+        "zero-volume",
+        "a closed surface enclosing no volume (a square folded onto itself)",
+        "ValueError",
+        "folded.stl is closed but encloses 0 mm^3: a degenerate solid",
+        _mesh("folded.stl", scale=1.0),
     ),
     Cell(
         "category",
@@ -221,6 +249,27 @@ MESH = [
         "ValueError",
         "vhacd_resolution must be an integer in 10000-64000000, got 0",
         _mesh("box.obj", vhacd_resolution=0),
+    ),
+    Cell(
+        "decomposition",
+        "an unknown decomposition method",
+        "ValueError",
+        "decomposition must be one of ('coacd', 'vhacd'), got 'hull'",
+        _mesh("box.obj", decomposition="hull"),
+    ),
+    Cell(
+        "coacd-threshold",
+        "coacd_threshold=0",
+        "ValueError",
+        "coacd_threshold must be a number in 0.01-1, got 0",
+        _mesh("box.obj", coacd_threshold=0),
+    ),
+    Cell(
+        "symmetry-not-a-group",
+        "an object symmetry that is not closed under composition",
+        "ValueError",
+        "the symmetry's rotations are not a group",
+        _mesh("box.obj", symmetry={"kind": "discrete", "rotations": _QUARTER_TURN_ONLY}),
     ),
 ]
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 import trimesh
@@ -13,8 +15,13 @@ from envs.observation import observe
 from envs.scene import TabletopScene
 from envs.transforms import apply, invert, make_T, rot_x
 
-# Coarse voxels keep V-HACD under a second per mesh here.
-RESOLUTION = 20_000
+# V-HACD with coarse voxels: about a second per mesh here (CoACD takes a minute and more on
+# this many-part mug); the bottle-neck tests in test_mesh_collision.py cover CoACD.
+FAST = dict(decomposition="vhacd", vhacd_resolution=20_000)
+
+# The generated mug is a cup with its handle's pieces welded on: every load warns that it is
+# not watertight (test_a_welded_mesh_warns_once checks that warning).
+pytestmark = pytest.mark.filterwarnings("ignore:mug.* is not watertight:UserWarning")
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +48,7 @@ def test_loaded_mesh_is_in_the_canonical_frame(mug_files, cache_dir, ext):
         scale=0.001,
         T_canon_mesh=T_canon_mesh,
         cache_dir=cache_dir,
-        vhacd_resolution=RESOLUTION,
+        **FAST,
     )
     np.testing.assert_allclose(obj.size, reference.size, atol=1e-6)
     np.testing.assert_allclose(obj.visual.bounds.sum(axis=0), 0.0, atol=1e-9)
@@ -53,9 +60,7 @@ def test_loaded_mesh_is_in_the_canonical_frame(mug_files, cache_dir, ext):
 
 def test_decomposition_is_cached_and_keeps_the_mug_hollow(mug_files, cache_dir):
     reference, paths, T_canon_mesh = mug_files
-    kwargs = dict(
-        scale=0.001, T_canon_mesh=T_canon_mesh, cache_dir=cache_dir, vhacd_resolution=RESOLUTION
-    )
+    kwargs = dict(scale=0.001, T_canon_mesh=T_canon_mesh, cache_dir=cache_dir, **FAST)
     first = load_mesh_object(paths["stl"], "mug", **kwargs)
     collision_file = cache_dir / first.key / "collision.obj"
     stamp = collision_file.stat().st_mtime_ns
@@ -78,7 +83,7 @@ def test_loaded_object_behaves_like_a_generated_one(mug_files, cache_dir):
         scale=0.001,
         T_canon_mesh=T_canon_mesh,
         cache_dir=cache_dir,
-        vhacd_resolution=RESOLUTION,
+        **FAST,
     )
     with TabletopScene(None, with_robot=False, cache_dir=cache_dir) as scene:
         scene.reset(5, instances=[obj])
@@ -88,6 +93,20 @@ def test_loaded_object_behaves_like_a_generated_one(mug_files, cache_dir):
         view = observe(scene, look_at(T_world_obj[:3, 3] + [0.4, 0.2, 0.35], T_world_obj[:3, 3]))
         points_obj = apply(invert(view.objects[0].T_cam_obj), view.objects[0].points_cam)
         assert np.all(np.abs(points_obj) <= 0.5 * obj.size + 1e-3)
+
+
+def test_a_welded_mesh_warns_once(mug_files, cache_dir):
+    _, paths, T_canon_mesh = mug_files
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        obj = load_mesh_object(
+            paths["obj"], "mug", scale=0.001, T_canon_mesh=T_canon_mesh, cache_dir=cache_dir, **FAST
+        )
+    said = [str(w.message) for w in caught]
+    assert len(said) == 1 and "mug.obj is not watertight" in said[0], said
+    assert "edges shared by more than two faces" in said[0] and "open edges" not in said[0]
+    com, _, _ = obj.mass_properties  # from the pieces' hulls: inside the mug's bbox
+    assert np.all(np.abs(com) < 0.5 * obj.size)
 
 
 def test_bad_mesh_inputs_raise(tmp_path, cache_dir, mug_files):
@@ -114,7 +133,7 @@ def test_a_millimetre_mesh_is_detected_and_warned_about(mug_files, cache_dir):
             "mug",
             T_canon_mesh=T_canon_mesh,
             cache_dir=cache_dir,
-            vhacd_resolution=RESOLUTION,
+            **FAST,
         )
     np.testing.assert_allclose(obj.size, reference.size, atol=1e-4)
     assert obj.params["scale"] == 0.001
@@ -130,8 +149,6 @@ def test_a_millimetre_mesh_is_detected_and_warned_about(mug_files, cache_dir):
     ],
 )
 def test_units_follow_the_size_of_a_tabletop_object(extent, unit, scale):
-    import warnings
-
     from envs.mesh_objects import detect_scale
 
     with warnings.catch_warnings(record=True) as caught:
