@@ -61,6 +61,9 @@ class Outcome(IntEnum):
     """The arm or hand hit something on the way to the grasp: the move stopped."""
     UNKNOWN_OBJECT = 11
     """Perception found an object of no known category; nothing was attempted."""
+    NOT_GRASPABLE_AS_PLACED = 12
+    """The planner found the object graspable in principle but not as it lies (every grasp
+    that fits the opening meets the table): refused before anything moved."""
 
 
 @dataclass(frozen=True)
@@ -118,6 +121,7 @@ _FAILURE_OUTCOME = {
     "NO_GRASP_FOUND": Outcome.NO_GRASP_FOUND,
     "OBJECT_UNREACHABLE": Outcome.OBJECT_UNREACHABLE,
     "IK_FAILED": Outcome.IK_FAILED,
+    "NOT_GRASPABLE_AS_PLACED": Outcome.NOT_GRASPABLE_AS_PLACED,
 }
 
 

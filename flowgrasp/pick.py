@@ -36,6 +36,10 @@ class PickConfig:
     """Objects on the table: 1 for a single pick, 2-6 for a clutter that is cleared."""
     category: str | None = None
     """Category of the objects (default: any, drawn from the seed)."""
+    object_set: Path | None = None
+    """An object-set YAML (meshes with their categories, see ``envs.object_sets``): its
+    objects (1-6) are placed by the seed instead of generated ones; ``--objects`` and
+    ``--category`` then do not apply."""
     planner: str = "robust"
     """Grasp planner: 'robust', 'mean', 'oracle' or 'random'."""
     perception: PerceptionName = "predicted"
@@ -65,6 +69,8 @@ class PickConfig:
         if self.planner not in PLANNERS:
             known = sorted(PLANNERS)
             raise ValueError(f"unknown planner {self.planner!r}; expected one of {known}")
+        if self.object_set is not None and not Path(self.object_set).is_file():
+            raise ValueError(f"object set {self.object_set} is not a file")
         if self.json is not None and Path(self.json).is_dir():
             raise ValueError(f"json {self.json} is a directory; give a file name")
         self.pipeline_config()  # its own checks (an oracle estimator needs oracle perception)
@@ -105,7 +111,19 @@ def format_attempt(a: Attempt) -> str:
 
 
 def run(cfg: PickConfig) -> int:
-    kind = "single" if cfg.objects == 1 else "clutter"
+    instances = None
+    count = cfg.objects
+    if cfg.object_set is not None:
+        from envs.object_sets import load_object_set
+
+        instances = load_object_set(cfg.object_set)
+        if not 1 <= len(instances) <= 6:
+            raise SystemExit(
+                f"{cfg.object_set}: an object set on the table holds 1-6 objects, "
+                f"got {len(instances)}"
+            )
+        count = len(instances)
+    kind = "single" if count == 1 else "clutter"
     pipeline = Pipeline(cfg.pipeline_config())
     # Load the estimator and the perception before the scene is built, so that a bad
     # checkpoint or a missing category head fails at once.
@@ -117,17 +135,18 @@ def run(cfg: PickConfig) -> int:
         viewer = live_viewer(pipeline, host=cfg.host, port=cfg.port)
         print(f"web UI: {viewer.url}")
     print(
-        f"flowgrasp pick: seed {cfg.seed}, {cfg.objects} object(s), perception "
+        f"flowgrasp pick: seed {cfg.seed}, {count} object(s), perception "
         f"{cfg.perception}, estimator {cfg.estimator}, planner {cfg.planner}, "
         f"{cfg.num_candidates} candidates"
     )
     attempts, placed = pipeline.run_episode(
         cfg.seed,
         kind=kind,
-        num_objects=cfg.objects,
+        num_objects=count,
         category=cfg.category,
         on_attempt=lambda a: print(format_attempt(a), flush=True),
         observer=None if viewer is None else viewer.observer,
+        instances=instances,
     )
     picked = sum(a.success for a in attempts)
     print(f"picked {picked} of {placed} object(s) in {len(attempts)} attempt(s)")

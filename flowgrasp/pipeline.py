@@ -241,10 +241,13 @@ class Pipeline:
         kind: SceneKind = "single",
         num_objects: int = 5,
         category: str | None = None,
+        instances: list | None = None,
     ) -> TabletopScene:
         """The pipeline's scene (one simulation, made on first use), reset to a settled
-        scene of test objects drawn from ``seed``."""
-        instances = scene_instances(seed, kind=kind, num_objects=num_objects, category=category)
+        scene of test objects drawn from ``seed`` (or of the given ``instances``, e.g. an
+        object set's meshes, placed by ``seed``)."""
+        if instances is None:
+            instances = scene_instances(seed, kind=kind, num_objects=num_objects, category=category)
         if self.scene is None:
             self.scene = TabletopScene(config=SceneConfig(split="test", max_objects=6))
         self.scene.reset(seed, instances=instances)
@@ -341,7 +344,8 @@ class Pipeline:
         self, scene: TabletopScene, perceived: Perceived, instance_id: int, rng: np.random.Generator
     ) -> GraspPlan | PlanFailure:
         """Plan a grasp of instance ``instance_id`` from what was perceived: its estimate,
-        and the observed depth points of everything else as obstacles."""
+        its own observed points (the shape prior's profile is fitted to them), the observed
+        table plane, and the observed depth points of everything else as obstacles."""
         target = perceived.object(instance_id)
         if self.config.planner == "oracle":
             if target.body_id is None:
@@ -362,11 +366,16 @@ class Pipeline:
         else:
             estimate_world = target.estimate.transformed(perceived.T_world_cam)
         points_world = perceived.rgbd.points_world(perceived.obstacle_mask(instance_id))
+        T_world_cam = perceived.T_world_cam
+        object_points_world = target.points_cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+        plane = perceived.found.plane_world
         return self.planner.plan(
             estimate_world,
             scene_points_world=points_world,
             q_current=scene.panda.joint_positions(),
             rng=rng,
+            object_points_world=object_points_world,
+            table_plane_world=None if plane is None else (plane[:3], float(plane[3])),
         )
 
     def execute(
@@ -421,6 +430,7 @@ class Pipeline:
         category: str | None = None,
         on_attempt=None,
         observer=None,
+        instances: list | None = None,
     ) -> tuple[list[Attempt], int]:
         """Pick until the table is clear (single: one attempt) or ``max_failures`` picks in
         a row fail. Returns the attempts and the number of objects placed.
@@ -430,9 +440,12 @@ class Pipeline:
         ``observer.planned(scene, perceived, instance_id, plan)`` and
         ``observer.finished(scene, attempt)``. An object that falls off the table while the
         scene first settles is taken out and not counted as placed. Whether the table is
-        clear is the evaluation's judgement (the protocol's stop rule), not the robot's."""
+        clear is the evaluation's judgement (the protocol's stop rule), not the robot's.
+        ``instances``: the objects to place instead of drawing them from ``seed``."""
         try:
-            scene = self.new_scene(seed, kind=kind, num_objects=num_objects, category=category)
+            scene = self.new_scene(
+                seed, kind=kind, num_objects=num_objects, category=category, instances=instances
+            )
         except OffTableError:
             # The layout is complete and settled; only the check objected. The objects
             # still on the table make the episode.
@@ -539,7 +552,7 @@ def pose_error(
 ) -> tuple[float, float]:
     """Symmetry-aware rotation error (deg) and translation error (cm) of the fused pose of a
     camera-frame estimate against the true ``T_cam_obj_true`` (4, 4). ``symmetry``: the
-    object's own (``ObjectInstance.symmetry``, which may be larger than its category's);
+    object's own (``ObjectInstance.symmetry``, which may differ from its category's);
     the estimate's category symmetry if None."""
     group = estimate.symmetry if symmetry is None else symmetry
     rot = rotation_error(T_cam_obj_true[:3, :3], estimate.T_cam_obj[:3, :3], group)

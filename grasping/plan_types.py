@@ -16,11 +16,15 @@ class PlanFailureReason(IntEnum):
     EMPTY_ESTIMATE = 1
     """No estimate, one without pose samples, a non-finite fused pose or an invalid size."""
     NO_GRASP_FOUND = 2
-    """No template closes on the object, or every candidate's approach is blocked."""
+    """No template closes on the object (it is wider than the opening every way), or
+    candidates existed but none was robust enough with a clear approach."""
     OBJECT_UNREACHABLE = 3
     """The object lies beyond the arm's reach."""
     IK_FAILED = 4
     """Candidates exist, but none has a valid pre-grasp, grasp and lift configuration."""
+    NOT_GRASPABLE_AS_PLACED = 5
+    """Graspable in principle, but not as it lies: every template grasp that fits the
+    opening meets the table (a flat box wider than the opening lying on its face)."""
 
 
 @dataclass(frozen=True)

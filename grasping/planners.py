@@ -1,9 +1,10 @@
 """Grasp planners: a pose estimate (world frame) in, a reachable grasp with its joints out.
 
 One interface, ``planner.plan(estimate_world, scene_points_world=..., q_current=..., rng=...)``
-returning a ``GraspPlan`` or a ``PlanFailure`` (never raising for an empty estimate or an
-unreachable object). Four planners share the pipeline and differ in which poses the
-templates go through, which poses the robustness is taken over, and how the grasp is chosen:
+(optionally with the object's own observed points and the observed table plane) returning a
+``GraspPlan`` or a ``PlanFailure`` (never raising for an empty estimate or an unreachable
+object). Four planners share the pipeline and differ in which poses the templates go
+through, which poses the robustness is taken over, and how the grasp is chosen:
 
 - ``robust``: templates through the fused pose and the best-weighted samples, scored over
   every sample (likelihood-rank weighted); the best reachable candidate wins.
@@ -11,10 +12,13 @@ templates go through, which poses the robustness is taken over, and how the gras
 - ``oracle``: ``mean`` on an estimate built from the true pose (``oracle_estimate``).
 - ``random``: a uniformly random feasible candidate of the fused pose.
 
-Pipeline: templates at the estimated size -> candidates -> robustness and swept-volume
-collisions -> ranking (robustness x template prior, a small bonus for top-down approaches)
--> the best few, spread apart, go through one batched IK solve (pre-grasp, approach
-waypoints, grasp, lift); the next few only if none of those is reachable.
+Pipeline: shape prior (the category template at the estimated size, its radius profile
+fitted to the object's observed points) -> templates -> ``NOT_GRASPABLE_AS_PLACED`` if every
+template that fits the opening meets the table at the fused pose -> candidates ->
+robustness and swept-volume collisions (observed points and the table plane) -> ranking
+(robustness x template prior, a small bonus for top-down approaches) -> the best few, spread
+apart, go through one batched IK solve (pre-grasp, approach waypoints, grasp, lift); the
+next few only if none of those is reachable.
 """
 
 from __future__ import annotations
@@ -24,12 +28,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from grasping.frames import rotation_angle
+from grasping.frames import invert, rotation_angle
 from grasping.kinematics import PandaKinematics, single_threaded
 from grasping.plan_types import GraspPlan, PlanFailure, PlanFailureReason
 from grasping.scoring import WeightScheme, sample_weights, score_candidates
 from grasping.shapes import ShapePrior
-from grasping.templates import RING_STEP, make_templates
+from grasping.support import Plane, as_placed_refusal, support_plane
+from grasping.templates import MAX_WIDTH, RING_STEP, make_templates
 from perception.estimator import PoseEstimate
 from perception.symmetry import Symmetry
 
@@ -163,6 +168,8 @@ class GraspPlanner:
         scene_points_world: np.ndarray,
         q_current: np.ndarray,
         rng: np.random.Generator,
+        object_points_world: np.ndarray | None = None,
+        table_plane_world: Plane | None = None,
     ) -> GraspPlan | PlanFailure:
         """Plan a grasp of one object.
 
@@ -174,6 +181,12 @@ class GraspPlanner:
                 (table, other objects), world frame, metres.
             q_current: (7,) current arm joints, radians (IK seeds start there).
             rng: randomness (IK seeds; the random planner's pick).
+            object_points_world: (P, 3) observed points of this object, world frame,
+                metres: the shape prior's radius profile is fitted to them (in the fused
+                pose's frame). None: the category template at the estimated size.
+            table_plane_world: the observed support plane (n (3,), d), n . x + d = 0,
+                n up. None: the horizontal plane through the lowest corner of the
+                estimated bbox (the object rests on something).
         """
         if estimate_world is not None and estimate_world.frame != "world":
             raise ValueError(
@@ -181,7 +194,14 @@ class GraspPlanner:
                 "frame; move it with estimate.transformed(T_world_cam)"
             )
         with single_threaded():
-            return self._plan(estimate_world, scene_points_world, q_current, rng)
+            return self._plan(
+                estimate_world,
+                scene_points_world,
+                q_current,
+                rng,
+                object_points_world=object_points_world,
+                table_plane_world=table_plane_world,
+            )
 
     def _plan(
         self,
@@ -189,6 +209,9 @@ class GraspPlanner:
         scene_points_world: np.ndarray,
         q_current: np.ndarray,
         rng: np.random.Generator,
+        *,
+        object_points_world: np.ndarray | None,
+        table_plane_world: Plane | None,
     ) -> GraspPlan | PlanFailure:
         cfg = self.config
         timing: dict[str, float] = {}
@@ -206,28 +229,47 @@ class GraspPlanner:
             )
 
         size = np.asarray(estimate_world.size, dtype=float)
+        category = estimate_world.category
+        shape = _shape_prior(estimate_world, object_points_world)
         templates = make_templates(
-            category=estimate_world.category,
+            category=category,
             size=size,
             symmetry=estimate_world.symmetry,
             ring_step=cfg.ring_step,
+            shape=shape,
         )
         if len(templates) == 0:
+            why = (
+                f"{templates.too_wide} template spans are all wider than the "
+                f"{100 * MAX_WIDTH:.1f} cm the gripper closes across"
+                if templates.too_wide
+                else "no template closes on its shape prior"
+            )
             return PlanFailure(
                 PlanFailureReason.NO_GRASP_FOUND,
-                f"no template fits a {estimate_world.category} of size {size}",
+                f"no grasp fits a {category} of size {_cm(size)} cm: {why}",
+            )
+        plane = support_plane(table_plane_world, estimate_world)
+        refusal = as_placed_refusal(templates, fused, plane, cfg.approach_distance)
+        if refusal:
+            timing["score"] = 1e3 * (time.perf_counter() - start)
+            return PlanFailure(
+                PlanFailureReason.NOT_GRASPABLE_AS_PLACED,
+                f"the {category} ({_cm(size)} cm) cannot be grasped as it lies: {refusal}",
+                timing_ms=timing,
             )
         generators, samples, weights = self._poses(estimate_world)
         points = _voxel_thin(np.asarray(scene_points_world, dtype=float).reshape(-1, 3), cfg.voxel)
         candidates = score_candidates(
             templates=templates,
-            shape=ShapePrior(estimate_world.category, size),
+            shape=shape,
             generators_T_world_obj=generators,
             samples_T_world_obj=samples,
             weights=weights,
             scene_points_world=points,
             approach_distance=cfg.approach_distance,
             contact_tolerance=cfg.contact_tolerance,
+            table_plane_world=plane,
         )
         timing["score"] = 1e3 * (time.perf_counter() - start)
         downward = np.clip(-candidates.T_world_grasp[:, 2, 2], 0.0, 1.0)
@@ -244,8 +286,8 @@ class GraspPlanner:
             blocked = int(np.sum(candidates.collisions > cfg.max_collisions))
             return PlanFailure(
                 PlanFailureReason.NO_GRASP_FOUND,
-                f"{len(candidates)} candidates: {weak} below robustness {cfg.min_robustness}, "
-                f"{blocked} with observed points in the hand's path",
+                f"{len(candidates)} candidates clear of the table: {weak} below robustness "
+                f"{cfg.min_robustness}, {blocked} with observed points in the hand's path",
                 candidates=candidates,
                 timing_ms=timing,
             )
@@ -307,6 +349,21 @@ class GraspPlanner:
             chosen=chosen,
             timing_ms=timing,
         )
+
+
+def _cm(size: np.ndarray) -> str:
+    return " x ".join(f"{100 * v:.1f}" for v in size)
+
+
+def _shape_prior(estimate: PoseEstimate, object_points_world: np.ndarray | None) -> ShapePrior:
+    """The category template at the estimated size, its profile fitted to the object's
+    observed points (moved into the fused pose's canonical frame) where there are any."""
+    if object_points_world is None:
+        return ShapePrior(estimate.category, estimate.size)
+    T_obj_world = invert(np.asarray(estimate.T_world_obj, dtype=float))
+    points = np.asarray(object_points_world, dtype=float).reshape(-1, 3)
+    points_obj = points @ T_obj_world[:3, :3].T + T_obj_world[:3, 3]
+    return ShapePrior.from_points(estimate.category, estimate.size, points_obj)
 
 
 def _check_estimate(estimate: PoseEstimate | None) -> str:

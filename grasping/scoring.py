@@ -7,7 +7,8 @@ the template expects to touch it: expressed in sample j's object frame,
 ``T_objj_grasp = inv(T_world_objj) @ T_world_grasp``, it must pass the probe test of
 ``grasping.contact`` and find both contacts within a tolerance of the template's. Separately,
 the hand's swept volume from the pre-grasp to the grasp is checked against the observed
-points of everything else (table, other objects).
+points of everything else (table, other objects) and against the support plane, which also
+holds where the camera saw no table.
 
 Shapes: G templates, K generating poses, M pose samples, C candidates, N scene points.
 """
@@ -24,6 +25,7 @@ from grasping.contact import check_closure
 from grasping.frames import invert
 from grasping.gripper import swept_boxes
 from grasping.shapes import ShapePrior
+from grasping.support import Plane, meets_plane
 from grasping.templates import GraspTemplates
 
 WeightScheme = Literal["rank", "softmax", "uniform"]
@@ -231,6 +233,7 @@ def score_candidates(
     approach_distance: float,
     contact_tolerance: float = 0.015,
     max_upward: float = 0.35,
+    table_plane_world: Plane | None = None,
 ) -> GraspCandidates:
     """Candidates from every template through every generating pose, scored.
 
@@ -245,9 +248,18 @@ def score_candidates(
         contact_tolerance: see ``robustness``.
         max_upward: candidates whose approach points up by more than this (world z of the
             unit approach vector) come from under the object and are dropped unscored.
+        table_plane_world: the support plane; candidates whose hand reaches below it
+            (``meets_plane``) are dropped unscored. None: only the points count.
     """
     T_world_grasp, t_idx, s_idx = map_templates(templates, generators_T_world_obj)
     keep = T_world_grasp[:, 2, 2] <= max_upward
+    if table_plane_world is not None:
+        keep &= ~meets_plane(
+            T_world_grasp=T_world_grasp,
+            opening=templates.opening[t_idx],
+            approach_distance=approach_distance,
+            plane_world=table_plane_world,
+        )
     T_world_grasp, t_idx, s_idx = T_world_grasp[keep], t_idx[keep], s_idx[keep]
     robust = robustness(
         templates=templates,

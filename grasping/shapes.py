@@ -1,14 +1,16 @@
-"""Category shape priors: an approximate signed distance to an object known only by its
-category and bbox size.
+"""Shape priors: an approximate signed distance to an object known by its category, its
+estimated size and, where the camera saw it, its observed points.
 
-The planner never sees a mesh: it knows the category, the estimated size and the procedural
-family the category comes from (a tapered mug with a handle along +x, a bowl with an
-elliptic wall, a bottle with shoulder, neck and cap, a chamfered can, a box). Each prior is
-that family's shape at mid-range proportions, stretched to the size, in the canonical frame
-(origin at the bbox centre, +z up). Rotationally symmetric parts are a (radius, height)
-profile polygon whose exact 2-D signed distance is tabulated on a 1 mm grid once per plan,
-so that the millions of probe points of a plan cost one bilinear lookup each (torch
-``grid_sample``, float32).
+The planner never sees a mesh. Each category has a generic template parameterised by the
+bbox size alone: a box; a can (a cylinder); a bottle (a body narrowing to a neck); a cup,
+bowl or mug body (an open vessel with a nominal wall and floor); a mug's handle (a bar loop
+from the body to the +x face). For the rotationally symmetric parts a radius profile r(z)
+fitted to the observed points in the estimated object frame replaces the template's
+(``grasping.profile``), and a mug's handle extent comes from the points beside its body.
+
+Rotationally symmetric parts are an (r, z) profile polygon whose exact 2-D signed distance
+is tabulated on a 1 mm grid once per plan, so that the millions of probe points of a plan
+cost one bilinear lookup each (torch ``grid_sample``, float32).
 """
 
 from __future__ import annotations
@@ -18,26 +20,30 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from grasping.profile import (
+    REVOLVED,
+    VESSELS,
+    HandleBar,
+    RadiusProfile,
+    body_axis_x,
+    fit_handle,
+    fit_profile,
+    template_handle,
+    template_profile,
+)
+
 GRID_STEP = 1e-3
 """Resolution of the tabulated signed distances, metres."""
-MUG_WALL = 0.0045
-MUG_FLARE = 0.06
-MUG_FLOOR = 0.008
-MUG_HANDLE_THICKNESS = 0.01
-MUG_HANDLE_WIDTH = 0.013
-MUG_HANDLE_GAP_TOP = 0.017
-MUG_HANDLE_BOTTOM = 0.0225
-MUG_HANDLE_SQUARENESS = 3.0
-BOWL_WALL = 0.0045
-BOWL_FLOOR_FRACTION = 0.45
-BOTTLE_BODY_FRACTION = 0.575
-BOTTLE_SHOULDER_FRACTION = 0.16
-BOTTLE_NECK_RADIUS = 0.013
-BOTTLE_CAP_RADIUS = 0.015
-BOTTLE_CAP_HEIGHT = 0.02
-CHAMFER = 0.004
-"""Mid-range proportions of the procedural families, metres (fractions of the height where
-named so)."""
+VESSEL_WALL = 0.004
+"""Wall of an open vessel, metres. The size does not tell it; a rim pinch opens 3 cm wider
+than the wall it expects, so walls up to ~1.5 cm thicker still fit between its fingers."""
+VESSEL_FLOOR = 0.006
+"""Floor of an open vessel, metres (at most a third of its height)."""
+SIMPLIFY_TOLERANCE = 5e-4
+"""Largest deviation of the simplified profile polygon from the fitted one, metres: fewer
+edges keep the per-plan tabulation cheap."""
+CATEGORIES = (*REVOLVED, "box")
+"""Categories with a shape prior."""
 
 
 def polygon_sdf(points_uv: np.ndarray, polygon_uv: np.ndarray) -> np.ndarray:
@@ -70,6 +76,26 @@ def polyline_distance(points_uv: np.ndarray, line_uv: np.ndarray) -> np.ndarray:
         t = np.clip((w @ e) / (e @ e), 0.0, 1.0)
         d2 = np.minimum(d2, np.sum((w - t[..., None] * e) ** 2, axis=-1))
     return np.sqrt(d2)
+
+
+def simplify_polyline(line_uv: np.ndarray, tolerance: float) -> np.ndarray:
+    """The (m, 2) subset of an open (n, 2) polyline's vertices (both ends kept) within
+    ``tolerance`` of it everywhere (Ramer-Douglas-Peucker)."""
+    keep = np.zeros(len(line_uv), dtype=bool)
+    keep[[0, -1]] = True
+    stack = [(0, len(line_uv) - 1)]
+    while stack:
+        a, b = stack.pop()
+        if b <= a + 1:
+            continue
+        e, w = line_uv[b] - line_uv[a], line_uv[a + 1 : b] - line_uv[a]
+        t = np.clip((w @ e) / max(float(e @ e), 1e-18), 0.0, 1.0)
+        d = np.linalg.norm(w - t[:, None] * e, axis=1)
+        k = int(np.argmax(d))
+        if d[k] > tolerance:
+            keep[a + 1 + k] = True
+            stack += [(a, a + 1 + k), (a + 1 + k, b)]
+    return line_uv[keep]
 
 
 class _Grid2D:
@@ -107,26 +133,63 @@ Sdf = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
 
 class ShapePrior:
-    """Approximate signed distance of one category instance of a given size.
+    """Approximate signed distance of one object of a category and a size.
 
     Call with canonical-frame coordinates x, y, z (torch tensors of one shape, metres) for
     signed distances of that shape (negative inside, metres), or use ``distance`` with
-    (..., 3) numpy points.
+    (..., 3) numpy points. ``ShapePrior(category, size)`` is the size-only template;
+    ``ShapePrior.from_points`` fits the profile (and a mug's handle) to observed points.
     """
 
-    def __init__(self, category: str, size: np.ndarray) -> None:
+    def __init__(
+        self,
+        category: str,
+        size: np.ndarray,
+        *,
+        profile: RadiusProfile | None = None,
+        handle: HandleBar | None = None,
+    ) -> None:
+        """
+        Args:
+            category: a name in ``CATEGORIES``.
+            size: (3,) bbox extents of the canonical frame, metres.
+            profile: the body's radius profile (rotationally symmetric categories); the
+                template's if None.
+            handle: a mug's handle; the template's if None.
+        """
+        if category not in CATEGORIES:
+            raise ValueError(f"no shape prior for category {category!r}")
         self.category = category
         self.size = np.asarray(size, dtype=float)
-        builders = {
-            "box": self._build_box,
-            "can": self._build_can,
-            "bottle": self._build_bottle,
-            "bowl": self._build_bowl,
-            "mug": self._build_mug,
-        }
-        if category not in builders:
-            raise ValueError(f"no shape prior for category {category!r}")
-        self._sdf = builders[category]()
+        self.axis_x = body_axis_x(category, self.size)
+        """Canonical x of the body's axis (0 except for a mug)."""
+        self.profile: RadiusProfile | None = None
+        """The body's outer radius profile (None for a box)."""
+        self.handle: HandleBar | None = None
+        """A mug's handle (None otherwise)."""
+        self.wall = VESSEL_WALL if category in VESSELS else 0.0
+        """The vessel's wall, metres (0 for a solid)."""
+        if category in REVOLVED:
+            self.profile = profile or template_profile(category, self.size)
+        if category == "mug":
+            self.handle = handle or template_handle(self.size)
+        self._sdf = self._build_box() if category == "box" else self._build_revolved()
+
+    @classmethod
+    def from_points(cls, category: str, size: np.ndarray, points_obj: np.ndarray) -> ShapePrior:
+        """The prior with its profile (and a mug's handle) fitted to observed points.
+
+        Args:
+            category, size: as for the constructor.
+            points_obj: (N, 3) observed points of the object in its estimated canonical
+                frame, metres; with none, or for a box, this is the template.
+        """
+        points_obj = np.asarray(points_obj, dtype=float).reshape(-1, 3)
+        if category not in REVOLVED or len(points_obj) == 0:
+            return cls(category, size)
+        profile = fit_profile(category, size, points_obj)
+        handle = fit_handle(size, profile, points_obj) if category == "mug" else None
+        return cls(category, size, profile=profile, handle=handle)
 
     def __call__(self, x: torch.Tensor, y: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         return self._sdf(x, y, z)
@@ -146,117 +209,72 @@ class ShapePrior:
 
         return sdf
 
-    def _revolved(self, profile_rz: np.ndarray, z_shift: float) -> Sdf:
-        """sdf of the solid revolving ``profile_rz`` (construction frame, bottom at z = 0)
-        about z, with the canonical origin ``z_shift`` above the construction origin."""
+    def _profile_polygon(self) -> np.ndarray:
+        """(n, 2) closed (r, z) polygon of the body, construction frame (bottom at z = 0):
+        the outer profile, and for a vessel the wall's inside back down to the floor."""
+        height = self.size[2]
+        outer = np.column_stack([self.profile.radius, self.profile.z + 0.5 * height])
+        outer = simplify_polyline(outer, SIMPLIFY_TOLERANCE)
+        if self.category not in VESSELS:
+            return np.vstack([[0.0, 0.0], outer, [0.0, height]])
+        floor = min(VESSEL_FLOOR, height / 3)
+        z_in = np.concatenate([[floor], outer[outer[:, 1] > floor, 1]])
+        r_out = np.interp(z_in, outer[:, 1], outer[:, 0])
+        r_in = np.maximum(r_out - self.wall, 0.3 * r_out)
+        inner = np.column_stack([r_in, z_in])[::-1]
+        return np.vstack([[0.0, 0.0], outer, inner, [0.0, floor]])
+
+    def _build_revolved(self) -> Sdf:
+        polygon = self._profile_polygon()
         pad = 0.01
-        lo = np.array([0.0, profile_rz[:, 1].min() - pad])
-        hi = np.array([profile_rz[:, 0].max() + pad, profile_rz[:, 1].max() + pad])
-        grid = _Grid2D(lambda uv: polygon_sdf(uv, profile_rz), lo, hi)
+        lo = np.array([0.0, -pad])
+        hi = np.array([polygon[:, 0].max() + pad, self.size[2] + pad])
+        grid = _Grid2D(lambda uv: polygon_sdf(uv, polygon), lo, hi)
+        axis_x, z_shift = self.axis_x, 0.5 * self.size[2]
+
+        def body(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+            return grid(torch.hypot(x - axis_x, y), z + z_shift)
+
+        if self.handle is None:
+            return body
+        handle = self._build_handle()
+        if handle is None:
+            return body
 
         def sdf(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-            return grid(torch.hypot(x, y), z + z_shift)
+            return torch.minimum(body(x, y, z), handle(x, y, z))
 
         return sdf
 
-    def _build_can(self) -> Sdf:
-        radius, height = 0.5 * self.size[0], self.size[2]
-        c = CHAMFER
-        profile = np.array(
-            [
-                [0, 0],
-                [radius - c, 0],
-                [radius, c],
-                [radius, height - c],
-                [radius - c, height],
-                [0, height],
-            ]
-        )
-        return self._revolved(profile, 0.5 * height)
+    def handle_centreline(self) -> np.ndarray | None:
+        """(4, 2) canonical (x, z) centreline of a mug's handle bar: from the body wall at
+        its lower attachment out to the +x face, up, and back to the wall; None where the
+        body leaves no room for one (the size is the body's alone)."""
+        h = self.handle
+        x_out = 0.5 * self.size[0] - 0.5 * h.thickness
+        wall = self.axis_x + self.profile.at(np.array([h.z_lo, h.z_hi])) - 0.5 * self.wall
+        if x_out <= wall.max() + 0.5 * h.thickness:
+            return None
+        return np.array([[wall[0], h.z_lo], [x_out, h.z_lo], [x_out, h.z_hi], [wall[1], h.z_hi]])
 
-    def _build_bottle(self) -> Sdf:
-        radius, height = 0.5 * self.size[0], self.size[2]
-        body = BOTTLE_BODY_FRACTION * height
-        shoulder = BOTTLE_SHOULDER_FRACTION * height
-        neck, cap_r, cap = BOTTLE_NECK_RADIUS, BOTTLE_CAP_RADIUS, BOTTLE_CAP_HEIGHT
-        t = np.linspace(0.0, 1.0, 5)[1:]
-        shoulder_rz = np.column_stack(
-            [neck + (radius - neck) * np.cos(t * np.pi / 2), body + shoulder * t]
-        )
-        outline = np.vstack(
-            [
-                [[radius - CHAMFER, 0.0], [radius, CHAMFER], [radius, body]],
-                shoulder_rz,
-                [[neck, height - cap], [cap_r, height - cap], [cap_r, height]],
-            ]
-        )
-        profile = np.vstack([[0.0, 0.0], outline, [0.0, height]])
-        return self._revolved(profile, 0.5 * height)
-
-    def _build_bowl(self) -> Sdf:
-        radius, height = 0.5 * self.size[0], self.size[2]
-        floor_radius = BOWL_FLOOR_FRACTION * radius
-        phi = np.linspace(0.0, np.pi / 2, 5)
-        outer = np.column_stack(
-            [floor_radius + (radius - floor_radius) * np.sin(phi), height * (1 - np.cos(phi))]
-        )
-        inner = _offset_curve(outer, BOWL_WALL)
-        inner[-1, 1] = height
-        profile = np.vstack([[0.0, 0.0], outer, inner[::-1], [0.0, inner[0, 1]]])
-        return self._revolved(profile, 0.5 * height)
-
-    def _build_mug(self) -> Sdf:
-        sx, sy, height = self.size
-        r_top = 0.5 * sy
-        r_bottom = r_top / (1 + MUG_FLARE)
-        floor, wall = MUG_FLOOR, MUG_WALL
-        outer = np.array([[r_bottom + (r_top - r_bottom) * floor / height, floor], [r_top, height]])
-        inner = _offset_curve(outer, wall)
-        inner[:, 1] = outer[:, 1]
-        profile = np.array(
-            [[0.0, 0.0], [r_bottom, 0.0], outer[1], inner[1], inner[0], [0.0, floor]]
-        )
-        # The bbox runs from the body's far side (-r_top from the axis) to the handle's outer
-        # face, so the body axis sits r_top - sx / 2 from the canonical origin.
-        axis_x = float(r_top - 0.5 * sx)
-        body = self._revolved(profile, 0.5 * height)
-
-        z_top, z_bottom = height - MUG_HANDLE_GAP_TOP, MUG_HANDLE_BOTTOM
-        s = np.linspace(0.0, np.pi, 11)
-        half_span = 0.5 * (z_top - z_bottom)
-        e = 2 / MUG_HANDLE_SQUARENESS
-        z = 0.5 * (z_top + z_bottom) + half_span * np.sign(np.cos(s)) * np.abs(np.cos(s)) ** e
-        wall_x = r_bottom + (z / height) * (r_top - r_bottom) - 0.5 * wall
-        z_mid = 0.5 * (z_top + z_bottom)
-        wall_x_mid = r_bottom + (z_mid / height) * (r_top - r_bottom) - 0.5 * wall
-        reach = max(sx - r_top - wall_x_mid - 0.5 * MUG_HANDLE_THICKNESS, 0.0)
-        x = wall_x + reach * np.abs(np.sin(s)) ** e
-        # Handle centreline in canonical (x, z).
-        line = np.column_stack([x + axis_x, z - 0.5 * height])
-        pad = 0.01 + MUG_HANDLE_THICKNESS
+    def _build_handle(self) -> Sdf | None:
+        line = self.handle_centreline()
+        if line is None:
+            return None
+        half_thickness = 0.5 * self.handle.thickness
+        pad = 0.01 + self.handle.thickness
         grid = _Grid2D(
-            lambda uv: polyline_distance(uv, line) - 0.5 * MUG_HANDLE_THICKNESS,
+            lambda uv: polyline_distance(uv, line) - half_thickness,
             line.min(axis=0) - pad,
             line.max(axis=0) + pad,
         )
-        half_width = 0.5 * MUG_HANDLE_WIDTH
+        half_width = 0.5 * self.handle.width
 
         def sdf(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-            d_body = body(x - axis_x, y, z)
             d_xz = grid(x, z)
             d_y = y.abs() - half_width
-            d_handle = torch.hypot(d_xz.clamp(min=0), d_y.clamp(min=0)) + torch.maximum(
+            return torch.hypot(d_xz.clamp(min=0), d_y.clamp(min=0)) + torch.maximum(
                 d_xz, d_y
             ).clamp(max=0)
-            return torch.minimum(d_body, d_handle)
 
         return sdf
-
-
-def _offset_curve(curve_rz: np.ndarray, distance: float) -> np.ndarray:
-    """Offset an open (n, 2) polyline by ``distance`` to its left (inwards for a wall traced
-    bottom to top on the outside), as the procedural bowl and mug walls are built."""
-    tangent = np.gradient(curve_rz, axis=0)
-    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
-    left = np.column_stack([-tangent[:, 1], tangent[:, 0]])
-    return curve_rz + distance * left

@@ -1,4 +1,4 @@
-"""Canonical grasp templates per category, in the canonical object frame, scaled by size.
+"""Canonical grasp templates per category, in the canonical object frame, from the shape prior.
 
 A template is a grasp pose ``T_obj_grasp`` in the grasp frame of ``grasping.gripper`` (z
 approach, y closing), the width the fingers close across, the opening they start from, the
@@ -6,19 +6,24 @@ depth of the grasp point past the object's first surface along the approach, and
 in (0, 1] for how well that kind of grasp holds once lifted (a mug hung from its handle
 swings about the pinch axis; a rim pinch does not).
 
+Every radius a template needs at a height comes from the prior's radius profile (fitted to
+the observed points where they were seen, ``grasping.shapes``), never from the bbox alone:
+
 - mug: rim pinch (approach down, closing radial, one finger inside the wall) on a ring
   around the body, and the handle pinched across its width from outside;
+- cup: rim pinch on a ring, and around the body at mid-height;
 - bowl: rim pinch on a ring;
-- bottle: around the body (a ring of horizontal approaches) and the cap
-  from the top (a ring of closing directions);
+- bottle: around the body (a ring of horizontal approaches), around the neck (the
+  narrowest level of its upper half) and the top from above (a ring of closing directions);
 - can: around the body and from the top, like the bottle;
 - box: across every pair of faces that fits the gripper, from each face (top and side for
   any way the box rests).
 
-Every template is then copied through the category's symmetry (the box's 4-element group,
-the can's flip) and with the fingers swapped (180 deg about the approach, a different
-wrist angle for the same grasp), and kept only if it closes on the category's shape prior
-at the nominal pose; the contacts found there are what the scoring expects later.
+A template whose span is wider than ``MAX_WIDTH`` is never proposed. Every other one is then
+copied through the object's symmetry (the estimate's group: a box's 4 or 8 rotations, a
+can's flip) and with the fingers swapped (180 deg about the approach, a different wrist
+angle for the same grasp), and kept only if it closes on the shape prior at the nominal
+pose; the contacts found there are what the scoring expects later.
 """
 
 from __future__ import annotations
@@ -27,24 +32,34 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from grasping import shapes
 from grasping.contact import check_closure
 from grasping.frames import grasp_rotation, make_T, rot_z
-from grasping.gripper import MAX_OPENING
+from grasping.gripper import FINGER_HALF_WIDTH, FINGER_Z, HAND_HALF_EXTENTS, MAX_OPENING
 from grasping.shapes import ShapePrior
 from perception.symmetry import Symmetry
 
 RING_STEP = np.deg2rad(15.0)
 """Angular spacing of template rings about a symmetry axis, radians."""
-MAX_WIDTH = 0.075
-"""Widest object span a template may close across, metres: the 8 cm opening less 2.5 mm
-of clearance on each side (the robustness score tells how much pose error that leaves)."""
+WIDTH_CLEARANCE = 0.0025
+"""Slack per side between the widest span a template closes across and the opening."""
+MAX_WIDTH = MAX_OPENING - 2 * WIDTH_CLEARANCE
+"""Widest object span a template may close across, metres (the robustness score tells how
+much pose error the remaining slack leaves)."""
 SIDE_CLEARANCE = 0.015
 """Opening beyond the expected width, per side, metres (room for pose errors)."""
 RIM_DEPTH = 0.02
-"""How far below a rim its pinch grasps, metres."""
+"""How far below a rim its pinch grasps, metres..."""
+RIM_DEPTH_FRACTION = 0.3
+"""...but no deeper than this fraction of the height (a shallow bowl's floor is near)."""
 TOP_DEPTH = 0.015
 """How far below a top face or a can's lid the top grasps reach, metres."""
+RIM_TILT_MIN = np.deg2rad(15.0)
+"""Largest lean of a rim wall from the fingers' closing plane that a pinch holds well, rad
+(a steeper one slides out from between fingers of friction 0.5 or less)."""
+RIM_TILT_STEP = np.deg2rad(15.0)
+"""Steps of the hand's tilt along a leaning rim wall, rad."""
+NECK_MIN_STEP = 0.003
+"""A neck ring is proposed only where the neck is this much narrower than the body ring."""
 
 
 @dataclass(frozen=True)
@@ -67,6 +82,9 @@ class GraspTemplates:
     """(G,) grasp-frame y of the left finger's expected contact."""
     name: tuple[str, ...]
     """(G,) kind of each template, e.g. 'rim', 'handle', 'side', 'top', 'box_z_across_y'."""
+    too_wide: int = 0
+    """Templates left out (before the symmetry copies) because their span is wider than
+    ``MAX_WIDTH``."""
 
     def __len__(self) -> int:
         return len(self.width)
@@ -92,77 +110,102 @@ def _ring(step: float, stop: float = 2 * np.pi) -> np.ndarray:
     return np.arange(0.0, stop - 1e-9, step)
 
 
-def _side_ring(raw: _Raw, *, radius: float, z: float, step: float, name: str) -> None:
-    """Approach horizontally towards the z axis from a ring of azimuths, closing tangential
-    (the fingers span the diameter). No tilted approaches: tilting the hand towards a body
-    that reaches above the grasp puts the hand's lower edge into it."""
+def _side_ring(raw: _Raw, *, shape: ShapePrior, z: float, step: float, name: str) -> None:
+    """Approach horizontally towards the body's axis from a ring of azimuths at height z,
+    closing tangential: the fingers span the widest diameter their pads (+-1 cm about z)
+    cover. No tilted approaches: tilting the hand towards a body that reaches above the
+    grasp puts the hand's lower edge into it."""
+    radius = shape.profile.max_between(z - FINGER_HALF_WIDTH, z + FINGER_HALF_WIDTH)
+    centre = np.array([shape.axis_x, 0.0, z])
     for azimuth in _ring(step):
         radial = np.array([np.cos(azimuth), np.sin(azimuth), 0.0])
         tangent = np.array([-np.sin(azimuth), np.cos(azimuth), 0.0])
         R = grasp_rotation(approach=-radial, closing=tangent)
-        raw.add(make_T(R, np.array([0.0, 0.0, z])), 2 * radius, radius, 1.0, name)
+        raw.add(make_T(R, centre), 2 * radius, radius, 1.0, name)
 
 
-def _top_ring(raw: _Raw, *, width: float, z: float, step: float, name: str) -> None:
-    """Approach straight down onto the z axis; closing directions on a half ring (the
-    finger swap adds the other half)."""
+def _top_ring(raw: _Raw, *, shape: ShapePrior, step: float, name: str) -> None:
+    """Approach straight down onto the axis, ``TOP_DEPTH`` below the top, closing across
+    the widest diameter the fingertips pass; closing directions on a half ring (the finger
+    swap adds the other half)."""
+    top = 0.5 * shape.size[2]
+    z = top - min(TOP_DEPTH, 0.5 * shape.size[2])
+    width = 2 * shape.profile.max_between(z - FINGER_Z[1], top)
     for angle in _ring(step, np.pi):
         closing = np.array([np.cos(angle), np.sin(angle), 0.0])
         R = grasp_rotation(approach=np.array([0.0, 0.0, -1.0]), closing=closing)
-        raw.add(make_T(R, np.array([0.0, 0.0, z])), width, TOP_DEPTH, 1.0, name)
+        raw.add(make_T(R, np.array([shape.axis_x, 0.0, z])), width, top - z, 1.0, name)
 
 
-def _rim_ring(
-    raw: _Raw, *, wall_radius: float, z: float, wall: float, step: float, skip_half_angle: float
-) -> None:
-    """Approach down onto the rim wall from a ring of azimuths, closing radial. Azimuths
+def _rim_ring(raw: _Raw, *, shape: ShapePrior, step: float, skip_half_angle: float) -> None:
+    """Pinch the rim wall ``RIM_DEPTH`` down from the rim (its radius and slope from the
+    profile) from a ring of azimuths, closing across the wall. Where the wall leans out (a
+    conical bowl) the hand also tilts with it, by steps of ``RIM_TILT_STEP`` up to the lean,
+    approaching along the wall and closing along its normal: vertical fingers squeezing a
+    wall leaning more than ``RIM_TILT_MIN`` push it out from between them, hence the lower
+    prior of those; a fully tilted hand may meet the table beside a shallow bowl. Azimuths
     within ``skip_half_angle`` of +x are left out (where a mug's handle is)."""
-    for azimuth in _ring(step):
-        if min(azimuth, 2 * np.pi - azimuth) < skip_half_angle:
-            continue
-        radial = np.array([np.cos(azimuth), np.sin(azimuth), 0.0])
-        R = grasp_rotation(approach=np.array([0.0, 0.0, -1.0]), closing=radial)
-        origin = wall_radius * radial + np.array([0.0, 0.0, z])
-        raw.add(make_T(R, origin), wall, RIM_DEPTH, 1.0, "rim")
+    top = 0.5 * shape.size[2]
+    depth = min(RIM_DEPTH, RIM_DEPTH_FRACTION * shape.size[2])
+    lean = float(np.arctan2(shape.profile.at(top) - shape.profile.at(top - depth), depth))
+    tilts = np.append(np.arange(0.0, lean - 1e-9, RIM_TILT_STEP), max(lean, 0.0))
+    for tilt in np.unique(np.round(tilts, 6)):
+        prior = 1.0 if lean - tilt <= RIM_TILT_MIN else 0.5
+        z = top - depth * np.cos(tilt)
+        # Mid-wall: half the wall's thickness inside the outer surface, along the closing
+        # direction (r, z) = (cos, -sin); the prior's wall is ``wall`` thick horizontally.
+        half = 0.5 * shape.wall * np.cos(tilt)
+        r_mid = float(shape.profile.at(z)) - half * np.cos(tilt)
+        z_mid = z + half * np.sin(tilt)
+        for azimuth in _ring(step):
+            if min(azimuth, 2 * np.pi - azimuth) < skip_half_angle:
+                continue
+            radial = np.array([np.cos(azimuth), np.sin(azimuth), 0.0])
+            down = np.array([0.0, 0.0, -1.0])
+            approach = np.cos(tilt) * down - np.sin(tilt) * radial
+            closing = np.cos(tilt) * radial + np.sin(tilt) * down
+            R = grasp_rotation(approach=approach, closing=closing)
+            origin = r_mid * radial + np.array([shape.axis_x, 0.0, z_mid])
+            raw.add(make_T(R, origin), shape.wall * np.cos(tilt), depth, prior, "rim")
 
 
-def _mug(raw: _Raw, size: np.ndarray, step: float) -> None:
-    sx, sy, sz = size
-    r_top = 0.5 * sy
-    axis_x = r_top - 0.5 * sx
-    centre = np.array([axis_x, 0.0, 0.0])
-    start = len(raw.T)
-    _rim_ring(
-        raw,
-        wall_radius=r_top - 0.5 * shapes.MUG_WALL,
-        z=0.5 * sz - RIM_DEPTH,
-        wall=shapes.MUG_WALL,
-        step=step,
-        skip_half_angle=np.deg2rad(40.0),
-    )
-    for i in range(start, len(raw.T)):
-        raw.T[i][:3, 3] += centre
-    # Handle: pinched across its width (y), approached from outside along -x, level or
-    # from 45 deg above; a handle hold swings, hence the lower prior.
-    z_mid = 0.5 * (shapes.MUG_HANDLE_BOTTOM + sz - shapes.MUG_HANDLE_GAP_TOP) - 0.5 * sz
-    bar_x = 0.5 * sx - 0.5 * shapes.MUG_HANDLE_THICKNESS
+def _handle(raw: _Raw, shape: ShapePrior) -> None:
+    """A mug's handle pinched across its width (y) at the outer bar, approached from
+    outside along -x, level or from 45 deg above; a handle hold swings, hence the lower
+    prior."""
+    line = shape.handle_centreline()
+    if line is None:
+        return
+    bar_x, z_mid = line[1, 0], 0.5 * (line[1, 1] + line[2, 1])
     for elevation in (0.0, np.pi / 4):
         approach = np.array([-np.cos(elevation), 0.0, -np.sin(elevation)])
         R = grasp_rotation(approach=approach, closing=np.array([0.0, 1.0, 0.0]))
-        raw.add(
-            make_T(R, np.array([bar_x, 0.0, z_mid])),
-            shapes.MUG_HANDLE_WIDTH,
-            0.5 * shapes.MUG_HANDLE_THICKNESS,
-            0.5,
-            "handle",
-        )
+        origin = np.array([bar_x, 0.0, z_mid])
+        raw.add(make_T(R, origin), shape.handle.width, 0.5 * shape.handle.thickness, 0.5, "handle")
+
+
+def _neck_height(shape: ShapePrior) -> float:
+    """The narrowest level of the upper half whose finger pads stay below the top."""
+    top = 0.5 * shape.size[2] - FINGER_HALF_WIDTH
+    z = np.linspace(0.0, max(top, 0.0), 32)
+    return float(z[np.argmin(shape.profile.at(z))])
+
+
+def _body_height(shape: ShapePrior) -> float:
+    """The height of a side grasp across a vessel's body: the one of the lower half, nearest
+    the middle, where the hand's face (+-3.2 cm about the grasp) meets the narrowest body, so
+    that a rim wider than the opening stays clear of the palm."""
+    half, reach = 0.5 * shape.size[2], HAND_HALF_EXTENTS[0]
+    z = np.linspace(0.0, min(-half + reach, 0.0), 16)
+    widest = np.array([shape.profile.max_between(v - reach, v + reach) for v in z])
+    return float(z[np.flatnonzero(widest <= widest.min() + 5e-4)[0]])
 
 
 def _box(raw: _Raw, size: np.ndarray) -> None:
     axes = "xyz"
     for a in range(3):
         for c in range(3):
-            if c == a or size[c] > MAX_WIDTH:
+            if c == a:
                 continue
             depth = min(TOP_DEPTH, 0.5 * size[a])
             approach, closing = -np.eye(3)[a], np.eye(3)[c]
@@ -171,31 +214,29 @@ def _box(raw: _Raw, size: np.ndarray) -> None:
             raw.add(make_T(R, origin), size[c], depth, 1.0, f"box_{axes[a]}_across_{axes[c]}")
 
 
-def _raw_templates(category: str, size: np.ndarray, step: float) -> _Raw:
+def _raw_templates(shape: ShapePrior, step: float) -> _Raw:
     raw = _Raw([], [], [], [], [])
-    sx, _, sz = size
+    category = shape.category
     if category == "mug":
-        _mug(raw, size, step)
+        _rim_ring(raw, shape=shape, step=step, skip_half_angle=np.deg2rad(40.0))
+        _handle(raw, shape)
+    elif category == "cup":
+        _rim_ring(raw, shape=shape, step=step, skip_half_angle=0.0)
+        _side_ring(raw, shape=shape, z=_body_height(shape), step=step, name="side")
     elif category == "bowl":
-        _rim_ring(
-            raw,
-            wall_radius=0.5 * sx - 0.5 * shapes.BOWL_WALL,
-            z=0.5 * sz - RIM_DEPTH,
-            wall=shapes.BOWL_WALL,
-            step=step,
-            skip_half_angle=0.0,
-        )
+        _rim_ring(raw, shape=shape, step=step, skip_half_angle=0.0)
     elif category == "bottle":
-        _side_ring(raw, radius=0.5 * sx, z=-0.2 * sz, step=step, name="side")
-        cap = 2 * shapes.BOTTLE_CAP_RADIUS
-        _top_ring(
-            raw, width=cap, z=0.5 * sz - 0.5 * shapes.BOTTLE_CAP_HEIGHT, step=step, name="top"
-        )
+        body_z = -0.2 * shape.size[2]
+        _side_ring(raw, shape=shape, z=body_z, step=step, name="side")
+        neck_z = _neck_height(shape)
+        if shape.profile.at(neck_z) < shape.profile.at(body_z) - NECK_MIN_STEP:
+            _side_ring(raw, shape=shape, z=neck_z, step=step, name="neck")
+        _top_ring(raw, shape=shape, step=step, name="top")
     elif category == "can":
-        _side_ring(raw, radius=0.5 * sx, z=0.0, step=step, name="side")
-        _top_ring(raw, width=sx, z=0.5 * sz - TOP_DEPTH, step=step, name="top")
+        _side_ring(raw, shape=shape, z=0.0, step=step, name="side")
+        _top_ring(raw, shape=shape, step=step, name="top")
     elif category == "box":
-        _box(raw, size)
+        _box(raw, shape.size)
     else:
         raise ValueError(f"no grasp templates for category {category!r}")
     return raw
@@ -214,28 +255,39 @@ def _symmetry_copies(symmetry: Symmetry) -> np.ndarray:
 
 
 def make_templates(
-    *, category: str, size: np.ndarray, symmetry: Symmetry, ring_step: float = RING_STEP
+    *,
+    category: str,
+    size: np.ndarray,
+    symmetry: Symmetry,
+    ring_step: float = RING_STEP,
+    shape: ShapePrior | None = None,
 ) -> GraspTemplates:
     """The grasp templates of one object.
 
     Args:
-        category: category name ('mug', 'bowl', 'bottle', 'can', 'box').
+        category: category name ('mug', 'cup', 'bowl', 'bottle', 'can', 'box').
         size: (3,) bbox extents of the canonical frame, metres (the estimated size).
-        symmetry: the category's symmetry; templates are copied through it.
+        symmetry: the object's symmetry (the estimate's); templates are copied through it.
         ring_step: angular spacing of template rings, radians.
+        shape: the object's shape prior (of this category and size, e.g. fitted to the
+            observed points); the size-only template if None.
     Returns:
-        The G templates that close on the category's shape prior at this size; G may be 0
-        (an object too wide for the gripper everywhere).
+        The G templates that close on the shape prior; G may be 0 (an object too wide for
+        the gripper everywhere: ``too_wide`` counts the spans left out).
     """
     size = np.asarray(size, dtype=float)
-    raw = _raw_templates(category, size, ring_step)
-    if not raw.T:
-        return _empty()
-    T = np.stack(raw.T)
-    keep = np.asarray(raw.width) <= MAX_WIDTH
+    if shape is None:
+        shape = ShapePrior(category, size)
+    if shape.category != category or not np.allclose(shape.size, size):
+        raise ValueError("the shape prior is of another category or size than the templates")
+    raw = _raw_templates(shape, ring_step)
+    keep = np.asarray(raw.width, dtype=float) <= MAX_WIDTH
+    too_wide = int(np.sum(~keep))
+    if not keep.any():
+        return _empty(too_wide)
+    T = np.stack(raw.T)[keep]
     arrays = [np.asarray(v, dtype=float)[keep] for v in (raw.width, raw.depth, raw.prior)]
     names = [n for n, k in zip(raw.name, keep) if k]
-    T = T[keep]
     copies = _symmetry_copies(symmetry)
     swap = make_T(rot_z(np.pi), np.zeros(3))
     S_obj = make_T(copies, np.zeros(3))
@@ -248,7 +300,7 @@ def make_templates(
     width, depth, prior = width[unique], depth[unique], prior[unique]
     names = [names[i] for i in unique]
     opening = np.minimum(width + 2 * SIDE_CLEARANCE, MAX_OPENING)
-    closure = check_closure(T_obj_grasp=T_all, opening=opening, shape=ShapePrior(category, size))
+    closure = check_closure(T_obj_grasp=T_all, opening=opening, shape=shape)
     ok = closure.closes
     return GraspTemplates(
         T_obj_grasp=T_all[ok],
@@ -259,6 +311,7 @@ def make_templates(
         contact_lo=closure.contact_lo[ok],
         contact_hi=closure.contact_hi[ok],
         name=tuple(n for n, k in zip(names, ok) if k),
+        too_wide=too_wide,
     )
 
 
@@ -270,6 +323,6 @@ def _unique_poses(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return T[index], index
 
 
-def _empty() -> GraspTemplates:
+def _empty(too_wide: int = 0) -> GraspTemplates:
     z = np.zeros(0)
-    return GraspTemplates(np.zeros((0, 4, 4)), z, z, z, z, z, z, ())
+    return GraspTemplates(np.zeros((0, 4, 4)), z, z, z, z, z, z, (), too_wide)

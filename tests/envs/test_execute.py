@@ -58,17 +58,31 @@ def _link_position(scene: TabletopScene, link: int) -> np.ndarray:
     return np.asarray(state[4])
 
 
+def _seen_from(instance, direction: np.ndarray, num: int, seed: int) -> np.ndarray:
+    """Surface points of ``instance`` whose normals face a camera looking back along
+    ``direction`` (3,): the side a view shows (self-occlusion aside)."""
+    points, faces = instance.visual.sample(num, return_index=True, seed=seed)
+    facing = instance.visual.face_normals[faces] @ direction > 0.2
+    return points[facing]
+
+
 @pytest.mark.parametrize("category", CATEGORY_NAMES)
 def test_shape_priors_match_the_generated_objects(category: str) -> None:
-    """The planner's category prior, built from the size alone, lies on the real surface of
-    generated instances to within a few millimetres (bottles' shoulders, which vary by
-    +-2 cm in height between instances, account for the tail)."""
+    """The planner's prior, from the size and the points one view shows (profile fitted in
+    the true frame), lies on the whole real surface of generated instances to within a few
+    millimetres; the size-only template is looser (a bottle's neck is not in the size)."""
+    direction = np.array([np.cos(0.6), np.sin(0.6), 0.8])
+    direction /= np.linalg.norm(direction)
     for seed in range(3):
         instance = make_instance(category, seed)
         surface = instance.visual.sample(2000, seed=seed)
-        distance = np.abs(ShapePrior(category, instance.size).distance(surface))
+        seen = _seen_from(instance, direction, 3000, seed + 100)
+        prior = ShapePrior.from_points(category, instance.size, seen)
+        distance = np.abs(prior.distance(surface))
         assert np.median(distance) < 2e-3, (seed, np.median(distance))
-        assert np.percentile(distance, 90) < 8e-3, (seed, np.percentile(distance, 90))
+        assert np.percentile(distance, 90) < 6e-3, (seed, np.percentile(distance, 90))
+        template = np.abs(ShapePrior(category, instance.size).distance(surface))
+        assert np.percentile(template, 90) < 0.02, (seed, np.percentile(template, 90))
 
 
 def test_grasp_frame_matches_pybullet(kinematics: PandaKinematics, cache_dir) -> None:
@@ -251,7 +265,11 @@ def test_oracle_picks_succeed(kinematics: PandaKinematics, cache_dir, category: 
             result, obj = _pick(scene, planner, seed)
             seed += 1
             if category == "box" and not _fits_gripper(scene, obj):
-                assert result.outcome == Outcome.NO_GRASP_FOUND, result
+                # Graspable across its thickness, but the table is in the way as it lies;
+                # a box too wide every way is not graspable at all.
+                fits = np.min(obj.size) <= 0.075
+                expected = Outcome.NOT_GRASPABLE_AS_PLACED if fits else Outcome.NO_GRASP_FOUND
+                assert result.outcome == expected, result
                 continue
             attempts += 1
             if result.outcome != Outcome.SUCCESS:

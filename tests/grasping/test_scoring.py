@@ -89,7 +89,8 @@ def test_top_grasp_across_the_narrow_side_is_more_robust_to_yaw() -> None:
     ],
 )
 def test_true_pose_holds_and_a_wrong_one_does_not(category, size, symmetry) -> None:
-    """Every template holds under its own pose; none holds under a pose 10 cm away."""
+    """Every template holds under its own pose; none holds under a pose farther away than
+    the object is wide (20 cm: at 10 cm a bowl's rim grasp can land on the moved rim)."""
     size = np.asarray(size)
     templates = make_templates(category=category, size=size, symmetry=symmetry)
     shape = ShapePrior(category, size)
@@ -101,7 +102,7 @@ def test_true_pose_holds_and_a_wrong_one_does_not(category, size, symmetry) -> N
     held = robustness(samples_T_world_obj=T_world_obj[None], weights=np.ones(1), **kwargs)
     assert np.all(held == 1.0)
     far = T_world_obj.copy()
-    far[0, 3] += 0.1
+    far[0, 3] += 0.2
     moved = robustness(samples_T_world_obj=far[None], weights=np.ones(1), **kwargs)
     assert np.all(moved == 0.0)
     # Robustness is the weighted fraction: half the weight on each gives one half.

@@ -13,6 +13,7 @@ from perception.symmetry import Symmetry
 
 SYMMETRY = {
     "mug": Symmetry.none(),
+    "cup": Symmetry.continuous((0.0, 0.0, 1.0), flip=False),
     "bowl": Symmetry.continuous((0.0, 0.0, 1.0), flip=False),
     "bottle": Symmetry.continuous((0.0, 0.0, 1.0), flip=False),
     "can": Symmetry.continuous((0.0, 0.0, 1.0), flip=True),
@@ -21,6 +22,7 @@ SYMMETRY = {
 # Small, middle and large instances of each procedural family (bbox extents, metres).
 SIZES = {
     "mug": [(0.088, 0.068, 0.075), (0.112, 0.08, 0.095), (0.15, 0.101, 0.11)],
+    "cup": [(0.05, 0.05, 0.06), (0.07, 0.07, 0.1), (0.1, 0.1, 0.14)],
     "bowl": [(0.11, 0.11, 0.04), (0.135, 0.135, 0.055), (0.16, 0.16, 0.07)],
     "bottle": [(0.049, 0.049, 0.15), (0.058, 0.058, 0.19), (0.068, 0.068, 0.23)],
     "can": [(0.051, 0.051, 0.07), (0.06, 0.06, 0.1), (0.068, 0.068, 0.13)],
@@ -91,8 +93,9 @@ def test_kinds_per_category() -> None:
         for c in SIZES
     }
     assert names["mug"] == {"rim", "handle"}
+    assert names["cup"] == {"rim", "side"}
     assert names["bowl"] == {"rim"}
-    assert names["bottle"] == {"side", "top"}
+    assert names["bottle"] == {"side", "neck", "top"}
     assert names["can"] == {"side", "top"}
     assert {"box_z_across_y", "box_x_across_y"} <= names["box"]
 

@@ -1,0 +1,89 @@
+"""The support the object rests on: which grasps it blocks, and when it blocks them all.
+
+A grasp whose hand reaches below the table plane on its way from the pre-grasp cannot be
+executed, whatever the observed points say (the camera may not see the table there). When
+every template that fits the opening is blocked so at the fused pose, the object is
+graspable in principle but not as it lies: the planner's ``NOT_GRASPABLE_AS_PLACED``. Only
+the estimate (category, size, fused pose) and the observed plane decide it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from grasping.gripper import swept_boxes
+from grasping.templates import MAX_WIDTH, GraspTemplates
+from perception.estimator import PoseEstimate
+
+Plane = tuple[np.ndarray, float]
+"""A plane (normal n (3,), d) with n . x + d = 0 on it and n pointing up, world frame, metres."""
+
+TABLE_TOLERANCE = 0.002
+"""How far the open hand may reach below the support plane before it counts as meeting
+it, metres (the plane is estimated; the fingers slide along a table they graze)."""
+
+
+def meets_plane(
+    *,
+    T_world_grasp: np.ndarray,
+    opening: np.ndarray,
+    approach_distance: float,
+    plane_world: Plane,
+    tolerance: float = TABLE_TOLERANCE,
+) -> np.ndarray:
+    """(C,) True where the hand's swept volume (hand and open fingers, pre-grasp to grasp)
+    reaches more than ``tolerance`` below ``plane_world``: a grasp the table blocks.
+
+    Args:
+        T_world_grasp: (C, 4, 4); opening: (C,) metres.
+        approach_distance: pre-grasp distance back along the approach, metres.
+        plane_world: the support plane (n need not be unit).
+    """
+    num = len(T_world_grasp)
+    if num == 0:
+        return np.zeros(0, dtype=bool)
+    normal = np.asarray(plane_world[0], dtype=float)
+    scale = float(np.linalg.norm(normal))
+    normal, offset = normal / scale, float(plane_world[1]) / scale
+    boxes = swept_boxes(np.asarray(opening, dtype=float), approach_distance, 0.0)
+    # A box reaches below a plane iff its lowest corner does: 8 corners per box.
+    pick = np.array([[i >> k & 1 for k in range(3)] for i in range(8)])
+    corners = np.where(pick[None, None] == 1, boxes[:, :, 1, None], boxes[:, :, 0, None])
+    corners = corners.reshape(num, -1, 3)
+    heights = np.einsum("cij,ckj->cki", T_world_grasp[:, :3, :3], corners) @ normal
+    heights += (T_world_grasp[:, :3, 3] @ normal)[:, None] + offset
+    return heights.min(axis=1) < -tolerance
+
+
+def support_plane(plane: Plane | None, estimate: PoseEstimate) -> Plane:
+    """The observed plane (world frame), else the horizontal plane through the lowest
+    corner of the estimated bbox at the fused pose."""
+    if plane is not None:
+        return np.asarray(plane[0], dtype=float), float(plane[1])
+    signs = np.array([[i >> k & 1 for k in range(3)] for i in range(8)]) - 0.5
+    T = np.asarray(estimate.T_world_obj, dtype=float)
+    lowest = float(np.min((signs * estimate.size) @ T[2, :3] + T[2, 3]))
+    return np.array([0.0, 0.0, 1.0]), -lowest
+
+
+def as_placed_refusal(
+    templates: GraspTemplates, T_world_obj: np.ndarray, plane: Plane, approach_distance: float
+) -> str:
+    """Why no template can grasp the object as it lies at ``T_world_obj`` (4, 4): each one
+    that fits the opening meets the support plane ('' if some template stays clear)."""
+    on_table = meets_plane(
+        T_world_grasp=T_world_obj @ templates.T_obj_grasp,
+        opening=templates.opening,
+        approach_distance=approach_distance,
+        plane_world=plane,
+    )
+    if not on_table.all():
+        return ""
+    kinds = ", ".join(sorted(set(templates.name)))
+    wide = (
+        f"; {templates.too_wide} other spans are wider than the {100 * MAX_WIDTH:.1f} cm the "
+        "gripper closes across"
+        if templates.too_wide
+        else ""
+    )
+    return f"every grasp that fits the opening ({kinds}) meets the table{wide}"

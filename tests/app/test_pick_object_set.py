@@ -1,0 +1,48 @@
+"""`flowgrasp pick --object-set`: the user's meshes on the table instead of generated ones."""
+
+from __future__ import annotations
+
+import json
+
+import trimesh
+
+from envs.execute import Outcome
+from flowgrasp.cli import main
+
+
+def _write_set(tmp_path, entries: str):
+    (tmp_path / "set.yaml").write_text(entries)
+    return tmp_path / "set.yaml"
+
+
+def test_a_pick_runs_on_an_object_set_and_records_its_objects(tmp_path, capsys):
+    # A soup-can-sized cylinder in millimetres, as a CAD export would give it.
+    trimesh.creation.cylinder(radius=33.0, height=110.0, sections=48).export(tmp_path / "can.stl")
+    path = _write_set(
+        tmp_path,
+        "objects:\n  - mesh: can.stl\n    category: can\n    scale: 0.001\n    name: soup\n",
+    )
+    out = tmp_path / "pick.json"
+    assert main(["pick", "--object-set", str(path), "--seed", "3", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "1 object(s)" in printed and "pick 1:" in printed
+    record = json.loads(out.read_text())
+    assert record["placed"] == 1
+    (attempt,) = record["attempts"]
+    assert attempt["category"] == "can"  # the set's truth, recorded beside the prediction
+    assert attempt["outcome"] in Outcome.__members__
+    assert "predicted_category" in attempt
+
+
+def test_an_object_set_that_does_not_fit_the_table_is_refused(tmp_path, capsys):
+    trimesh.creation.box(extents=(0.05, 0.04, 0.03)).export(tmp_path / "b.obj")
+    entries = "objects:\n" + "".join(
+        f"  - mesh: b.obj\n    category: box\n    scale: 1.0\n    name: b{i}\n" for i in range(7)
+    )
+    assert main(["pick", "--object-set", str(_write_set(tmp_path, entries))]) != 0
+    assert "1-6 objects, got 7" in capsys.readouterr().err
+
+
+def test_a_missing_object_set_is_named(tmp_path, capsys):
+    assert main(["pick", "--object-set", str(tmp_path / "nope.yaml")]) != 0
+    assert "nope.yaml is not a file" in capsys.readouterr().err
