@@ -1,12 +1,14 @@
 # Training split of the default model: 30k objects from 1000 train instances per category
-# (the wide families of envs/generators.py), half clutter, a fifth of the views with square
-# occluders, depth noise on.
+# (the wide families of envs/generators.py; mugs and boxes, the most varied, drawn more
+# often), half clutter, a fifth of the views with square occluders, depth noise on.
 out: data/train
 num: 30000
 seed: 0
 split: train
 workers: 2
 num_instances: 1000
+categories: [mug, bowl, bottle, can, box, cup]
+category_weights: [1.3, 0.8, 1.0, 0.9, 1.8, 0.7]
 clutter_fraction: 0.5
 occlusion_fraction: 0.2
 depth_noise: true

@@ -57,6 +57,8 @@ class DatagenConfig:
     """Worker processes, each with its own PyBullet client; 1 runs in this process."""
     categories: tuple[str, ...] = CATEGORY_NAMES
     """Categories to draw objects from."""
+    category_weights: tuple[float, ...] | None = None
+    """Relative draw weight of each of ``categories``; None: uniform."""
     num_instances: int = 100
     """Distinct instances per category the scenes draw from."""
     instance_offset: int = 0
@@ -118,6 +120,9 @@ class DatagenConfig:
         """The ``SceneConfig`` the scenes of this split are drawn with."""
         return SceneConfig(
             categories=tuple(self.categories),
+            category_weights=None
+            if self.category_weights is None
+            else tuple(float(w) for w in self.category_weights),
             split=self.split,
             num_instances=self.num_instances,
             instance_offset=self.instance_offset,

@@ -351,7 +351,7 @@ def box(rng: np.random.Generator) -> Shape:
     x), 'tile' (the two long sides tie: dihedral group about z), 'cube' (24 rotations) and
     'gable' (a gable-top carton: only the turn about its long axis)."""
     style = _style(
-        rng, {"plain": 3.0, "flat": 1.0, "square": 1.0, "tile": 0.5, "cube": 0.5, "gable": 0.7}
+        rng, {"plain": 2.5, "flat": 1.0, "square": 1.5, "tile": 1.0, "cube": 1.0, "gable": 1.2}
     )
     if style == "gable":
         return _gable_carton(rng)

@@ -29,7 +29,10 @@ class SceneConfig:
     """What ``TabletopScene.reset`` puts on the table."""
 
     categories: tuple[str, ...] = CATEGORY_NAMES
-    """Categories objects are drawn from (uniformly)."""
+    """Categories objects are drawn from (uniformly unless ``category_weights``)."""
+    category_weights: tuple[float, ...] | None = None
+    """Relative draw weight of each of ``categories`` (the training split gives the
+    categories with the most varied shapes, mugs and boxes, more); None: uniform."""
     split: Split = "train"
     """Instance seed stream: 'train' or 'test' objects."""
     num_instances: int = 100
@@ -53,6 +56,15 @@ class SceneConfig:
     def __post_init__(self) -> None:
         for name in self.categories:
             get_category(name)
+        if self.category_weights is not None:
+            w = np.asarray(self.category_weights, dtype=float)
+            if w.shape != (len(self.categories),) or not np.all(np.isfinite(w)) or np.any(w < 0):
+                raise ValueError(
+                    f"category_weights must be {len(self.categories)} finite weights >= 0, one "
+                    f"per category, got {self.category_weights}"
+                )
+            if w.sum() <= 0:
+                raise ValueError("category_weights must not all be 0")
         if self.num_instances < 1 or self.instance_offset < 0:
             raise ValueError(
                 f"need num_instances >= 1 and instance_offset >= 0, got {self.num_instances} "
@@ -96,7 +108,11 @@ def draw_layout(
         count = 1 if kind == "single" else int(rng.integers(low, config.max_objects + 1))
         instances = []
         for _ in range(count):
-            category = config.categories[int(rng.integers(len(config.categories)))]
+            if config.category_weights is None:
+                category = config.categories[int(rng.integers(len(config.categories)))]
+            else:
+                p = np.asarray(config.category_weights, dtype=float)
+                category = config.categories[int(rng.choice(len(p), p=p / p.sum()))]
             index = config.instance_offset + int(rng.integers(config.num_instances))
             instances.append(_cached_instance(category, instance_seed(config.split, index)))
     # An object of no known category never lies (and, short-circuiting, draws nothing).
