@@ -946,6 +946,7 @@ def tiny_split(tmp_path_factory) -> Path:
         "T_cam_obj": T,
         "size": np.full((num, 3), 0.06, np.float32),
         "category": np.array([0, 1, 0, 1], np.int16),
+        "symmetry": np.array([0, 1, 0, 1], np.int16),
         "instance_seed": np.arange(num, dtype=np.int64),
         "scene_seed": np.arange(num, dtype=np.int64),
     }
@@ -953,13 +954,14 @@ def tiny_split(tmp_path_factory) -> Path:
     categories = ["can", "box"]
     symmetries = {"can": Symmetry.continuous(flip=True), "box": Symmetry.box()}
     manifest = {
-        "format_version": 1,
+        "format_version": 2,
         "split": "test",
         "seed": 0,
         "num_objects": num,
         "num_points": points,
         "categories": categories,
         "symmetries": {c: symmetries[c].to_dict() for c in categories},
+        "symmetry_groups": [symmetries[c].to_dict() for c in categories],
         "camera": {},
         "shards": [{"file": shard_file(0), "num_objects": num}],
         "options": {},

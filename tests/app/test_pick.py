@@ -81,7 +81,7 @@ def _picks(tmp_path: Path, *args: str) -> tuple[list[dict], tuple[int, int, int]
 
 def test_oracle_pick_succeeds_with_zero_pose_error(tmp_path):
     printed, counts, record = _picks(
-        tmp_path, "--seed", "0", "--estimator", "oracle", "--perception", "oracle"
+        tmp_path, "--seed", "2", "--estimator", "oracle", "--perception", "oracle"
     )
     assert counts == (1, 1, 1)
     (pick,) = printed
@@ -93,8 +93,9 @@ def test_oracle_pick_succeeds_with_zero_pose_error(tmp_path):
 
 
 def test_shipped_model_pick_succeeds_with_a_small_pose_error(tmp_path):
-    # Seed 4 is a box: a discrete symmetry, so a wrong symmetry handling shows as ~90 deg.
-    printed, counts, _ = _picks(tmp_path, "--seed", "4")
+    # Seed 29 is a box with three distinct sides: a discrete symmetry, so a wrong symmetry
+    # handling shows as ~90 deg.
+    printed, counts, _ = _picks(tmp_path, "--seed", "29")
     assert counts == (1, 1, 1)
     (pick,) = printed
     assert pick["category"] == "box" and pick["outcome"] == "SUCCESS"

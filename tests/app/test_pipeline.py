@@ -39,7 +39,7 @@ def test_the_planner_gets_the_estimate_in_the_world_frame(planner):
     # 'mean' plans on the perceived (camera-frame) estimate moved to the world, 'oracle' on
     # the true world pose: either way the grasp lies on the object, not 0.7 m away.
     pipeline = Pipeline(PipelineConfig(perception="oracle", estimator="oracle", planner=planner))
-    seed = 0
+    seed = 2  # a can (seeds 0 and 1 hold flat boxes, NOT_GRASPABLE_AS_PLACED as they lie)
     scene = pipeline.new_scene(seed, kind="single")
     try:
         rng = np.random.default_rng(0)
