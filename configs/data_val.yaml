@@ -1,7 +1,8 @@
-# Validation split watched during training: unseen (test-stream) instances, scenes drawn
+# Validation split watched during training (and the category head's calibration: 2k objects,
+# so that its fit half holds ~1k): unseen (test-stream) instances, scenes drawn
 # from a seed no benchmark set uses.
 out: data/val
-num: 1000
+num: 2000
 seed: 1000
 split: test
 workers: 2
