@@ -73,6 +73,9 @@ class CategoryPrediction:
     the embedding, up to a constant (dimensionless); higher = stranger."""
     known: bool
     """False when the confidence is under the head's threshold or the score above its."""
+    ood_rejected: bool = False
+    """The score is beyond the threshold of its nearest class (one reason ``known`` may be
+    False; the confidence is the other)."""
 
 
 @dataclass(frozen=True)
@@ -94,7 +97,25 @@ class Calibration:
     min_confidence: float = 0.5
     """Below this calibrated confidence the object is unknown."""
     max_ood_score: float = math.inf
-    """Above this OOD score the object is unknown."""
+    """Above this OOD score the object is unknown (where ``class_max_ood_score`` is None)."""
+    class_max_ood_score: tuple[float, ...] | None = None
+    """Per category, in the head's order: above this score the object whose nearest class
+    Gaussian is that category's is unknown. A broad class (boxes of every proportion) has a
+    larger covariance and so larger scores for its own members: one threshold for all
+    rejected them far more often than the rest; one per class rejects the same share of
+    each."""
+
+    def __post_init__(self) -> None:
+        if self.class_max_ood_score is not None:
+            object.__setattr__(
+                self, "class_max_ood_score", tuple(float(v) for v in self.class_max_ood_score)
+            )
+
+    def threshold(self, nearest: int) -> float:
+        """The OOD threshold for an object whose nearest class Gaussian is ``nearest``."""
+        if self.class_max_ood_score is None:
+            return self.max_ood_score
+        return self.class_max_ood_score[nearest]
 
 
 class CategoryHead(nn.Module):
@@ -135,9 +156,15 @@ class CategoryHead(nn.Module):
 
     def ood_score(self, embedding: torch.Tensor) -> torch.Tensor:
         """Last hidden layer (B, H) -> (B,) min over classes of the Gaussian NLL (x2)."""
+        return self.ood_scores(embedding)[0]
+
+    def ood_scores(self, embedding: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Last hidden layer (B, H) -> ((B,) min over classes of the Gaussian NLL (x2),
+        (B,) index of that nearest class)."""
         diff = embedding[:, None, :] - self.class_mean  # (B, K, H)
         mahalanobis = torch.einsum("bkh,khg,bkg->bk", diff, self.class_precision, diff)
-        return (mahalanobis + self.class_logdet).amin(dim=-1)
+        score, nearest = (mahalanobis + self.class_logdet).min(dim=-1)
+        return score, nearest
 
     def fit_gaussians(
         self, embedding: torch.Tensor, labels: torch.Tensor, *, shrinkage: float
@@ -162,11 +189,12 @@ class CategoryHead(nn.Module):
         embedding = self.embed(feature)
         cal = self.calibration
         probs = torch.softmax(self.out(embedding).double() / cal.temperature, dim=-1)
-        scores = self.ood_score(embedding).double()
+        scores, nearest = self.ood_scores(embedding)
         out = []
-        for p, score in zip(probs.tolist(), scores.tolist()):
+        for p, score, k in zip(probs.tolist(), scores.double().tolist(), nearest.tolist()):
             best = max(range(len(p)), key=p.__getitem__)
-            known = p[best] >= cal.min_confidence and score <= cal.max_ood_score
+            strange = score > cal.threshold(k)
+            known = p[best] >= cal.min_confidence and not strange
             out.append(
                 CategoryPrediction(
                     category=self.categories[best] if known else UNKNOWN,
@@ -174,6 +202,7 @@ class CategoryHead(nn.Module):
                     probabilities=dict(zip(self.categories, p)),
                     ood_score=score,
                     known=known,
+                    ood_rejected=strange,
                 )
             )
         return out
@@ -297,6 +326,12 @@ def load_category_head(checkpoint: str | Path, model: RFMPoseModel) -> CategoryH
         stored = _Stored(**d)
         cfg = HeadConfig(**{**stored.head, "hidden": tuple(stored.head["hidden"])})
         calibration = Calibration(**stored.calibration)
+        per_class = calibration.class_max_ood_score
+        if per_class is not None and len(per_class) != len(stored.categories):
+            raise ValueError(
+                f"class_max_ood_score has {len(per_class)} entries for "
+                f"{len(stored.categories)} categories"
+            )
         if not calibration.temperature > 0 or not 0 <= calibration.min_confidence <= 1:
             raise ValueError(f"bad calibration {stored.calibration}")
         head = CategoryHead(cfg, stored.categories, calibration)

@@ -163,7 +163,7 @@ def evaluate_categories(
         "rejection_rate": float(1.0 - known.mean()),
         "rejected_by": {  # the two reasons overlap: shares of all objects, each on its own
             "confidence": float(np.mean([p.confidence < cal.min_confidence for p in preds])),
-            "ood_score": float(np.mean([p.ood_score > cal.max_ood_score for p in preds])),
+            "ood_score": float(np.mean([p.ood_rejected for p in preds])),
         },
         "ece": expected_calibration_error(probs, truth),
         "ece_uncalibrated": expected_calibration_error(raw, truth),

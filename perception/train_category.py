@@ -14,9 +14,11 @@ shapes get low confidence. Then:
 1. class Gaussians of the head's last hidden layer, from every training object (one fresh
    subsample each, no augmentation), for the OOD score;
 2. on the validation split's fit half (even instance indices, ``perception.category_eval``):
-   the temperature (NLL-optimal), and the OOD threshold at the (1 - ood_false_rejection)
-   quantile of those in-distribution objects' scores. No out-of-category shape is used
-   here: the fit-only outliers shape the head's training, never a threshold;
+   the temperature (NLL-optimal), and the OOD thresholds, one per class at the
+   (1 - ood_false_rejection) quantile of the scores of the in-distribution objects whose
+   nearest class Gaussian it is (a broad class scores its own members higher). No
+   out-of-category shape is used here: the fit-only outliers shape the head's training,
+   never a threshold;
 3. the head is written beside the checkpoint and scored on the report half (odd indices).
 
 The outlier views are read from ``outliers``, an ``.npz`` with ``points_cam`` (N, P, 3) metres
@@ -131,6 +133,10 @@ class TrainCategoryConfig:
                 raise ValueError(f"{name} must be in [{lo:g}, {hi:g}], got {value!r}")
 
 
+MIN_CLASS_FIT = 50
+"""Fewest fit objects nearest to a class for it to get its own OOD threshold."""
+
+
 def _features(model: RFMPoseModel, points_cam: torch.Tensor, chunk: int = 512) -> torch.Tensor:
     """(B, P, 3) metres -> (B, D) encoder features, without gradients."""
     with torch.no_grad():
@@ -236,10 +242,17 @@ def run(cfg: TrainCategoryConfig) -> dict:
     labels = torch.tensor([categories.index(fit.categories[c]) for c in fit.category])
     with torch.no_grad():
         feature = _features(model, torch.from_numpy(np.stack(picks)))
-        logits, scores = head(feature), head.ood_score(head.embed(feature))
+        logits, (scores, nearest) = head(feature), head.ood_scores(head.embed(feature))
     temperature = fit_temperature(logits, labels)
-    threshold = float(torch.quantile(scores.double(), 1.0 - cfg.ood_false_rejection))
-    head.calibration = Calibration(temperature, cfg.min_confidence, threshold)
+    q = 1.0 - cfg.ood_false_rejection
+    threshold = float(torch.quantile(scores.double(), q))
+    # One threshold per nearest class, each at the same quantile of the fit objects that
+    # class is nearest to (the global one where a class is nearest to too few).
+    per_class = []
+    for k in range(len(categories)):
+        own = scores[nearest == k].double()
+        per_class.append(float(torch.quantile(own, q)) if len(own) >= MIN_CLASS_FIT else threshold)
+    head.calibration = Calibration(temperature, cfg.min_confidence, threshold, tuple(per_class))
 
     out = cfg.out if cfg.out is not None else cfg.checkpoint
     summary = {

@@ -102,6 +102,29 @@ def test_low_confidence_or_high_ood_score_is_unknown():
     assert by_score[0].probabilities == free[0].probabilities
 
 
+def test_each_class_has_its_own_ood_threshold():
+    head = _head()
+    torch.manual_seed(0)
+    labels = torch.arange(60) % len(CATS)
+    centres = torch.randn(len(CATS), 16) * 6
+    feature = centres[labels] + torch.randn(60, 16)
+    head.fit_gaussians(head.embed(feature), labels, shrinkage=0.1)
+    scores, nearest = head.ood_scores(head.embed(feature))
+    assert len(set(nearest.tolist())) > 1
+    assert torch.equal(scores, head.ood_score(head.embed(feature)))
+    free = head.predict(feature)
+    # A threshold that rejects nothing for class 0 and everything for the others.
+    others = [-math.inf] * (len(CATS) - 1)
+    head.calibration = Calibration(1.0, 0.0, math.inf, (math.inf, *others))
+    judged = head.predict(feature)
+    for p, k in zip(judged, nearest.tolist()):
+        assert p.ood_rejected == (k != 0) and p.known == (k == 0)
+    assert any(p.known for p in judged) and not all(p.known for p in judged)
+    assert [p.ood_score for p in judged] == [p.ood_score for p in free]
+    # Stored as a list, read back as a tuple.
+    assert Calibration(1.0, 0.5, 2.0, [1.0, 2.0, 3.0]).class_max_ood_score == (1.0, 2.0, 3.0)
+
+
 def test_gaussians_score_far_embeddings_higher():
     head = _head()
     rng = np.random.default_rng(1)
@@ -224,6 +247,9 @@ def test_training_is_seeded_calibrates_and_evaluates(tmp_path, synthetic_splits,
     assert estimator.has_category_head
     assert summary["calibration"]["temperature"] > 0
     assert np.isfinite(summary["calibration"]["max_ood_score"])
+    per_class = summary["calibration"]["class_max_ood_score"]
+    assert len(per_class) == len(estimator.category_head.categories)
+    assert all(np.isfinite(per_class))
     result = evaluate_categories(estimator, val, {"noise": [_cloud(k) for k in range(4)]})
     counts = np.array(result["confusion"]["counts"])
     assert counts.sum() == result["num_objects"] > 0
