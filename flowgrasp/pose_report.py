@@ -19,6 +19,7 @@ TABLE_METRICS = (
     "rot_err_deg",
     "trans_err_cm",
     "size_err_cm",
+    "size_err_pct",
 )
 
 
