@@ -139,3 +139,15 @@ def test_a_lying_can_is_still_planned(kinematics) -> None:
     T = make_T(rot_z(0.3) @ rot_x(np.pi / 2), np.array([0.5, 0.05, 0.03]))
     plan = _plan(kinematics, _estimate(T, size, category="can"), table_plane_world=TABLE)
     assert isinstance(plan, GraspPlan), plan
+
+
+def test_a_larger_flat_box_is_refused_with_its_reason(kinematics) -> None:
+    """26 x 17 x 3 cm on its face: only the 3 cm thickness fits the opening, and every grasp
+    across it meets the table; the refusal says so and names the spans that are too wide."""
+    size = np.array([0.26, 0.17, 0.03])
+    T = make_T(rot_z(0.2), np.array([0.5, 0.0, 0.015]))
+    result = _plan(kinematics, _estimate(T, size), table_plane_world=TABLE)
+    assert isinstance(result, PlanFailure), result
+    assert result.reason == PlanFailureReason.NOT_GRASPABLE_AS_PLACED
+    assert "26.0 x 17.0 x 3.0 cm" in result.detail
+    assert "meets the table" in result.detail and "wider than the" in result.detail
