@@ -5,7 +5,8 @@ first view of an episode and writes it here. ``DIR`` gets ``color.png``,
 the depth, ``meta.json`` (intrinsics, ``T_world_cam``, ``depth_scale``), ``mask.png``
 (ground-truth instance ids 1..K), ``categories.json`` and ``gt.json``: the true poses in the
 schema of an estimate,
-``{"objects": [{"id", "category", "T_cam_obj", "size", "num_points", "body_id"}]}``.
+``{"objects": [{"id", "category", "symmetry", "T_cam_obj", "size", "num_points",
+"body_id"}]}`` (``symmetry``: the object's own group, ``Symmetry.to_dict``; score with it).
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ def capture_of(rgbd: RGBD, scene: TabletopScene) -> tuple[Capture, dict]:
             {
                 "id": instance_id,
                 "category": obj.category,
+                "symmetry": obj.symmetry.to_dict(),
                 "T_cam_obj": (T_cam_world @ scene.T_world_obj(obj.body_id)).tolist(),
                 "size": [float(s) for s in obj.size],
                 "num_points": int((pixels & (rgbd.depth > 0)).sum()),

@@ -21,13 +21,6 @@ from perception.symmetry import Symmetry
 
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLE = ROOT / "docs" / "examples" / "capture"
-SYMMETRY = {
-    "mug": Symmetry.none(),
-    "bowl": Symmetry.continuous((0.0, 0.0, 1.0), flip=False),
-    "bottle": Symmetry.continuous((0.0, 0.0, 1.0), flip=False),
-    "can": Symmetry.continuous((0.0, 0.0, 1.0), flip=True),
-    "box": Symmetry.box(),
-}
 
 
 def _compare(estimated: list[dict], truth: list[dict]) -> list[tuple[str, str, float, float]]:
@@ -41,7 +34,9 @@ def _compare(estimated: list[dict], truth: list[dict]) -> list[tuple[str, str, f
             known, key=lambda o: np.linalg.norm(np.array(o["T_cam_obj"])[:3, 3] - T_true[:3, 3])
         )
         T = np.array(near["T_cam_obj"])
-        rot = np.degrees(rotation_error(T_true[:3, :3], T[:3, :3], SYMMETRY[t["category"]]))
+        # Scored with the object's own group, which gt.json records.
+        group = Symmetry.from_dict(t["symmetry"])
+        rot = np.degrees(rotation_error(T_true[:3, :3], T[:3, :3], group))
         out.append(
             (t["category"], near["category"], rot, 100 * np.linalg.norm(T[:3, 3] - T_true[:3, 3]))
         )
