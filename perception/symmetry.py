@@ -209,16 +209,20 @@ def symmetry_from_size(
     the two short ones (a square-section carton: ``dihedral('x', 4)``), the two long ones (a
     square tile: ``dihedral('z', 4)``) or all three (a cube: ``octahedral``). Any other
     symmetry is returned unchanged. ``size``: (3,) extents x >= y >= z of the canonical
-    frame, metres (an estimate's may not be sorted: then no tie is read into it).
+    frame, metres. An estimate's may not be sorted (a cube's three sides come in any
+    order): three within the tolerance of each other still tie; otherwise an unsorted one
+    reads no tie.
     """
     if symmetry != Symmetry.box():
         return symmetry
     x, y, z = (float(v) for v in np.asarray(size, dtype=float).reshape(3))
-    if min(x, y, z) <= 0 or not (x >= y >= z):
+    if min(x, y, z) <= 0:
+        return symmetry
+    if np.log(max(x, y, z) / min(x, y, z)) < tolerance:
+        return Symmetry.octahedral()  # all three tie, in whatever order they came
+    if not (x >= y >= z):
         return symmetry
     short, long = np.log(y / z) < tolerance, np.log(x / y) < tolerance
-    if short and long:
-        return Symmetry.octahedral()
     if short:
         return Symmetry.dihedral("x", 4)
     if long:

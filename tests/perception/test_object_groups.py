@@ -57,7 +57,8 @@ def test_the_estimated_size_decides_a_box_group():
     # Just outside the tolerance, no tie.
     z = 0.04
     assert symmetry_from_size(box, np.array([0.2, z * np.exp(TIE_TOLERANCE * 1.05), z])) == box
-    # An unsorted estimate reads no tie into itself; other categories are unchanged.
+    # A cube's estimated sides come in any order; any other unsorted estimate reads no tie.
+    assert symmetry_from_size(box, np.array([0.064, 0.065, 0.066])) == Symmetry.octahedral()
     assert symmetry_from_size(box, np.array([0.05, 0.2, 0.05])) == box
     can = Symmetry.continuous(flip=True)
     assert symmetry_from_size(can, np.array([0.06, 0.06, 0.06])) == can
