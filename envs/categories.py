@@ -25,7 +25,7 @@ import numpy as np
 import trimesh
 
 from envs import generators
-from envs.shapes import Shape
+from envs.shapes import Shape, box_shape
 from perception.symmetry import Symmetry
 
 Split = Literal["train", "test"]
@@ -341,6 +341,25 @@ def instance_from_shape(
         key=f"{name}_{split_of_seed(seed)}_{seed:08d}_{digest.hexdigest()[:10]}",
         params=params,
         symmetry_override=symmetry,
+    )
+
+
+def box_instance(
+    extents,
+    *,
+    mass: float = 0.2,
+    friction: float = 0.6,
+    rgba: tuple[float, float, float, float] = (0.8, 0.5, 0.2, 1.0),
+) -> ObjectInstance:
+    """A plain box of ``extents`` (3,) metres (x >= y >= z: the box category's canonical
+    axes) as an object of no generator (seed -1), e.g. a cereal box in a test scene."""
+    extents = np.asarray(extents, dtype=float)
+    if extents.shape != (3,) or not np.all(extents > 0) or not np.all(np.diff(extents) <= 0):
+        raise ValueError(f"a box's extents are (x, y, z), x >= y >= z > 0; got {extents}")
+    shape = box_shape(extents)
+    params = {"extents": extents.tolist()}
+    return instance_from_shape(
+        "box", -1, shape, mass=mass, friction=friction, rgba=rgba, params=params
     )
 
 

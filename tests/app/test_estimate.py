@@ -64,7 +64,7 @@ def test_export_then_estimate_matches_the_truth(tmp_path, seed):
     seen = [t for t in truth if t["num_points"] >= 200]
     rows = _compare(payload["objects"], seen, read_capture(out))
     assert len(rows) == len(seen) >= 2
-    for category, guessed, rot, trans in rows:
+    for category, guessed, _, trans in rows:
         assert guessed == category, rows
         assert trans < 2.0, rows
     # The frame, intrinsics and poses round-trip: every rotation is right but for at most

@@ -6,9 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from envs.categories import instance_from_shape
+from envs.categories import box_instance
 from envs.scene import SceneConfig, TabletopScene
-from envs.shapes import box_shape
 from flowgrasp.eval_grasp import summarise
 from flowgrasp.pipeline import Pipeline, PipelineConfig
 from grasping.frames import make_T, rot_z
@@ -18,15 +17,7 @@ EXTENTS = np.array([0.15, 0.10, 0.03])
 
 def _flat_box_scene(pipeline: Pipeline, cache_dir) -> TabletopScene:
     scene = TabletopScene(config=SceneConfig(split="test", max_objects=6), cache_dir=cache_dir)
-    instance = instance_from_shape(
-        "box",
-        -1,
-        box_shape(EXTENTS),
-        mass=0.2,
-        friction=0.6,
-        rgba=(0.8, 0.5, 0.2, 1.0),
-        params={"extents": EXTENTS.tolist()},
-    )
+    instance = box_instance(EXTENTS)
     scene.add_object(instance, make_T(rot_z(0.3), np.array([0.5, 0.0, 0.017])))
     scene.settle()
     pipeline.scene = scene

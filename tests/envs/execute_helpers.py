@@ -22,6 +22,14 @@ def single_scene(category: str, cache_dir) -> TabletopScene:
 
 def oracle_plan(scene: TabletopScene, kinematics, obj, rng) -> tuple[GraspPlan, np.ndarray]:
     """An oracle plan for ``obj`` and the points it was planned with (everything else)."""
+    plan, points = plan_oracle(scene, kinematics, obj, rng)
+    assert isinstance(plan, GraspPlan), plan
+    return plan, points
+
+
+def plan_oracle(scene: TabletopScene, kinematics, obj, rng, table_plane_world=None):
+    """The oracle planner's result for ``obj`` (a plan or a failure) and the points it was
+    planned with (everything else); ``table_plane_world`` as the planner takes it."""
     estimate = oracle_estimate(
         category=obj.category,
         symmetry=obj.symmetry,
@@ -31,9 +39,12 @@ def oracle_plan(scene: TabletopScene, kinematics, obj, rng) -> tuple[GraspPlan, 
     )
     points = scene_points_world(scene, target_body=obj.body_id, rng=rng)
     plan = make_planner("oracle", kinematics=kinematics).plan(
-        estimate, scene_points_world=points, q_current=scene.panda.joint_positions(), rng=rng
+        estimate,
+        scene_points_world=points,
+        q_current=scene.panda.joint_positions(),
+        rng=rng,
+        table_plane_world=table_plane_world,
     )
-    assert isinstance(plan, GraspPlan), plan
     return plan, points
 
 

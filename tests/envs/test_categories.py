@@ -209,3 +209,13 @@ def test_bad_category_and_seed_raise():
         make_instance("mug", -3)
     with pytest.raises(ValueError, match="unknown split"):
         instance_seed("val", 0)
+
+
+def test_box_instance_is_a_canonical_box_and_refuses_unsorted_extents():
+    from envs.categories import box_instance
+
+    inst = box_instance([0.15, 0.10, 0.03])
+    np.testing.assert_allclose(inst.size, [0.15, 0.10, 0.03])
+    assert inst.category == "box" and inst.seed == -1 and inst.symmetry == Symmetry.box()
+    with pytest.raises(ValueError, match="x >= y >= z"):
+        box_instance([0.03, 0.10, 0.15])

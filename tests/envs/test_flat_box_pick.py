@@ -5,15 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from execute_helpers import TABLE_PLANE, sim_state
+from execute_helpers import TABLE_PLANE, plan_oracle, sim_state
 
-from envs.categories import instance_from_shape
-from envs.execute import Outcome, execute_plan, result_of_failure, scene_points_world
+from envs.categories import box_instance
+from envs.execute import Outcome, execute_plan, result_of_failure
 from envs.scene import SceneConfig, TabletopScene
-from envs.shapes import box_shape
 from grasping.frames import make_T, rot_x, rot_z
 from grasping.kinematics import PandaKinematics
-from grasping.planners import GraspPlan, PlanFailure, make_planner, oracle_estimate
+from grasping.planners import GraspPlan, PlanFailure
 
 EXTENTS = np.array([0.15, 0.10, 0.03])
 
@@ -24,15 +23,7 @@ def kinematics() -> PandaKinematics:
 
 
 def _flat_box():
-    return instance_from_shape(
-        "box",
-        -1,
-        box_shape(EXTENTS),
-        mass=0.2,
-        friction=0.6,
-        rgba=(0.8, 0.5, 0.2, 1.0),
-        params={"extents": EXTENTS.tolist()},
-    )
+    return box_instance(EXTENTS)
 
 
 def _scene_with(T_world_obj: np.ndarray, cache_dir) -> tuple[TabletopScene, object]:
@@ -43,22 +34,7 @@ def _scene_with(T_world_obj: np.ndarray, cache_dir) -> tuple[TabletopScene, obje
 
 
 def _plan(scene: TabletopScene, obj, kinematics, rng):
-    estimate = oracle_estimate(
-        category="box",
-        symmetry=obj.symmetry,
-        T_frame_obj=scene.T_world_obj(obj.body_id),
-        frame="world",
-        size=obj.size,
-    )
-    points = scene_points_world(scene, target_body=obj.body_id, rng=rng)
-    plan = make_planner("oracle", kinematics=kinematics).plan(
-        estimate,
-        scene_points_world=points,
-        q_current=scene.panda.joint_positions(),
-        rng=rng,
-        table_plane_world=TABLE_PLANE,
-    )
-    return plan, points
+    return plan_oracle(scene, kinematics, obj, rng, table_plane_world=TABLE_PLANE)
 
 
 def test_lying_on_its_face_it_is_refused_before_anything_moves(kinematics, tmp_path) -> None:
