@@ -86,6 +86,9 @@ class HeadConfig:
     """D: size of the pose encoder's feature (its last width)."""
     hidden: tuple[int, ...] = (128, 128)
     """Widths of the MLP's hidden layers (SiLU); the last is the OOD score's embedding H."""
+    components: int = 1
+    """Gaussians per class for the OOD score (C): a family of several styles (boxes from
+    cereal-flat to cubes) is several clusters, which one Gaussian models poorly."""
 
 
 @dataclass(frozen=True)
@@ -138,10 +141,11 @@ class CategoryHead(nn.Module):
             layers += [nn.Linear(d_in, d_out), nn.SiLU()]
         self.hidden = nn.Sequential(*layers)
         self.out = nn.Linear(cfg.hidden[-1], len(categories))
-        K, D, H = len(categories), cfg.feature_dim, cfg.hidden[-1]
+        K, D, H = len(categories) * cfg.components, cfg.feature_dim, cfg.hidden[-1]
         # Standardising the feature lets one learning rate suit channels of any range.
         self.register_buffer("feature_mean", torch.zeros(D))
         self.register_buffer("feature_std", torch.ones(D))
+        # Row k * components + c is component c of class k.
         self.register_buffer("class_mean", torch.zeros(K, H))
         self.register_buffer("class_precision", torch.eye(H).repeat(K, 1, 1))
         self.register_buffer("class_logdet", torch.zeros(K))
@@ -161,27 +165,36 @@ class CategoryHead(nn.Module):
     def ood_scores(self, embedding: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Last hidden layer (B, H) -> ((B,) min over classes of the Gaussian NLL (x2),
         (B,) index of that nearest class)."""
-        diff = embedding[:, None, :] - self.class_mean  # (B, K, H)
+        diff = embedding[:, None, :] - self.class_mean  # (B, K C, H)
         mahalanobis = torch.einsum("bkh,khg,bkg->bk", diff, self.class_precision, diff)
         score, nearest = (mahalanobis + self.class_logdet).min(dim=-1)
-        return score, nearest
+        return score, nearest // self.cfg.components
 
     def fit_gaussians(
-        self, embedding: torch.Tensor, labels: torch.Tensor, *, shrinkage: float
+        self, embedding: torch.Tensor, labels: torch.Tensor, *, shrinkage: float, seed: int = 0
     ) -> None:
         """Class means and covariances of (B, H) embeddings with labels (B,); each covariance
-        shrunk towards its mean variance by ``shrinkage`` in [0, 1) so it inverts stably."""
-        H = embedding.shape[-1]
+        shrunk towards its mean variance by ``shrinkage`` in [0, 1) so it inverts stably.
+        With ``components`` > 1, each class's embeddings are split by k-means (seeded) and
+        each cluster gets its own Gaussian."""
+        H, C = embedding.shape[-1], self.cfg.components
+        generator = torch.Generator().manual_seed(seed)
         for k in range(len(self.categories)):
             e = embedding[labels == k].double()
-            if len(e) < 2:
+            if len(e) < 2 * C:
                 raise ValueError(f"category {self.categories[k]!r} has {len(e)} objects to fit")
-            mean = e.mean(0)
-            cov = (e - mean).T @ (e - mean) / (len(e) - 1)
-            cov = (1 - shrinkage) * cov + shrinkage * cov.trace() / H * torch.eye(H).double()
-            self.class_mean[k] = mean.float()
-            self.class_precision[k] = torch.linalg.inv(cov).float()
-            self.class_logdet[k] = torch.logdet(cov).float()
+            assign = _kmeans(e, C, generator) if C > 1 else torch.zeros(len(e), dtype=torch.long)
+            for c in range(C):
+                part = e[assign == c]
+                if len(part) < 2:  # an emptied cluster falls back to the whole class
+                    part = e
+                mean = part.mean(0)
+                cov = (part - mean).T @ (part - mean) / (len(part) - 1)
+                cov = (1 - shrinkage) * cov + shrinkage * cov.trace() / H * torch.eye(H).double()
+                row = k * C + c
+                self.class_mean[row] = mean.float()
+                self.class_precision[row] = torch.linalg.inv(cov).float()
+                self.class_logdet[row] = torch.logdet(cov).float()
 
     @torch.no_grad()
     def predict(self, feature: torch.Tensor) -> list[CategoryPrediction]:
@@ -206,6 +219,21 @@ class CategoryHead(nn.Module):
                 )
             )
         return out
+
+
+def _kmeans(x: torch.Tensor, k: int, generator: torch.Generator, iterations: int = 25):
+    """(N,) cluster index of each row of ``x`` (N, H) under k-means, seeded (k-means++
+    initialisation)."""
+    centres = x[torch.randint(len(x), (1,), generator=generator)]
+    for _ in range(1, k):
+        d2 = torch.cdist(x, centres).min(dim=1).values ** 2
+        centres = torch.cat([centres, x[torch.multinomial(d2 / d2.sum(), 1, generator=generator)]])
+    for _ in range(iterations):
+        assign = torch.cdist(x, centres).argmin(dim=1)
+        for c in range(k):
+            if (assign == c).any():
+                centres[c] = x[assign == c].mean(0)
+    return torch.cdist(x, centres).argmin(dim=1)
 
 
 def fit_temperature(logits: torch.Tensor, labels: torch.Tensor) -> float:

@@ -89,6 +89,8 @@ class TrainCategoryConfig:
     """Stream batches the feature standardisation is estimated from."""
     shrinkage: float = 0.01
     """Shrinkage of each class covariance towards its mean variance."""
+    components: int = 1
+    """Gaussians per class of the OOD score (k-means clusters of its embeddings)."""
     ood_false_rejection: float = 0.02
     """Share of in-distribution validation objects the OOD threshold rejects."""
     min_confidence: float = 0.5
@@ -110,7 +112,7 @@ class TrainCategoryConfig:
     """Show a progress bar."""
 
     def __post_init__(self) -> None:
-        counts = ("steps", "batch", "outlier_batch", "stats_batches", "num_threads")
+        counts = ("steps", "batch", "outlier_batch", "stats_batches", "num_threads", "components")
         bad = {name: getattr(self, name) for name in counts if getattr(self, name) < 1}
         if bad:
             raise ValueError(f"these options must be >= 1: {bad}")
@@ -194,7 +196,9 @@ def run(cfg: TrainCategoryConfig) -> dict:
     outliers = read_outlier_points(cfg.outliers) if cfg.outliers is not None else None
     # Their own stream, so the known objects' order does not depend on the outliers.
     outlier_rng = np.random.default_rng([cfg.seed, 1])
-    head = CategoryHead(HeadConfig(model.cfg.encoder_dims[-1], tuple(cfg.hidden)), categories)
+    head = CategoryHead(
+        HeadConfig(model.cfg.encoder_dims[-1], tuple(cfg.hidden), cfg.components), categories
+    )
     batches = [next(stream).points_cam for _ in range(cfg.stats_batches)]
     sample = _features(model, torch.cat(batches))
     head.feature_mean.copy_(sample.mean(0))
@@ -233,7 +237,7 @@ def run(cfg: TrainCategoryConfig) -> dict:
     )
     with torch.no_grad():
         embedding = head.embed(_features(model, everything.points_cam))
-    head.fit_gaussians(embedding, everything.category, shrinkage=cfg.shrinkage)
+    head.fit_gaussians(embedding, everything.category, shrinkage=cfg.shrinkage, seed=cfg.seed)
     del everything, embedding
 
     fit = read_objects(cfg.val_dir, half="fit")

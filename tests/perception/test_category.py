@@ -295,3 +295,35 @@ def test_outlier_exposure_lowers_the_confidence_on_outliers_only(
     np.savez(tmp_path / "flat.npz", points_cam=np.zeros((4, 3), np.float32))
     with pytest.raises(ValueError, match=r"must be \(N, P, 3\)"):
         read_outlier_points(str(tmp_path / "flat.npz"))
+
+
+def test_several_gaussians_per_class_model_a_family_of_clusters():
+    """A class made of two far-apart clusters: one Gaussian per class calls the gap between
+    them ordinary, two per class call it strange."""
+    torch.manual_seed(0)
+    n = 200
+    labels = torch.arange(n) % len(CATS)
+    side = torch.where(torch.arange(n) // len(CATS) % 2 == 0, 1.0, -1.0)
+    feature = torch.randn(n, 16) * 0.3
+    # Class k: clusters at 30 + 20 k -+ 8 (positive, where SiLU is nearly the identity).
+    feature[:, 0] += 30.0 + 8.0 * side + 20.0 * labels
+    feature[:, 1:] += 10.0
+    gap = torch.full((1, 16), 10.0)
+    gap[0, 0] = 50.0  # between class 1's two clusters
+    scores = {}
+    for components in (1, 2):
+        head = CategoryHead(HeadConfig(16, hidden=(12, 8), components=components), CATS)
+        with torch.no_grad():
+            head.hidden[0].weight.copy_(torch.eye(12, 16))
+            head.hidden[0].bias.zero_()
+            head.hidden[2].weight.copy_(torch.eye(8, 12))
+            head.hidden[2].bias.zero_()
+        head.feature_std.fill_(1.0)
+        head.fit_gaussians(head.embed(feature), labels, shrinkage=0.1, seed=0)
+        with torch.no_grad():
+            inside = head.ood_score(head.embed(feature)).median()
+            scores[components] = float(head.ood_score(head.embed(gap))[0] - inside)
+        with torch.no_grad():
+            _, nearest = head.ood_scores(head.embed(feature))
+        assert torch.equal(nearest, labels)  # every object's nearest Gaussian is its class's
+    assert scores[2] > scores[1] + 10.0, scores
