@@ -52,9 +52,10 @@ bench: $(STAMP)
 
 # The shipped default model from scratch: render the data (7-13 min for the 30k training and
 # 2k validation objects; the first run also builds the instances' meshes), train 15k steps
-# (44-50 min on one thread while other jobs shared the two cores), then ship it: runs/default/ is re-scored on the
-# validation split and copied to perception/assets/, where `make pick` loads it from; last,
-# fit the category head on the shipped encoder (a few minutes; it refuses any other).
+# (44-50 min on one thread while other jobs shared the two cores), then ship it:
+# runs/default/ is re-scored on the validation split and copied to perception/assets/,
+# where `make pick` loads it from; last, fit the category head on the shipped encoder (a few
+# minutes; it refuses any other).
 model: $(STAMP)
 	$(VENV)/bin/flowgrasp datagen --config configs/data_train.yaml --overwrite
 	$(VENV)/bin/flowgrasp datagen --config configs/data_val.yaml --overwrite
