@@ -312,6 +312,7 @@ def _add_view(scene, cfg: DatagenConfig, noise, rng: np.random.Generator, seed: 
         )
     except NothingVisibleError:
         return
+    categories, groups = _split_categories(cfg), _symmetry_groups(cfg)
     for obj in observation.objects:
         pick = rng.integers(obj.num_visible, size=cfg.num_points)
         rows["points_cam"].append(obj.points_cam[pick])
@@ -320,7 +321,7 @@ def _add_view(scene, cfg: DatagenConfig, noise, rng: np.random.Generator, seed: 
         rows["visible_fraction"].append(obj.visible_fraction)
         rows["T_cam_obj"].append(obj.T_cam_obj)
         rows["size"].append(obj.size)
-        rows["category"].append(_split_categories(cfg).index(obj.category))
-        rows["symmetry"].append(_symmetry_groups(cfg).index(obj.symmetry))
+        rows["category"].append(categories.index(obj.category))
+        rows["symmetry"].append(groups.index(obj.symmetry))
         rows["instance_seed"].append(obj.instance_seed)
         rows["scene_seed"].append(seed)

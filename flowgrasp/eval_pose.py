@@ -169,11 +169,14 @@ def _read_families(manifest_path: Path) -> str | None:
 def _load_set(path: Path) -> dict:
     """The set's objects with enough visible points (at least 32), in the set's order."""
     split = Split.read(path)
+    keys = ["points_cam", "T_cam_obj", "size", "category", "num_visible"]
+    if split.groups:  # format 2 records each object's own group
+        keys.append("symmetry")
     arrays: dict[str, list] = {}
     for shard in split.shards:
         try:
             with np.load(shard) as data:
-                for key in ("points_cam", "T_cam_obj", "size", "category", "num_visible"):
+                for key in keys:
                     arrays.setdefault(key, []).append(data[key])
         except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as err:
             raise ValueError(f"{shard}: not a readable data shard ({err})") from err
@@ -182,26 +185,13 @@ def _load_set(path: Path) -> dict:
     # Each object is scored with its own group (format 2 records it; format 1: its
     # category's, the first len(categories) entries of the table).
     groups = list(split.groups) or [split.symmetries[c] for c in split.categories]
-    if split.groups:
-        out["symmetry"] = np.concatenate(
-            [_read_array(shard, "symmetry") for shard in split.shards]
-        ).astype(np.int64)
-    else:
-        out["symmetry"] = out["category"].astype(np.int64)
+    out["symmetry"] = out.get("symmetry", out["category"]).astype(np.int64)
     index = np.nonzero(out["num_visible"] >= 32)[0]
     return {
         **{k: v[index] for k, v in out.items() if isinstance(v, np.ndarray)},
         "symmetries": split.symmetries,
         "groups": groups,
     }
-
-
-def _read_array(shard: Path, key: str) -> np.ndarray:
-    try:
-        with np.load(shard) as data:
-            return data[key]
-    except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as err:
-        raise ValueError(f"{shard}: not a readable data shard ({err})") from err
 
 
 def _handle_visible(points_obj: np.ndarray, size: np.ndarray) -> bool:
