@@ -67,6 +67,9 @@ class EvalPoseConfig:
     fusion_ablation: bool = False
     """Ablation: add columns that fuse without the likelihood ranking ('cluster': the same
     mode-seeking clustering on all candidates) and by a plain mean of all candidates."""
+    refine_ablation: bool = False
+    """Ablation: add a column of the first estimator whose box poses are not refined
+    against the observed points (``perception.refine``)."""
     num_candidates: int = 50
     """Pose candidates per object (every column without its own count)."""
     steps: int = 10
@@ -105,6 +108,7 @@ class Column:
     checkpoint: str
     num_candidates: int
     fusion: str = "likelihood"
+    refine_boxes: bool = True
 
 
 def _columns(cfg: EvalPoseConfig) -> list[Column]:
@@ -130,6 +134,13 @@ def _columns(cfg: EvalPoseConfig) -> list[Column]:
         for fusion in ("cluster", "mean"):
             name = f"{first.name} {fusion}"
             cols.append(Column(name, first.kind, first.checkpoint, first.num_candidates, fusion))
+    if cfg.refine_ablation:
+        if first.kind != "rfm":
+            raise SystemExit("--refine-ablation needs a learned first column")
+        name = f"{first.name} unrefined"
+        cols.append(
+            Column(name, first.kind, first.checkpoint, first.num_candidates, refine_boxes=False)
+        )
     names = [c.name for c in cols]
     if len(set(names)) != len(names):
         raise SystemExit(f"column names must be distinct, got {names}")
@@ -219,7 +230,7 @@ def _run_column(
         kwargs = {}
         if col.kind == "rfm":
             kwargs["generator"] = torch.Generator().manual_seed(cfg.seed + start)
-            kwargs["fusion"] = FusionConfig(method=col.fusion)
+            kwargs["fusion"] = FusionConfig(method=col.fusion, refine_boxes=col.refine_boxes)
             kwargs["steps"] = cfg.steps
         tick = time.perf_counter()
         estimates = estimator.estimate_batch(
@@ -247,6 +258,7 @@ def column_fingerprint(col: Column, cfg: EvalPoseConfig, set_sha256: str, hashes
         "num_candidates": col.num_candidates,
         "steps": cfg.steps if learned else None,
         "fusion": col.fusion if learned else None,
+        "refine_boxes": col.refine_boxes if learned else None,
         "seed": cfg.seed if learned else None,
         "batch_size": cfg.batch_size if learned else None,
         "nocs_mug_convention": cfg.nocs_mug_convention,
@@ -342,6 +354,7 @@ def run(cfg: EvalPoseConfig) -> int:
             "num_objects": summary["num_objects"],
             "num_candidates": col.num_candidates,
             "fusion": col.fusion,
+            "refine_boxes": col.refine_boxes if col.kind == "rfm" else None,
             "steps": cfg.steps if col.kind == "rfm" else None,
             "checkpoint": col.checkpoint if col.kind == "rfm" else col.kind,
             "mean": summary["mean"],

@@ -80,7 +80,9 @@ def write_pose_plots(records: list[dict], summaries: dict, stem: Path) -> list[P
     sweep = {
         s["num_candidates"]: s
         for s in summaries.values()
-        if s["checkpoint"] == first["checkpoint"] and s["fusion"] == first["fusion"]
+        if s["checkpoint"] == first["checkpoint"]
+        and s["fusion"] == first["fusion"]
+        and s.get("refine_boxes") == first.get("refine_boxes")
     }
     if len(sweep) >= 2:
         counts = sorted(sweep)

@@ -29,6 +29,7 @@ from perception.checkpoint import CheckpointMeta, load_checkpoint
 from perception.fusion import DEFAULT_FUSION, FusionConfig, fuse
 from perception.methods import LikelihoodMode, SamplerConfig, get_method
 from perception.networks import RFMPoseModel
+from perception.refine import BOXES, refine_box_pose
 from perception.solver import SolverMethod
 from perception.symmetry import Symmetry, symmetry_from_size
 
@@ -78,8 +79,8 @@ class PoseEstimate:
     """The frame the poses are expressed in: 'cam' or 'world'."""
     timing_ms: dict[str, float] = field(default_factory=dict)
     """Wall time of the stages of the call that produced this estimate, milliseconds:
-    'encode', 'sample' (likelihood included), 'fuse' (with the size), 'total'; for a batch,
-    the whole batch's."""
+    'encode', 'sample' (likelihood included), 'fuse' (with the size and a box's
+    refinement), 'total'; for a batch, the whole batch's."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.frame, str) or not self.frame:
@@ -333,16 +334,27 @@ class PoseEstimator:
                 R_fused[b], t_fused[b] = again.R, again.t
             if refuse:
                 sizes[refuse] = self.model.size(cond[refuse], R_fused[refuse])
-            timing["fuse"] = _ms(tick)
+        T_fused = _homogeneous(R_fused, self.model.to_camera(t_fused, centroid))
         t_cam = self.model.to_camera(cand.t, centroid[:, None])
+        T_samples = _homogeneous(cand.R, t_cam)
+        boxes = [b for b, name in enumerate(categories) if fusion.refine_boxes and name in BOXES]
+        for b in boxes:
+            fit = refine_box_pose(points[b].double().numpy(), T_fused[b], sizes[b].double().numpy())
+            if fit.accepted:
+                # The candidates move rigidly with the fused pose (about its centre).
+                T_samples[b] = fit.T_cam_obj @ np.linalg.inv(T_fused[b]) @ T_samples[b]
+                T_fused[b] = fit.T_cam_obj
+        if boxes:
+            with torch.no_grad():
+                R_boxes = torch.from_numpy(T_fused[boxes, :3, :3]).to(cond.dtype)
+                sizes[boxes] = self.model.size(cond[boxes], R_boxes)
+        timing["fuse"] = _ms(tick)
         if cand.log_likelihood is None:
             log_lik = np.full(cand.t.shape[:2], np.nan)
         else:
             # Densities in metres: t_cam = c + scale * t has Jacobian scale^3.
             shift = 3.0 * math.log(self.model.cfg.metric_scale)
             log_lik = cand.log_likelihood.double().numpy() - shift
-        T_fused = _homogeneous(R_fused, self.model.to_camera(t_fused, centroid))
-        T_samples = _homogeneous(cand.R, t_cam)
         timing["total"] = _ms(start)
         return [
             PoseEstimate(

@@ -42,10 +42,13 @@ class FusionConfig:
     """'likelihood': fraction of candidates kept by log-likelihood (at least one)."""
     radius: float = 0.2
     """Neighbourhood radius of the clustering, radians of symmetry-aware distance."""
+    refine_boxes: bool = True
+    """A box's fused pose is then refined against its observed points
+    (``perception.refine``), and its candidates moved with it."""
 
 
 DEFAULT_FUSION = FusionConfig()
-"""The default recipe: likelihood ranking, top 40%, 0.2 rad neighbourhoods."""
+"""The default recipe: likelihood ranking, top 40%, 0.2 rad neighbourhoods, boxes refined."""
 
 
 @dataclass(frozen=True)
