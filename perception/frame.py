@@ -169,8 +169,11 @@ def estimate_frame(
         categories: instance id -> category, optional (else predicted).
         T_world_cam: (4, 4) camera pose with world z up, optional (else the table gives up).
         num_candidates: pose samples per object.
-        generator: seeds subsampling and sampling.
+        generator: seeds subsampling and sampling (default: seed 0, so the same frame gets
+            the same answer on every call).
     """
+    if generator is None:
+        generator = torch.Generator().manual_seed(0)
     depth = np.asarray(depth, dtype=np.float32)
     start = time.perf_counter()
     seg, found, timing = find_instances(
