@@ -77,7 +77,10 @@ def _serve(fn: Callable[[Any], Any], conn: Connection) -> None:
             reply = ("ok", index, fn(job))
         except Exception as err:  # the job's failure is its result, not the worker's end
             reply = ("error", index, f"{type(err).__name__}: {err}")
-        conn.send(reply)
+        try:
+            conn.send(reply)
+        except OSError:  # the parent has gone mid-job (killed): nobody is left to tell
+            return
 
 
 class _Worker:

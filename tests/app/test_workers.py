@@ -69,3 +69,42 @@ def test_an_exception_is_the_jobs_result_and_the_worker_goes_on():
         assert pool.deaths == []
     assert results[1].error == "ValueError: no ones"
     assert results[0].value == 0 and results[2].value == 2
+
+
+PARENT = """
+import sys, time
+from flowgrasp.workers import WorkerPool
+
+def slow(job):
+    time.sleep(1.5)
+    return job
+
+if __name__ == "__main__":
+    with WorkerPool(slow, workers=1) as pool:
+        print("started", flush=True)
+        for result in pool.imap([1, 2]):
+            pass
+"""
+
+
+def test_a_worker_whose_parent_is_killed_mid_job_exits_without_a_traceback(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "parent.py"
+    script.write_text(PARENT)
+    parent = subprocess.Popen(
+        [sys.executable, str(script)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=Path(__file__).resolve().parents[2],
+    )
+    assert parent.stdout.readline().strip() == "started"
+    time.sleep(0.5)  # the worker is inside its first job
+    parent.kill()
+    # stderr reaches its end once the orphaned worker has finished its job and exited.
+    err = parent.stderr.read()
+    parent.wait()
+    assert "Traceback" not in err and "BrokenPipeError" not in err, err
