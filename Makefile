@@ -50,10 +50,12 @@ format: $(STAMP)
 bench: $(STAMP)
 	$(VENV)/bin/flowgrasp bench $(ARGS)
 
-# The shipped default model from scratch: render the data (about 4 min), train 15k steps
-# (about 45 min on two idle CPU cores), then ship it: runs/default/ is re-scored on the
-# validation split and copied to perception/assets/, where `make pick` loads it from; last,
-# fit the category head on the shipped encoder (a few minutes; it refuses any other).
+# The shipped default model from scratch: render the data (7-13 min for the 30k training and
+# 2k validation objects; the first run also builds the instances' meshes), train 15k steps
+# (44-50 min on one thread while other jobs shared the two cores), then ship it:
+# runs/default/ is re-scored on the validation split and copied to perception/assets/,
+# where `make pick` loads it from; last, fit the category head on the shipped encoder (a few
+# minutes; it refuses any other).
 model: $(STAMP)
 	$(VENV)/bin/flowgrasp datagen --config configs/data_train.yaml --overwrite
 	$(VENV)/bin/flowgrasp datagen --config configs/data_val.yaml --overwrite
@@ -86,7 +88,7 @@ BASELINES := euclid_fm=runs/baseline_euclid_fm score_diffusion=runs/baseline_sco
 LEARNED := $(BASELINES) no_ot=runs/ablation_no_ot
 results: $(STAMP)
 	$(VENV)/bin/flowgrasp bench
-	$(VENV)/bin/flowgrasp eval-pose --set clean --compare icp $(LEARNED) --candidates 10 30 100 --fusion-ablation
+	$(VENV)/bin/flowgrasp eval-pose --set clean --compare icp $(LEARNED) --candidates 10 30 100 --fusion-ablation --refine-ablation
 	$(VENV)/bin/flowgrasp eval-pose --set clean --checkpoint runs/baseline_score_diffusion --steps 50 --json runs/eval_pose/clean_score_diffusion_50steps.json
 	for m in euclid_fm score_diffusion; do $(VENV)/bin/flowgrasp eval-pose --set clean --checkpoint runs/baseline_$$m --fusion-ablation --json runs/eval_pose/clean_fusion_$$m.json || exit 1; done
 	for steps in 2 4; do $(VENV)/bin/flowgrasp eval-pose --set clean --compare $(BASELINES) --steps $$steps --json runs/eval_pose/clean_steps$$steps.json || exit 1; done

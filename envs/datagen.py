@@ -13,6 +13,7 @@ full. The format is described in ``envs.shards`` and docs/architecture.md.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import multiprocessing
 import time
@@ -23,11 +24,19 @@ import numpy as np
 from tqdm import tqdm
 
 from envs.camera import CameraIntrinsics, DepthNoise, ViewpointSampler
-from envs.categories import CATEGORIES, CATEGORY_NAMES, Split, get_category
+from envs.categories import (
+    CATEGORIES,
+    CATEGORY_NAMES,
+    Split,
+    get_category,
+    instance_seed,
+    make_instance,
+)
 from envs.object_cache import DEFAULT_CACHE_DIR
 from envs.observation import NothingVisibleError, observe
 from envs.scene import SceneConfig, TabletopScene
 from envs.shards import FORMAT_VERSION, MANIFEST_FILE, shard_file, write_manifest, write_shard
+from perception.symmetry import Symmetry
 
 _SPLIT_STREAM = {"train": 0, "test": 1}
 
@@ -48,6 +57,8 @@ class DatagenConfig:
     """Worker processes, each with its own PyBullet client; 1 runs in this process."""
     categories: tuple[str, ...] = CATEGORY_NAMES
     """Categories to draw objects from."""
+    category_weights: tuple[float, ...] | None = None
+    """Relative draw weight of each of ``categories``; None: uniform."""
     num_instances: int = 100
     """Distinct instances per category the scenes draw from."""
     instance_offset: int = 0
@@ -109,6 +120,9 @@ class DatagenConfig:
         """The ``SceneConfig`` the scenes of this split are drawn with."""
         return SceneConfig(
             categories=tuple(self.categories),
+            category_weights=None
+            if self.category_weights is None
+            else tuple(float(w) for w in self.category_weights),
             split=self.split,
             num_instances=self.num_instances,
             instance_offset=self.instance_offset,
@@ -154,6 +168,8 @@ def run(cfg: DatagenConfig) -> int:
         "num_points": cfg.num_points,
         "categories": list(_split_categories(cfg)),
         "symmetries": {n: CATEGORIES[n].symmetry.to_dict() for n in _split_categories(cfg)},
+        "symmetry_groups": [g.to_dict() for g in _symmetry_groups(cfg)],
+        "families": families_fingerprint(),
         "camera": cfg.camera.to_dict(),
         "shards": [{"file": shard_file(k), "num_objects": n} for k, n in enumerate(counts)],
         "options": options,
@@ -170,6 +186,27 @@ def run(cfg: DatagenConfig) -> int:
 def _split_categories(cfg: DatagenConfig) -> tuple[str, ...]:
     """The split's categories in ``CATEGORY_NAMES`` order; shard category indices point here."""
     return tuple(name for name in CATEGORY_NAMES if name in cfg.categories)
+
+
+def families_fingerprint() -> str:
+    """A short hash of what the object generators make now (the cache keys, which hold a
+    digest of the geometry, of the first test instances of every category): a split
+    rendered by other generators has another, so an evaluation can tell a stale set."""
+    digest = hashlib.sha1()
+    for name in CATEGORY_NAMES:
+        for index in range(3):
+            digest.update(make_instance(name, instance_seed("test", index)).key.encode())
+    return digest.hexdigest()[:16]
+
+
+def _symmetry_groups(cfg: DatagenConfig) -> tuple[Symmetry, ...]:
+    """Every group an object of the split can have: the categories' own (in category order,
+    so that index c is category c's), then the other groups their instances declare. Shard
+    ``symmetry`` indices point here."""
+    groups = [CATEGORIES[n].symmetry for n in _split_categories(cfg)]
+    for name in _split_categories(cfg):
+        groups += [g for g in CATEGORIES[name].object_symmetries if g not in groups]
+    return tuple(groups)
 
 
 def _prepare_out(out: Path, overwrite: bool) -> None:
@@ -245,6 +282,7 @@ _ROW_FIELDS = {
     "T_cam_obj": np.float32,
     "size": np.float32,
     "category": np.int16,
+    "symmetry": np.int16,
     "instance_seed": np.int64,
     "scene_seed": np.int64,
 }
@@ -274,6 +312,7 @@ def _add_view(scene, cfg: DatagenConfig, noise, rng: np.random.Generator, seed: 
         )
     except NothingVisibleError:
         return
+    categories, groups = _split_categories(cfg), _symmetry_groups(cfg)
     for obj in observation.objects:
         pick = rng.integers(obj.num_visible, size=cfg.num_points)
         rows["points_cam"].append(obj.points_cam[pick])
@@ -282,6 +321,7 @@ def _add_view(scene, cfg: DatagenConfig, noise, rng: np.random.Generator, seed: 
         rows["visible_fraction"].append(obj.visible_fraction)
         rows["T_cam_obj"].append(obj.T_cam_obj)
         rows["size"].append(obj.size)
-        rows["category"].append(_split_categories(cfg).index(obj.category))
+        rows["category"].append(categories.index(obj.category))
+        rows["symmetry"].append(groups.index(obj.symmetry))
         rows["instance_seed"].append(obj.instance_seed)
         rows["scene_seed"].append(seed)

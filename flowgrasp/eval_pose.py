@@ -16,6 +16,7 @@ index, so an object's result never depends on ``max_objects`` or on where a run 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 import zipfile
@@ -66,6 +67,9 @@ class EvalPoseConfig:
     fusion_ablation: bool = False
     """Ablation: add columns that fuse without the likelihood ranking ('cluster': the same
     mode-seeking clustering on all candidates) and by a plain mean of all candidates."""
+    refine_ablation: bool = False
+    """Ablation: add a column of the first estimator whose box poses are not refined
+    against the observed points (``perception.refine``)."""
     num_candidates: int = 50
     """Pose candidates per object (every column without its own count)."""
     steps: int = 10
@@ -104,6 +108,7 @@ class Column:
     checkpoint: str
     num_candidates: int
     fusion: str = "likelihood"
+    refine_boxes: bool = True
 
 
 def _columns(cfg: EvalPoseConfig) -> list[Column]:
@@ -129,6 +134,13 @@ def _columns(cfg: EvalPoseConfig) -> list[Column]:
         for fusion in ("cluster", "mean"):
             name = f"{first.name} {fusion}"
             cols.append(Column(name, first.kind, first.checkpoint, first.num_candidates, fusion))
+    if cfg.refine_ablation:
+        if first.kind != "rfm":
+            raise SystemExit("--refine-ablation needs a learned first column")
+        name = f"{first.name} unrefined"
+        cols.append(
+            Column(name, first.kind, first.checkpoint, first.num_candidates, refine_boxes=False)
+        )
     names = [c.name for c in cols]
     if len(set(names)) != len(names):
         raise SystemExit(f"column names must be distinct, got {names}")
@@ -147,30 +159,49 @@ def resolve_set(name: str) -> Path:
 
     config_name = f"{name}.yaml" if name in DEV_SETS else f"test_{name}.yaml"
     data_cfg = load_config(datagen.DatagenConfig, CONFIG_DIR / config_name)
-    if not (Path(data_cfg.out) / "manifest.json").is_file():
+    manifest_path = Path(data_cfg.out) / "manifest.json"
+    if not manifest_path.is_file():
         print(f"rendering test set '{name}' into {data_cfg.out}")
         datagen.run(data_cfg)
+    elif _read_families(manifest_path) != datagen.families_fingerprint():
+        # Rendered by other object generators: its objects are not today's.
+        print(f"re-rendering test set '{name}' into {data_cfg.out}: the object families changed")
+        datagen.run(dataclasses.replace(data_cfg, overwrite=True))
     return Path(data_cfg.out)
+
+
+def _read_families(manifest_path: Path) -> str | None:
+    try:
+        return json.loads(manifest_path.read_text()).get("families")
+    except (OSError, ValueError, AttributeError):
+        return None
 
 
 def _load_set(path: Path) -> dict:
     """The set's objects with enough visible points (at least 32), in the set's order."""
     split = Split.read(path)
+    keys = ["points_cam", "T_cam_obj", "size", "category", "num_visible"]
+    if split.groups:  # format 2 records each object's own group
+        keys.append("symmetry")
     arrays: dict[str, list] = {}
     for shard in split.shards:
         try:
             with np.load(shard) as data:
-                for key in ("points_cam", "T_cam_obj", "size", "category", "num_visible"):
+                for key in keys:
                     arrays.setdefault(key, []).append(data[key])
         except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as err:
             raise ValueError(f"{shard}: not a readable data shard ({err})") from err
     out = {k: np.concatenate(v) for k, v in arrays.items()}
     out["category_name"] = np.array([split.categories[i] for i in out["category"]])
-    out["symmetries"] = split.symmetries
+    # Each object is scored with its own group (format 2 records it; format 1: its
+    # category's, the first len(categories) entries of the table).
+    groups = list(split.groups) or [split.symmetries[c] for c in split.categories]
+    out["symmetry"] = out.get("symmetry", out["category"]).astype(np.int64)
     index = np.nonzero(out["num_visible"] >= 32)[0]
     return {
         **{k: v[index] for k, v in out.items() if isinstance(v, np.ndarray)},
-        "symmetries": out["symmetries"],
+        "symmetries": split.symmetries,
+        "groups": groups,
     }
 
 
@@ -199,7 +230,7 @@ def _run_column(
         kwargs = {}
         if col.kind == "rfm":
             kwargs["generator"] = torch.Generator().manual_seed(cfg.seed + start)
-            kwargs["fusion"] = FusionConfig(method=col.fusion)
+            kwargs["fusion"] = FusionConfig(method=col.fusion, refine_boxes=col.refine_boxes)
             kwargs["steps"] = cfg.steps
         tick = time.perf_counter()
         estimates = estimator.estimate_batch(
@@ -227,6 +258,7 @@ def column_fingerprint(col: Column, cfg: EvalPoseConfig, set_sha256: str, hashes
         "num_candidates": col.num_candidates,
         "steps": cfg.steps if learned else None,
         "fusion": col.fusion if learned else None,
+        "refine_boxes": col.refine_boxes if learned else None,
         "seed": cfg.seed if learned else None,
         "batch_size": cfg.batch_size if learned else None,
         "nocs_mug_convention": cfg.nocs_mug_convention,
@@ -236,7 +268,7 @@ def column_fingerprint(col: Column, cfg: EvalPoseConfig, set_sha256: str, hashes
 def _record(col: Column, i: int, est, data: dict, cfg: EvalPoseConfig, ms: float) -> dict:
     T_true, size_true = data["T_cam_obj"][i].astype(np.float64), data["size"][i].astype(np.float64)
     category = str(data["category_name"][i])
-    symmetry: Symmetry = data["symmetries"][category]
+    symmetry: Symmetry = data["groups"][int(data["symmetry"][i])]
     handle = True
     if category == "mug":
         T_obj_cam = np.linalg.inv(T_true)
@@ -322,6 +354,7 @@ def run(cfg: EvalPoseConfig) -> int:
             "num_objects": summary["num_objects"],
             "num_candidates": col.num_candidates,
             "fusion": col.fusion,
+            "refine_boxes": col.refine_boxes if col.kind == "rfm" else None,
             "steps": cfg.steps if col.kind == "rfm" else None,
             "checkpoint": col.checkpoint if col.kind == "rfm" else col.kind,
             "mean": summary["mean"],

@@ -73,6 +73,9 @@ class CategoryPrediction:
     the embedding, up to a constant (dimensionless); higher = stranger."""
     known: bool
     """False when the confidence is under the head's threshold or the score above its."""
+    ood_rejected: bool = False
+    """The score is beyond the threshold of its nearest class (one reason ``known`` may be
+    False; the confidence is the other)."""
 
 
 @dataclass(frozen=True)
@@ -83,6 +86,9 @@ class HeadConfig:
     """D: size of the pose encoder's feature (its last width)."""
     hidden: tuple[int, ...] = (128, 128)
     """Widths of the MLP's hidden layers (SiLU); the last is the OOD score's embedding H."""
+    components: int = 1
+    """Gaussians per class for the OOD score (C): a family of several styles (boxes from
+    cereal-flat to cubes) is several clusters, which one Gaussian models poorly."""
 
 
 @dataclass(frozen=True)
@@ -94,7 +100,25 @@ class Calibration:
     min_confidence: float = 0.5
     """Below this calibrated confidence the object is unknown."""
     max_ood_score: float = math.inf
-    """Above this OOD score the object is unknown."""
+    """Above this OOD score the object is unknown (where ``class_max_ood_score`` is None)."""
+    class_max_ood_score: tuple[float, ...] | None = None
+    """Per category, in the head's order: above this score the object whose nearest class
+    Gaussian is that category's is unknown. A broad class (boxes of every proportion) has a
+    larger covariance and so larger scores for its own members: one threshold for all
+    rejected them far more often than the rest; one per class rejects the same share of
+    each."""
+
+    def __post_init__(self) -> None:
+        if self.class_max_ood_score is not None:
+            object.__setattr__(
+                self, "class_max_ood_score", tuple(float(v) for v in self.class_max_ood_score)
+            )
+
+    def threshold(self, nearest: int) -> float:
+        """The OOD threshold for an object whose nearest class Gaussian is ``nearest``."""
+        if self.class_max_ood_score is None:
+            return self.max_ood_score
+        return self.class_max_ood_score[nearest]
 
 
 class CategoryHead(nn.Module):
@@ -117,10 +141,11 @@ class CategoryHead(nn.Module):
             layers += [nn.Linear(d_in, d_out), nn.SiLU()]
         self.hidden = nn.Sequential(*layers)
         self.out = nn.Linear(cfg.hidden[-1], len(categories))
-        K, D, H = len(categories), cfg.feature_dim, cfg.hidden[-1]
+        K, D, H = len(categories) * cfg.components, cfg.feature_dim, cfg.hidden[-1]
         # Standardising the feature lets one learning rate suit channels of any range.
         self.register_buffer("feature_mean", torch.zeros(D))
         self.register_buffer("feature_std", torch.ones(D))
+        # Row k * components + c is component c of class k.
         self.register_buffer("class_mean", torch.zeros(K, H))
         self.register_buffer("class_precision", torch.eye(H).repeat(K, 1, 1))
         self.register_buffer("class_logdet", torch.zeros(K))
@@ -135,26 +160,41 @@ class CategoryHead(nn.Module):
 
     def ood_score(self, embedding: torch.Tensor) -> torch.Tensor:
         """Last hidden layer (B, H) -> (B,) min over classes of the Gaussian NLL (x2)."""
-        diff = embedding[:, None, :] - self.class_mean  # (B, K, H)
+        return self.ood_scores(embedding)[0]
+
+    def ood_scores(self, embedding: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Last hidden layer (B, H) -> ((B,) min over classes of the Gaussian NLL (x2),
+        (B,) index of that nearest class)."""
+        diff = embedding[:, None, :] - self.class_mean  # (B, K C, H)
         mahalanobis = torch.einsum("bkh,khg,bkg->bk", diff, self.class_precision, diff)
-        return (mahalanobis + self.class_logdet).amin(dim=-1)
+        score, nearest = (mahalanobis + self.class_logdet).min(dim=-1)
+        return score, nearest // self.cfg.components
 
     def fit_gaussians(
-        self, embedding: torch.Tensor, labels: torch.Tensor, *, shrinkage: float
+        self, embedding: torch.Tensor, labels: torch.Tensor, *, shrinkage: float, seed: int = 0
     ) -> None:
         """Class means and covariances of (B, H) embeddings with labels (B,); each covariance
-        shrunk towards its mean variance by ``shrinkage`` in [0, 1) so it inverts stably."""
-        H = embedding.shape[-1]
+        shrunk towards its mean variance by ``shrinkage`` in [0, 1) so it inverts stably.
+        With ``components`` > 1, each class's embeddings are split by k-means (seeded) and
+        each cluster gets its own Gaussian."""
+        H, C = embedding.shape[-1], self.cfg.components
+        generator = torch.Generator().manual_seed(seed)
         for k in range(len(self.categories)):
             e = embedding[labels == k].double()
-            if len(e) < 2:
+            if len(e) < 2 * C:
                 raise ValueError(f"category {self.categories[k]!r} has {len(e)} objects to fit")
-            mean = e.mean(0)
-            cov = (e - mean).T @ (e - mean) / (len(e) - 1)
-            cov = (1 - shrinkage) * cov + shrinkage * cov.trace() / H * torch.eye(H).double()
-            self.class_mean[k] = mean.float()
-            self.class_precision[k] = torch.linalg.inv(cov).float()
-            self.class_logdet[k] = torch.logdet(cov).float()
+            assign = _kmeans(e, C, generator) if C > 1 else torch.zeros(len(e), dtype=torch.long)
+            for c in range(C):
+                part = e[assign == c]
+                if len(part) < 2:  # an emptied cluster falls back to the whole class
+                    part = e
+                mean = part.mean(0)
+                cov = (part - mean).T @ (part - mean) / (len(part) - 1)
+                cov = (1 - shrinkage) * cov + shrinkage * cov.trace() / H * torch.eye(H).double()
+                row = k * C + c
+                self.class_mean[row] = mean.float()
+                self.class_precision[row] = torch.linalg.inv(cov).float()
+                self.class_logdet[row] = torch.logdet(cov).float()
 
     @torch.no_grad()
     def predict(self, feature: torch.Tensor) -> list[CategoryPrediction]:
@@ -162,11 +202,12 @@ class CategoryHead(nn.Module):
         embedding = self.embed(feature)
         cal = self.calibration
         probs = torch.softmax(self.out(embedding).double() / cal.temperature, dim=-1)
-        scores = self.ood_score(embedding).double()
+        scores, nearest = self.ood_scores(embedding)
         out = []
-        for p, score in zip(probs.tolist(), scores.tolist()):
+        for p, score, k in zip(probs.tolist(), scores.double().tolist(), nearest.tolist()):
             best = max(range(len(p)), key=p.__getitem__)
-            known = p[best] >= cal.min_confidence and score <= cal.max_ood_score
+            strange = score > cal.threshold(k)
+            known = p[best] >= cal.min_confidence and not strange
             out.append(
                 CategoryPrediction(
                     category=self.categories[best] if known else UNKNOWN,
@@ -174,9 +215,25 @@ class CategoryHead(nn.Module):
                     probabilities=dict(zip(self.categories, p)),
                     ood_score=score,
                     known=known,
+                    ood_rejected=strange,
                 )
             )
         return out
+
+
+def _kmeans(x: torch.Tensor, k: int, generator: torch.Generator, iterations: int = 25):
+    """(N,) cluster index of each row of ``x`` (N, H) under k-means, seeded (k-means++
+    initialisation)."""
+    centres = x[torch.randint(len(x), (1,), generator=generator)]
+    for _ in range(1, k):
+        d2 = torch.cdist(x, centres).min(dim=1).values ** 2
+        centres = torch.cat([centres, x[torch.multinomial(d2 / d2.sum(), 1, generator=generator)]])
+    for _ in range(iterations):
+        assign = torch.cdist(x, centres).argmin(dim=1)
+        for c in range(k):
+            if (assign == c).any():
+                centres[c] = x[assign == c].mean(0)
+    return torch.cdist(x, centres).argmin(dim=1)
 
 
 def fit_temperature(logits: torch.Tensor, labels: torch.Tensor) -> float:
@@ -297,6 +354,12 @@ def load_category_head(checkpoint: str | Path, model: RFMPoseModel) -> CategoryH
         stored = _Stored(**d)
         cfg = HeadConfig(**{**stored.head, "hidden": tuple(stored.head["hidden"])})
         calibration = Calibration(**stored.calibration)
+        per_class = calibration.class_max_ood_score
+        if per_class is not None and len(per_class) != len(stored.categories):
+            raise ValueError(
+                f"class_max_ood_score has {len(per_class)} entries for "
+                f"{len(stored.categories)} categories"
+            )
         if not calibration.temperature > 0 or not 0 <= calibration.min_confidence <= 1:
             raise ValueError(f"bad calibration {stored.calibration}")
         head = CategoryHead(cfg, stored.categories, calibration)

@@ -14,9 +14,11 @@ shapes get low confidence. Then:
 1. class Gaussians of the head's last hidden layer, from every training object (one fresh
    subsample each, no augmentation), for the OOD score;
 2. on the validation split's fit half (even instance indices, ``perception.category_eval``):
-   the temperature (NLL-optimal), and the OOD threshold at the (1 - ood_false_rejection)
-   quantile of those in-distribution objects' scores. No out-of-category shape is used
-   here: the fit-only outliers shape the head's training, never a threshold;
+   the temperature (NLL-optimal), and the OOD thresholds, one per class at the
+   (1 - ood_false_rejection) quantile of the scores of the in-distribution objects whose
+   nearest class Gaussian it is (a broad class scores its own members higher). No
+   out-of-category shape is used here: the fit-only outliers shape the head's training,
+   never a threshold;
 3. the head is written beside the checkpoint and scored on the report half (odd indices).
 
 The outlier views are read from ``outliers``, an ``.npz`` with ``points_cam`` (N, P, 3) metres
@@ -87,6 +89,8 @@ class TrainCategoryConfig:
     """Stream batches the feature standardisation is estimated from."""
     shrinkage: float = 0.01
     """Shrinkage of each class covariance towards its mean variance."""
+    components: int = 1
+    """Gaussians per class of the OOD score (k-means clusters of its embeddings)."""
     ood_false_rejection: float = 0.02
     """Share of in-distribution validation objects the OOD threshold rejects."""
     min_confidence: float = 0.5
@@ -108,7 +112,7 @@ class TrainCategoryConfig:
     """Show a progress bar."""
 
     def __post_init__(self) -> None:
-        counts = ("steps", "batch", "outlier_batch", "stats_batches", "num_threads")
+        counts = ("steps", "batch", "outlier_batch", "stats_batches", "num_threads", "components")
         bad = {name: getattr(self, name) for name in counts if getattr(self, name) < 1}
         if bad:
             raise ValueError(f"these options must be >= 1: {bad}")
@@ -129,6 +133,10 @@ class TrainCategoryConfig:
             ok = isinstance(value, (int, float)) and (lo < value or lo_ok and value == lo)
             if not (ok and (value < hi or hi_ok and value == hi)):
                 raise ValueError(f"{name} must be in [{lo:g}, {hi:g}], got {value!r}")
+
+
+MIN_CLASS_FIT = 50
+"""Fewest fit objects nearest to a class for it to get its own OOD threshold."""
 
 
 def _features(model: RFMPoseModel, points_cam: torch.Tensor, chunk: int = 512) -> torch.Tensor:
@@ -188,7 +196,9 @@ def run(cfg: TrainCategoryConfig) -> dict:
     outliers = read_outlier_points(cfg.outliers) if cfg.outliers is not None else None
     # Their own stream, so the known objects' order does not depend on the outliers.
     outlier_rng = np.random.default_rng([cfg.seed, 1])
-    head = CategoryHead(HeadConfig(model.cfg.encoder_dims[-1], tuple(cfg.hidden)), categories)
+    head = CategoryHead(
+        HeadConfig(model.cfg.encoder_dims[-1], tuple(cfg.hidden), cfg.components), categories
+    )
     batches = [next(stream).points_cam for _ in range(cfg.stats_batches)]
     sample = _features(model, torch.cat(batches))
     head.feature_mean.copy_(sample.mean(0))
@@ -227,7 +237,7 @@ def run(cfg: TrainCategoryConfig) -> dict:
     )
     with torch.no_grad():
         embedding = head.embed(_features(model, everything.points_cam))
-    head.fit_gaussians(embedding, everything.category, shrinkage=cfg.shrinkage)
+    head.fit_gaussians(embedding, everything.category, shrinkage=cfg.shrinkage, seed=cfg.seed)
     del everything, embedding
 
     fit = read_objects(cfg.val_dir, half="fit")
@@ -236,10 +246,17 @@ def run(cfg: TrainCategoryConfig) -> dict:
     labels = torch.tensor([categories.index(fit.categories[c]) for c in fit.category])
     with torch.no_grad():
         feature = _features(model, torch.from_numpy(np.stack(picks)))
-        logits, scores = head(feature), head.ood_score(head.embed(feature))
+        logits, (scores, nearest) = head(feature), head.ood_scores(head.embed(feature))
     temperature = fit_temperature(logits, labels)
-    threshold = float(torch.quantile(scores.double(), 1.0 - cfg.ood_false_rejection))
-    head.calibration = Calibration(temperature, cfg.min_confidence, threshold)
+    q = 1.0 - cfg.ood_false_rejection
+    threshold = float(torch.quantile(scores.double(), q))
+    # One threshold per nearest class, each at the same quantile of the fit objects that
+    # class is nearest to (the global one where a class is nearest to too few).
+    per_class = []
+    for k in range(len(categories)):
+        own = scores[nearest == k].double()
+        per_class.append(float(torch.quantile(own, q)) if len(own) >= MIN_CLASS_FIT else threshold)
+    head.calibration = Calibration(temperature, cfg.min_confidence, threshold, tuple(per_class))
 
     out = cfg.out if cfg.out is not None else cfg.checkpoint
     summary = {

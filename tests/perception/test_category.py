@@ -102,6 +102,29 @@ def test_low_confidence_or_high_ood_score_is_unknown():
     assert by_score[0].probabilities == free[0].probabilities
 
 
+def test_each_class_has_its_own_ood_threshold():
+    head = _head()
+    torch.manual_seed(0)
+    labels = torch.arange(60) % len(CATS)
+    centres = torch.randn(len(CATS), 16) * 6
+    feature = centres[labels] + torch.randn(60, 16)
+    head.fit_gaussians(head.embed(feature), labels, shrinkage=0.1)
+    scores, nearest = head.ood_scores(head.embed(feature))
+    assert len(set(nearest.tolist())) > 1
+    assert torch.equal(scores, head.ood_score(head.embed(feature)))
+    free = head.predict(feature)
+    # A threshold that rejects nothing for class 0 and everything for the others.
+    others = [-math.inf] * (len(CATS) - 1)
+    head.calibration = Calibration(1.0, 0.0, math.inf, (math.inf, *others))
+    judged = head.predict(feature)
+    for p, k in zip(judged, nearest.tolist()):
+        assert p.ood_rejected == (k != 0) and p.known == (k == 0)
+    assert any(p.known for p in judged) and not all(p.known for p in judged)
+    assert [p.ood_score for p in judged] == [p.ood_score for p in free]
+    # Stored as a list, read back as a tuple.
+    assert Calibration(1.0, 0.5, 2.0, [1.0, 2.0, 3.0]).class_max_ood_score == (1.0, 2.0, 3.0)
+
+
 def test_gaussians_score_far_embeddings_higher():
     head = _head()
     rng = np.random.default_rng(1)
@@ -224,6 +247,9 @@ def test_training_is_seeded_calibrates_and_evaluates(tmp_path, synthetic_splits,
     assert estimator.has_category_head
     assert summary["calibration"]["temperature"] > 0
     assert np.isfinite(summary["calibration"]["max_ood_score"])
+    per_class = summary["calibration"]["class_max_ood_score"]
+    assert len(per_class) == len(estimator.category_head.categories)
+    assert all(np.isfinite(per_class))
     result = evaluate_categories(estimator, val, {"noise": [_cloud(k) for k in range(4)]})
     counts = np.array(result["confusion"]["counts"])
     assert counts.sum() == result["num_objects"] > 0
@@ -269,3 +295,35 @@ def test_outlier_exposure_lowers_the_confidence_on_outliers_only(
     np.savez(tmp_path / "flat.npz", points_cam=np.zeros((4, 3), np.float32))
     with pytest.raises(ValueError, match=r"must be \(N, P, 3\)"):
         read_outlier_points(str(tmp_path / "flat.npz"))
+
+
+def test_several_gaussians_per_class_model_a_family_of_clusters():
+    """A class made of two far-apart clusters: one Gaussian per class calls the gap between
+    them ordinary, two per class call it strange."""
+    torch.manual_seed(0)
+    n = 200
+    labels = torch.arange(n) % len(CATS)
+    side = torch.where(torch.arange(n) // len(CATS) % 2 == 0, 1.0, -1.0)
+    feature = torch.randn(n, 16) * 0.3
+    # Class k: clusters at 30 + 20 k -+ 8 (positive, where SiLU is nearly the identity).
+    feature[:, 0] += 30.0 + 8.0 * side + 20.0 * labels
+    feature[:, 1:] += 10.0
+    gap = torch.full((1, 16), 10.0)
+    gap[0, 0] = 50.0  # between class 1's two clusters
+    scores = {}
+    for components in (1, 2):
+        head = CategoryHead(HeadConfig(16, hidden=(12, 8), components=components), CATS)
+        with torch.no_grad():
+            head.hidden[0].weight.copy_(torch.eye(12, 16))
+            head.hidden[0].bias.zero_()
+            head.hidden[2].weight.copy_(torch.eye(8, 12))
+            head.hidden[2].bias.zero_()
+        head.feature_std.fill_(1.0)
+        head.fit_gaussians(head.embed(feature), labels, shrinkage=0.1, seed=0)
+        with torch.no_grad():
+            inside = head.ood_score(head.embed(feature)).median()
+            scores[components] = float(head.ood_score(head.embed(gap))[0] - inside)
+        with torch.no_grad():
+            _, nearest = head.ood_scores(head.embed(feature))
+        assert torch.equal(nearest, labels)  # every object's nearest Gaussian is its class's
+    assert scores[2] > scores[1] + 10.0, scores
