@@ -89,6 +89,7 @@ LEARNED := $(BASELINES) no_ot=runs/ablation_no_ot
 results: $(STAMP)
 	$(VENV)/bin/flowgrasp bench
 	$(VENV)/bin/flowgrasp eval-pose --set clean --compare icp $(LEARNED) --candidates 10 30 100 --fusion-ablation --refine-ablation
+	$(VENV)/bin/flowgrasp eval-pose --set clean --nocs-mug-convention --json runs/eval_pose/clean_nocs_mug.json
 	$(VENV)/bin/flowgrasp eval-pose --set clean --checkpoint runs/baseline_score_diffusion --steps 50 --json runs/eval_pose/clean_score_diffusion_50steps.json
 	for m in euclid_fm score_diffusion; do $(VENV)/bin/flowgrasp eval-pose --set clean --checkpoint runs/baseline_$$m --fusion-ablation --json runs/eval_pose/clean_fusion_$$m.json || exit 1; done
 	for steps in 2 4; do $(VENV)/bin/flowgrasp eval-pose --set clean --compare $(BASELINES) --steps $$steps --json runs/eval_pose/clean_steps$$steps.json || exit 1; done
