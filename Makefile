@@ -82,7 +82,7 @@ baselines: $(STAMP)
 # dev_* sets and on seeds below that.
 HELDOUT_SEED := 1000000
 
-# Every figure of the README's results section (about an hour on two CPU cores, after
+# Every figure of the README's results section (1.5-2.5 h on two CPU cores, the ICP columns the slowest, after
 # `make model` has rendered the data and `make baselines` trained the comparisons).
 BASELINES := euclid_fm=runs/baseline_euclid_fm score_diffusion=runs/baseline_score_diffusion
 LEARNED := $(BASELINES) no_ot=runs/ablation_no_ot
