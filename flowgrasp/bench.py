@@ -65,6 +65,7 @@ def _pipeline_latency(cfg: BenchConfig) -> dict:
     failed plan returns early, so its time is not that of a grasp."""
     pipeline = Pipeline(PipelineConfig(checkpoint=cfg.checkpoint, planner=cfg.planner))
     est, plan, total, planned = [], [], [], 0
+    stages: dict[str, list[float]] = {stage: [] for stage in PLAN_STAGES}
     for k in range(cfg.scenes):
         seed = 10_000 + k
         scene = pipeline.new_scene(seed, kind="single")
@@ -79,6 +80,9 @@ def _pipeline_latency(cfg: BenchConfig) -> dict:
         if k == 0:  # the first call pays for lazy set-up (kinematics chain, caches)
             continue
         planned += isinstance(result, GraspPlan)
+        if isinstance(result, GraspPlan):  # a failure returns early: not a plan's stages
+            for stage in PLAN_STAGES:
+                stages[stage].append(result.timing_ms.get(stage, 0.0))
         est.append(perceived.timing_ms["estimate"])
         plan.append(plan_ms)
         total.append(perceived.timing_ms["estimate"] + plan_ms)
@@ -88,12 +92,24 @@ def _pipeline_latency(cfg: BenchConfig) -> dict:
         "estimate_plus_plan_ms": statistics.median(total),
         "scenes": len(total),
         "planned": planned,
+        "plan_stages_ms": {k: statistics.median(v) for k, v in stages.items() if v},
         "planner": cfg.planner,
         "perception": "predicted",
     }
 
 
 FRAME_STAGES = ("segment", "classify", "estimate", "perceive")
+PLAN_STAGES = (
+    "prior",
+    "samples",
+    "robustness",
+    "sweep",
+    "ik_pregrasp",
+    "ik_approach",
+    "fk_check",
+    "ik_lift",
+)
+"""The planner's stages (``GraspPlan.timing_ms``), in the order they run."""
 
 
 def _frame_perception(cfg: BenchConfig) -> dict:
@@ -165,6 +181,10 @@ def run(cfg: BenchConfig) -> int:
         f"| pick: estimate of one object (rendered scene) | {pipeline['estimate_ms']:.1f} |",
         f"| pick: plan one grasp ({pipeline['planner']}, IK included) "
         f"| {pipeline['plan_ms']:.1f} |",
+        *(
+            f"| pick: plan stage '{stage}' (median of the plans that found a grasp) | {ms:.1f} |"
+            for stage, ms in pipeline.get("plan_stages_ms", {}).items()
+        ),
         f"| pick: estimate + plan of one object | {pipeline['estimate_plus_plan_ms']:.1f} |",
     ]
     table = "\n".join(lines)

@@ -19,7 +19,8 @@ import contextlib
 import importlib.util
 import io
 import sys
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -86,6 +87,9 @@ class GraspIK:
     q_approach: np.ndarray
     q_lift: np.ndarray
     ok: np.ndarray
+    timing_ms: dict[str, float] = field(default_factory=dict)
+    """Milliseconds of the stages: 'ik_pregrasp', 'ik_approach' (the waypoint solve),
+    'fk_check' (the branch and straight-line checks), 'ik_lift'."""
 
     @property
     def q_pregrasp(self) -> np.ndarray:
@@ -236,7 +240,10 @@ class PandaKinematics:
             return GraspIK(
                 np.zeros((0, num_waypoints + 1, ARM_DOF)), np.zeros((0, ARM_DOF)), np.zeros(0, bool)
             )
+        timing: dict[str, float] = {}
+        tick = time.perf_counter()
         q_pre, ok_pre = self._solve(T_world_pregrasp, self._seeds(q_current, rng))
+        timing["ik_pregrasp"] = 1e3 * (time.perf_counter() - tick)
         cost_pre = np.where(ok_pre, np.linalg.norm(q_pre - q_current, axis=-1), np.inf)
         best_pre = np.argsort(cost_pre, axis=1, kind="stable")[:, :num_chained]
         q_pre = q_pre[rows[:, None], best_pre]
@@ -248,7 +255,10 @@ class PandaKinematics:
         step = T_world_grasp[:, None, :3, 3] - T_world_pregrasp[:, None, :3, 3]
         T_way[..., :3, 3] = T_world_pregrasp[:, None, :3, 3] + fractions[:, None] * step
         seeds = np.repeat(q_pre[:, None], num_waypoints, axis=1).reshape(-1, chained, ARM_DOF)
+        tick = time.perf_counter()
         q_way, ok_way = self._solve(T_way.reshape(-1, 4, 4), seeds)
+        timing["ik_approach"] = 1e3 * (time.perf_counter() - tick)
+        tick = time.perf_counter()
         q_way = q_way.reshape(num, num_waypoints, chained, ARM_DOF).transpose(0, 2, 1, 3)
         ok_way = ok_way.reshape(num, num_waypoints, chained).all(axis=1)
         q_path = np.concatenate([q_pre[:, :, None], q_way], axis=2)
@@ -260,8 +270,11 @@ class PandaKinematics:
         best = np.argmin(np.where(valid, cost, np.inf), axis=1)
         ok = valid[rows, best]
         q_path = q_path[rows, best]
+        timing["fk_check"] = 1e3 * (time.perf_counter() - tick)
 
+        tick = time.perf_counter()
         q_lift, ok_lift = self._solve(T_world_lift, q_path[:, [-1, 0]])
         lift_best = np.argmax(ok_lift, axis=1)
         ok &= ok_lift[rows, lift_best]
-        return GraspIK(q_approach=q_path, q_lift=q_lift[rows, lift_best], ok=ok)
+        timing["ik_lift"] = 1e3 * (time.perf_counter() - tick)
+        return GraspIK(q_approach=q_path, q_lift=q_lift[rows, lift_best], ok=ok, timing_ms=timing)

@@ -77,3 +77,7 @@ class GraspPlan:
     chosen: int
     """Index of the chosen candidate."""
     timing_ms: dict[str, float] = field(default_factory=dict)
+    """Milliseconds of the planner's stages: 'prior' (shape prior, templates and the
+    as-placed check), 'samples', 'robustness', 'sweep', 'score' (all so far, from the
+    start), 'ik_pregrasp', 'ik_approach', 'fk_check', 'ik_lift' (summed over the IK
+    batches), 'ik' (all of IK) and 'total'."""

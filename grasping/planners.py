@@ -251,6 +251,7 @@ class GraspPlanner:
             )
         plane = support_plane(table_plane_world, estimate_world)
         refusal = as_placed_refusal(templates, fused, plane, cfg.approach_distance)
+        timing["prior"] = 1e3 * (time.perf_counter() - start)
         if refusal:
             timing["score"] = 1e3 * (time.perf_counter() - start)
             return PlanFailure(
@@ -258,8 +259,10 @@ class GraspPlanner:
                 f"the {category} ({_cm(size)} cm) cannot be grasped as it lies: {refusal}",
                 timing_ms=timing,
             )
+        tick = time.perf_counter()
         generators, samples, weights = self._poses(estimate_world)
         points = _voxel_thin(np.asarray(scene_points_world, dtype=float).reshape(-1, 3), cfg.voxel)
+        timing["samples"] = 1e3 * (time.perf_counter() - tick)
         candidates = score_candidates(
             templates=templates,
             shape=shape,
@@ -270,6 +273,7 @@ class GraspPlanner:
             approach_distance=cfg.approach_distance,
             contact_tolerance=cfg.contact_tolerance,
             table_plane_world=plane,
+            timing=timing,
         )
         timing["score"] = 1e3 * (time.perf_counter() - start)
         downward = np.clip(-candidates.T_world_grasp[:, 2, 2], 0.0, 1.0)
@@ -316,6 +320,8 @@ class GraspPlanner:
                 rng=rng,
             )
             reachable[tried] = ik.ok
+            for stage, ms in ik.timing_ms.items():  # summed over the batches solved
+                timing[stage] = timing.get(stage, 0.0) + ms
             if ik.ok.any():
                 break
         timing["ik"] = 1e3 * (time.perf_counter() - ik_start)

@@ -15,6 +15,7 @@ Shapes: G templates, K generating poses, M pose samples, C candidates, N scene p
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Literal
 
@@ -234,6 +235,7 @@ def score_candidates(
     contact_tolerance: float = 0.015,
     max_upward: float = 0.35,
     table_plane_world: Plane | None = None,
+    timing: dict[str, float] | None = None,
 ) -> GraspCandidates:
     """Candidates from every template through every generating pose, scored.
 
@@ -250,6 +252,8 @@ def score_candidates(
             unit approach vector) come from under the object and are dropped unscored.
         table_plane_world: the support plane; candidates whose hand reaches below it
             (``meets_plane``) are dropped unscored. None: only the points count.
+        timing: where given, filled with the milliseconds of 'robustness' (the templates
+            through every sample) and 'sweep' (the hand's path against the points).
     """
     T_world_grasp, t_idx, s_idx = map_templates(templates, generators_T_world_obj)
     keep = T_world_grasp[:, 2, 2] <= max_upward
@@ -261,6 +265,7 @@ def score_candidates(
             plane_world=table_plane_world,
         )
     T_world_grasp, t_idx, s_idx = T_world_grasp[keep], t_idx[keep], s_idx[keep]
+    tick = time.perf_counter()
     robust = robustness(
         templates=templates,
         T_world_grasp=T_world_grasp,
@@ -270,12 +275,16 @@ def score_candidates(
         shape=shape,
         contact_tolerance=contact_tolerance,
     )
+    robust_done = time.perf_counter()
     collisions = swept_collisions(
         T_world_grasp=T_world_grasp,
         opening=templates.opening[t_idx],
         points_world=np.asarray(scene_points_world, dtype=float).reshape(-1, 3),
         approach_distance=approach_distance,
     )
+    if timing is not None:
+        timing["robustness"] = 1e3 * (robust_done - tick)
+        timing["sweep"] = 1e3 * (time.perf_counter() - robust_done)
     return GraspCandidates(
         T_world_grasp=T_world_grasp,
         template_index=t_idx,

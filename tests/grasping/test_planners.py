@@ -206,3 +206,23 @@ def test_planning_a_camera_frame_estimate_raises(kinematics) -> None:
         make_planner("robust", kinematics=kinematics).plan(
             cam, scene_points_world=_table(), q_current=HOME_Q, rng=np.random.default_rng(0)
         )
+
+
+def test_a_plan_times_each_stage_and_the_stages_add_up(kinematics: PandaKinematics) -> None:
+    from flowgrasp.bench import PLAN_STAGES
+
+    size, symmetry = CATEGORIES["mug"]
+    size = np.asarray(size)
+    rng = np.random.default_rng(3)
+    estimate = _spread_estimate("mug", size, symmetry, _upright(size), 0.3, rng)
+    plan = make_planner("robust", kinematics=kinematics).plan(
+        estimate, scene_points_world=_table(), q_current=HOME_Q, rng=rng
+    )
+    assert isinstance(plan, GraspPlan), plan
+    t = plan.timing_ms
+    assert set(PLAN_STAGES) <= set(t) and all(t[s] >= 0.0 for s in PLAN_STAGES)
+    # The scoring stages lie inside 'score', the IK stages inside 'ik', both inside 'total'.
+    assert t["prior"] + t["samples"] + t["robustness"] + t["sweep"] <= t["score"] + 1e-6
+    ik_stages = ("ik_pregrasp", "ik_approach", "fk_check", "ik_lift")
+    assert sum(t[s] for s in ik_stages) <= t["ik"] + 1e-6
+    assert t["score"] + t["ik"] <= t["total"] + 1e-6
