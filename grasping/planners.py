@@ -119,9 +119,18 @@ def oracle_estimate(
 
 
 def _voxel_thin(points: np.ndarray, voxel: float) -> np.ndarray:
+    """The first point of each occupied voxel, in input order."""
     if len(points) == 0:
         return points.reshape(0, 3)
-    _, first = np.unique(np.floor(points / voxel).astype(np.int64), axis=0, return_index=True)
+    cell = np.floor(points / voxel).astype(np.int64)
+    cell -= cell.min(axis=0)
+    dims = cell.max(axis=0) + 1
+    if float(np.prod(dims.astype(float))) < 2.0**62:
+        # One integer per voxel: a 1-D unique is many times faster than a row-wise one.
+        key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
+        _, first = np.unique(key, return_index=True)
+    else:  # points spread so far that the key would overflow
+        _, first = np.unique(cell, axis=0, return_index=True)
     return points[np.sort(first)]
 
 

@@ -226,3 +226,17 @@ def test_a_plan_times_each_stage_and_the_stages_add_up(kinematics: PandaKinemati
     ik_stages = ("ik_pregrasp", "ik_approach", "fk_check", "ik_lift")
     assert sum(t[s] for s in ik_stages) <= t["ik"] + 1e-6
     assert t["score"] + t["ik"] <= t["total"] + 1e-6
+
+
+def test_voxel_thinning_keeps_the_first_point_of_each_voxel_in_order() -> None:
+    from grasping.planners import _voxel_thin
+
+    rng = np.random.default_rng(5)
+    points = rng.uniform([-0.5, -0.5, -0.01], [0.5, 0.5, 0.3], (20_000, 3))
+    points = np.concatenate([points, points[:500] + 1e-4])  # repeats in occupied voxels
+    thin = _voxel_thin(points, 0.01)
+    cells = np.floor(points / 0.01).astype(np.int64)
+    _, first = np.unique(cells, axis=0, return_index=True)  # the row-wise reference
+    np.testing.assert_array_equal(thin, points[np.sort(first)])
+    assert len(np.unique(np.floor(thin / 0.01), axis=0)) == len(thin)  # one per voxel
+    assert _voxel_thin(np.zeros((0, 3)), 0.01).shape == (0, 3)
