@@ -30,5 +30,10 @@ def test_bench_reports_every_row_with_what_it_timed(tmp_path):
     assert frame["frames"] == 2 and frame["instances_found_median"] >= 4
     stages = ("segment", "classify", "estimate")
     assert frame["perceive_ms"] >= max(frame[f"{s}_ms"] for s in stages)
+    # The planner's stages: one median per stage, over the plans that found a grasp.
+    from flowgrasp.bench import PLAN_STAGES
+
+    assert list(result["pipeline"]["plan_stages_ms"]) == list(PLAN_STAGES)
+    assert sum(result["pipeline"]["plan_stages_ms"].values()) > 0.0
     rows = [line for line in out.with_suffix(".md").read_text().splitlines() if line[:2] == "| "]
-    assert len(rows) == 1 + 4 + 1 + 3 + 4 + 3
+    assert len(rows) == 1 + 4 + 1 + 3 + 4 + 3 + len(PLAN_STAGES)
