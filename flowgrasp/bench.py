@@ -183,7 +183,7 @@ def run(cfg: BenchConfig) -> int:
         f"| {pipeline['plan_ms']:.1f} |",
         *(
             f"| pick: plan stage '{stage}' (median of the plans that found a grasp) | {ms:.1f} |"
-            for stage, ms in pipeline.get("plan_stages_ms", {}).items()
+            for stage, ms in pipeline["plan_stages_ms"].items()
         ),
         f"| pick: estimate + plan of one object | {pipeline['estimate_plus_plan_ms']:.1f} |",
     ]

@@ -18,6 +18,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import torch
+
+from perception.metrics import geodesic_angle
+from perception.so3 import Exp
 
 BOXES = frozenset({"box"})
 """Categories whose surface is their bounding box: the ones refined."""
@@ -35,14 +39,6 @@ class BoxFit:
     """The same at the returned pose."""
     accepted: bool
     """Whether the refined pose replaced the input one."""
-
-
-def _exp_so3(w: np.ndarray) -> np.ndarray:
-    theta = float(np.linalg.norm(w))
-    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-    if theta < 1e-9:
-        return np.eye(3) + K
-    return np.eye(3) + np.sin(theta) / theta * K + (1.0 - np.cos(theta)) / theta**2 * K @ K
 
 
 def _face_residuals(q: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -101,13 +97,16 @@ def refine_box_pose(
         J = np.concatenate((np.cross(e, q), -e * scale), axis=1)
         H = J.T @ J
         step = -np.linalg.solve(H + damping * np.trace(H) / 6.0 * np.eye(6), J.T @ r)
-        R = R @ _exp_so3(step[:3])
+        R = R @ Exp(torch.from_numpy(step[:3])).numpy()
         t = t + R @ (step[3:] * scale)
         if np.linalg.norm(step) < 1e-7:
             break
     after = _trimmed_rms(_face_residuals((p - t) @ R, half)[0], keep)
-    turned = np.arccos(np.clip((np.trace(T0[:3, :3].T @ R) - 1.0) / 2.0, -1.0, 1.0))
-    if not (after < before and turned <= max_rotation_rad and np.all(np.isfinite(R))):
+    if not (
+        np.all(np.isfinite(R))
+        and after < before
+        and geodesic_angle(T0[:3, :3], R) <= max_rotation_rad
+    ):
         return BoxFit(T0.copy(), before, before, False)
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, t

@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from perception.baselines.hypotheses import exp_so3
 from perception.metrics import rotation_error
-from perception.refine import _exp_so3, refine_box_pose
+from perception.refine import refine_box_pose
 from perception.symmetry import Symmetry, symmetry_from_size
 
 
@@ -28,7 +29,7 @@ def _visible_surface(size: np.ndarray, T: np.ndarray, rng, n: int = 1500, noise:
 
 def _pose(rng, distance: float = 0.7) -> np.ndarray:
     T = np.eye(4)
-    T[:3, :3] = _exp_so3(rng.normal(size=3))
+    T[:3, :3] = exp_so3(rng.normal(size=3))
     T[:3, 3] = [rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), distance]
     return T
 
@@ -37,7 +38,7 @@ def _perturbed(T: np.ndarray, rng, degrees: float, metres: float) -> np.ndarray:
     axis = rng.normal(size=3)
     axis /= np.linalg.norm(axis)
     out = T.copy()
-    out[:3, :3] = T[:3, :3] @ _exp_so3(np.radians(degrees) * axis)
+    out[:3, :3] = T[:3, :3] @ exp_so3(np.radians(degrees) * axis)
     out[:3, 3] += metres * rng.normal(size=3) / np.sqrt(3)
     return out
 
