@@ -169,6 +169,7 @@ def render(
     T_world_cam: np.ndarray,
     *,
     light_direction: tuple[float, float, float] | None = None,
+    lighting=None,
 ) -> RGBD:
     """Render RGB, metric depth and instance segmentation with PyBullet's tiny renderer.
 
@@ -177,6 +178,8 @@ def render(
         intrinsics: image size and field of view.
         T_world_cam: (4, 4) camera pose, OpenCV convention.
         light_direction: direction towards the light (world frame); PyBullet's default if None.
+        lighting: an ``envs.appearance.Lighting`` (direction, strength, shadows), which
+            takes the place of ``light_direction``.
     """
     T_world_cam = np.asarray(T_world_cam, dtype=float)
     R = T_world_cam[:3, :3]
@@ -187,6 +190,8 @@ def render(
         math.degrees(intrinsics.fov_y), w / h, intrinsics.near, intrinsics.far
     )
     kwargs = {} if light_direction is None else {"lightDirection": list(light_direction)}
+    if lighting is not None:
+        kwargs = lighting.render_kwargs()
     _, _, rgba, zbuffer, seg = p.getCameraImage(
         w,
         h,

@@ -55,7 +55,12 @@ class EpisodeJob:
         return f"{self.column} episode {self.episode}, seed {self.seed}, {what}"
 
 
-LATER_OPTIONS = {"grasp_kinds": (), "min_robustness": 0.05, "colour_noise": "none"}
+LATER_OPTIONS = {
+    "grasp_kinds": (),
+    "min_robustness": 0.05,
+    "colour_noise": "none",
+    "camera": "ideal",
+}
 """Pipeline options newer than the first records, with the value they had before."""
 
 

@@ -37,6 +37,7 @@ from typing import Literal
 import numpy as np
 from tqdm import tqdm
 
+from envs.appearance import CameraName
 from envs.execute import ExecutionConfig
 from envs.heldout import seed_range_name
 from envs.object_sets import draw_indices
@@ -98,6 +99,9 @@ class EvalGraspConfig:
     contact_force: float = ExecutionConfig.contact_force
     """Net external force on the arm that stops a motion as a collision, N (a Panda's
     collision reflex: 20 N; 1 N reproduces the earlier stop)."""
+    camera: CameraName = "ideal"
+    """'ideal' (flat colours, one light) or 'realistic' (surface patterns, light and shadows,
+    exposure, white balance and colour noise: ``envs.appearance``)."""
     workers: int = 2
     """Worker processes (one PyBullet client and one estimator each)."""
     json: Path | None = None
@@ -199,6 +203,7 @@ def _pipeline_config(cfg: EvalGraspConfig, col: Column) -> PipelineConfig:
         min_robustness=cfg.min_robustness,
         cache_dir=cfg.cache_dir,
         contact_force=cfg.contact_force,
+        camera=cfg.camera,
     )
 
 

@@ -29,6 +29,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from envs.appearance import CameraName
 from envs.colour_sensor import ColourNoiseName
 from envs.heldout import seed_range_name
 from envs.placement import MAX_OBJECTS, SCENE_KINDS, SceneKind
@@ -67,6 +68,9 @@ class EvalPerceptionConfig:
     colour_noise: ColourNoiseName = "none"
     """The colour camera's noise on every frame (``envs.colour_sensor``): 'none', 'indoor'
     or 'dim'."""
+    camera: CameraName = "ideal"
+    """'ideal' (flat colours, one light) or 'realistic' (surface patterns, light and shadows,
+    exposure, white balance and colour noise: ``envs.appearance``)."""
     json: Path | None = None
     """Summary file; default runs/eval_perception/SCENE.json (records and table beside it)."""
     overwrite: bool = False
@@ -91,8 +95,10 @@ def run_fingerprint(cfg: EvalPerceptionConfig) -> dict:
     """Every setting that decides a frame's record (the colour noise only when there is
     some, so records of exact renders keep their fingerprint)."""
     colour = {} if cfg.colour_noise == "none" else {"colour_noise": cfg.colour_noise}
+    camera = {} if cfg.camera == "ideal" else {"camera": cfg.camera}
     return {
         **colour,
+        **camera,
         "scene": cfg.scene,
         "objects": cfg.objects if cfg.scene != "single" else 1,
         "seed": cfg.seed,
@@ -253,6 +259,7 @@ def run(cfg: EvalPerceptionConfig) -> int:
                 checkpoint=cfg.checkpoint,
                 num_candidates=cfg.num_candidates,
                 colour_noise=cfg.colour_noise,
+                camera=cfg.camera,
             )
         )
         for name in PERCEPTIONS

@@ -11,9 +11,11 @@ pipeline has no oracle branches:
   categories; reported as its own column, never the default.
 
 Both fit the table plane from the depth (planning needs it in either case), and both ignore
-the robot's own pixels: the robot knows its body (a real one renders its model at its joint
-state); the simulator's mask of the Panda stands in for that self-filter, nothing else of
-the simulator's truth is read at run time by ``PredictedPerception``.
+the robot's own pixels: the robot knows its body, and its pixels are those whose depth
+points lie on its model at the joint angles it reports (``envs.arm_pixels``).
+``PredictedPerception`` sees the frame as a camera gives it (``camera_frame``: a
+``perception.capture.Capture`` of colour, depth, intrinsics and pose, no segmentation
+buffer); nothing of the simulator's truth is read at run time.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from perception.category import UNKNOWN
 if TYPE_CHECKING:
     from envs.camera import RGBD
     from envs.scene import TabletopScene
+    from perception.capture import Capture
     from perception.estimator import PoseEstimator
 
 PerceptionName = Literal["predicted", "oracle"]
@@ -71,10 +74,25 @@ class Found:
 
 
 def robot_pixels(rgbd: RGBD, scene: TabletopScene) -> np.ndarray:
-    """(H, W) bool, the pixels of the robot's own body (its self-filter)."""
+    """(H, W) bool, the pixels of the robot's own body (its self-filter): those whose depth
+    point lies on the robot's model at its joint state, never the simulator's mask."""
+    from envs.arm_pixels import panda_pixels
+
     if scene.panda is None:
         return np.zeros(rgbd.depth.shape, dtype=bool)
-    return rgbd.seg == scene.panda.body_id
+    return panda_pixels(rgbd.depth, rgbd.intrinsics.K, rgbd.T_world_cam, scene.panda)
+
+
+def camera_frame(rgbd: RGBD) -> Capture:
+    """What the camera gives of a rendered frame: colour, depth, intrinsics and its pose
+    (the simulator's segmentation is left behind)."""
+    from perception.capture import Capture, Intrinsics
+
+    c = rgbd.intrinsics
+    intrinsics = Intrinsics(fx=c.fx, fy=c.fy, cx=c.cx, cy=c.cy, width=c.width, height=c.height)
+    return Capture(
+        color=rgbd.rgb, depth=rgbd.depth, intrinsics=intrinsics, T_world_cam=rgbd.T_world_cam
+    )
 
 
 def _segment(rgbd: RGBD, ignore: np.ndarray):
@@ -111,15 +129,28 @@ class PredictedPerception:
         self.classifier = classifier
 
     def find(self, rgbd: RGBD, scene: TabletopScene, generator=None) -> Found:
+        """The instances of ``rgbd`` seen as a camera gives it; ``scene`` is read for the
+        robot's joint state alone (its self-filter)."""
+        import time
+
+        tick = time.perf_counter()
+        ignore = robot_pixels(rgbd, scene)
+        self_filter_ms = 1e3 * (time.perf_counter() - tick)
+        found = self.find_in(camera_frame(rgbd), ignore, generator)
+        found.timing_ms = {"self_filter": self_filter_ms, **found.timing_ms}
+        return found
+
+    def find_in(self, frame: Capture, ignore: np.ndarray, generator=None) -> Found:
+        """The instances of a camera ``frame``, never an object in the ``ignore`` pixels
+        ((H, W) bool: the robot's own)."""
         from perception.frame import find_instances
 
-        ignore = robot_pixels(rgbd, scene)
         seg, found, timing = find_instances(
             self.classifier,
-            depth=rgbd.depth,
-            K=rgbd.intrinsics.K,
-            color=rgbd.rgb,
-            T_world_cam=rgbd.T_world_cam,
+            depth=frame.depth,
+            K=frame.intrinsics.K,
+            color=frame.color,
+            T_world_cam=frame.T_world_cam,
             ignore=ignore,
             generator=generator,
         )
@@ -130,7 +161,7 @@ class PredictedPerception:
         return Found(
             labels=seg.labels,
             instances=instances,
-            plane_world=_plane_world(seg.plane_cam, rgbd.T_world_cam),
+            plane_world=_plane_world(seg.plane_cam, frame.T_world_cam),
             reason=seg.reason,
             ignore=ignore,
             timing_ms=timing,

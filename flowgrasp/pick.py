@@ -13,6 +13,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from envs.appearance import CameraName
 from envs.categories import get_category
 from flowgrasp.options import check_output_file, check_seed
 from flowgrasp.perceivers import PerceptionName
@@ -63,6 +64,9 @@ class PickConfig:
     contact_force: float = PipelineConfig.contact_force
     """Net external force on the arm that stops a motion as a collision, N (a Panda's
     collision reflex: 20 N)."""
+    camera: CameraName = "ideal"
+    """'ideal' (flat colours, one light) or 'realistic' (surface patterns, light and shadows,
+    exposure, white balance and colour noise: ``envs.appearance``)."""
     view: bool = False
     """Serve the viser web UI while the pick runs."""
     port: int = 8080
@@ -99,6 +103,7 @@ class PickConfig:
             grasp_kinds=self.grasp_kinds,
             cache_dir=self.cache_dir,
             contact_force=self.contact_force,
+            camera=self.camera,
         )
 
 

@@ -24,9 +24,10 @@ from typing import Literal
 import numpy as np
 import torch
 
+from envs.appearance import CameraName, make_camera_model, paint
 from envs.camera import RGBD, CameraIntrinsics, ViewpointSampler, render
 from envs.categories import CATEGORIES, CATEGORY_NAMES, instance_seed, make_instance
-from envs.colour_sensor import ColourNoiseName, make_colour_noise
+from envs.colour_sensor import ColourNoise, ColourNoiseName, make_colour_noise
 from envs.execute import (
     ExecutionConfig,
     ExecutionResult,
@@ -110,8 +111,12 @@ class PipelineConfig:
     depth_noise: bool = True
     """Apply the depth sensor model to the rendered depth."""
     colour_noise: ColourNoiseName = "none"
-    """The colour camera's noise (``envs.colour_sensor``): 'none' (the exact render),
-    'indoor' or 'dim'."""
+    """The colour camera's noise (``envs.colour_sensor``): 'none' (the exact render, or
+    'indoor' with the realistic camera), 'indoor' or 'dim'."""
+    camera: CameraName = "ideal"
+    """'ideal' (flat colours under one light) or 'realistic' (``envs.appearance``: surface
+    patterns, light and shadows, exposure and white balance, and at least the 'indoor'
+    colour noise)."""
     sensor: SensorName = DEFAULT_SENSOR
     """Depth model: 'd435', 'd415' (``envs.sensor.DepthSensor``) or 'simple' (the older
     ``envs.camera.DepthNoise``); see docs/sensor.md."""
@@ -164,6 +169,7 @@ class PipelineConfig:
             )
         make_depth_model(self.sensor)  # an unknown name fails when the config is made
         make_colour_noise(self.colour_noise)
+        make_camera_model(self.camera)
         if self.estimator == "oracle" and self.perception != "oracle":
             raise ValueError(
                 "the oracle estimator reads the true poses of the scene's objects, so it "
@@ -413,15 +419,23 @@ class Pipeline:
     def observe(
         self, scene: TabletopScene, T_world_cam: np.ndarray, rng: np.random.Generator
     ) -> RGBD:
-        """Render the camera's frame (through the depth sensor model, if configured)."""
-        rgbd = render(scene.client, self.intrinsics, T_world_cam)
+        """Render the camera's frame: its colour through the camera model and the colour
+        noise, its depth through the depth sensor model, as configured."""
+        camera = make_camera_model(self.config.camera)
         colour = make_colour_noise(self.config.colour_noise)
+        if camera is not None and colour is None:
+            colour = ColourNoise.indoor()
+        # A stream of its own (spawned, not drawn from ``rng``): the depth noise and every
+        # later draw stay what they are whatever the colour side draws.
+        look = None
         if colour is not None:
-            # A stream of its own (spawned, not drawn from ``rng``): the depth noise and
-            # every later draw stay what they are without colour noise.
-            rgbd.rgb = colour.apply(
-                rgbd.rgb, np.random.default_rng(rng.bit_generator.seed_seq.spawn(1)[0])
-            )
+            look = np.random.default_rng(rng.bit_generator.seed_seq.spawn(1)[0])
+        lighting = camera.lighting(look) if camera is not None else None
+        rgbd = render(scene.client, self.intrinsics, T_world_cam, lighting=lighting)
+        if camera is not None:
+            rgbd.rgb = paint(rgbd, scene, camera, look)
+        if colour is not None:
+            rgbd.rgb = colour.apply(rgbd.rgb, look)
         if self.config.depth_noise:
             model = make_depth_model(self.config.sensor)
             rgbd.depth = model.apply(rgbd.depth, rng, intrinsics=self.intrinsics)

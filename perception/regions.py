@@ -145,6 +145,9 @@ def merge_fragments(
     valid: np.ndarray,
     K: np.ndarray,
     cfg: SegmentationConfig,
+    *,
+    apart: set[tuple[int, int]] = frozenset(),
+    geometric: bool = False,
 ) -> np.ndarray:
     """Merge pieces of one object, drop what stays under ``min_pixels`` valid-depth pixels,
     and relabel 1..K by decreasing size.
@@ -160,6 +163,16 @@ def merge_fragments(
         chroma: (H, W, 3) chromaticities.
         valid: (H, W) bool, pixels with depth (only they count and carry points).
         K: (3, 3) camera matrix.
+        apart: pairs of piece ids that a crease separates where they touch
+            (``creases.crease_components``): never merged as hidden from each other.
+        geometric: pieces that colour did not separate (``creases``), so that like
+            colour says little: bordering pieces merge only if the bigger one borders at
+            least ``merge_enclosed`` of the smaller one's outline (``_enclosure``: a mug's
+            inside, seen over its rim, is all but surrounded by the outside; an object
+            behind another of its colour is not), a fragment is at most ``crease_fragment``
+            of the other (a handle; a can beside a box is more), neither needs the other's
+            colour (a label's), and pieces hidden from each other merge only if their
+            colours agree and something nearer does hide part of the way between them.
     """
     flat = labels.ravel()
     num = int(flat.max())
@@ -181,6 +194,7 @@ def merge_fragments(
     bordering = _bordering(labels, cfg.merge_border)
     trees: dict[int, cKDTree] = {}
     reach = max(cfg.merge_border_distance, cfg.merge_distance, cfg.merge_hidden_distance)
+    fragment = cfg.crease_fragment if geometric else cfg.merge_fraction
 
     def members(k: int) -> np.ndarray:
         return pts[starts[k] : starts[k + 1]]
@@ -189,7 +203,8 @@ def merge_fragments(
         small = int(keep[i])
         bigger = keep[:i]
         best, best_gap = -1, np.inf
-        for big in bigger[l1(mean[bigger], mean[small]) <= cfg.merge_colour].tolist():
+        alike = l1(mean[bigger], mean[small]) <= cfg.merge_colour
+        for big in (bigger if geometric else bigger[alike]).tolist():
             if big not in trees:
                 trees[big] = cKDTree(members(big), balanced_tree=False, compact_nodes=False)
             gap, j = trees[big].query(members(small), distance_upper_bound=min(reach, best_gap))
@@ -202,10 +217,19 @@ def merge_fragments(
             # own (a handle), which must be much smaller; pieces of one object that
             # something in front cuts apart are further still.
             if (
-                ((small, big) in bordering and d < cfg.merge_border_distance)
-                or (sizes[small] <= cfg.merge_fraction * sizes[big] and d < cfg.merge_distance)
+                (
+                    (small, big) in bordering
+                    and d < cfg.merge_border_distance
+                    and (
+                        not geometric
+                        or _enclosure(labels, small, big, cfg.merge_border) >= cfg.merge_enclosed
+                    )
+                )
+                or (sizes[small] <= fragment * sizes[big] and d < cfg.merge_distance)
                 or (
                     d < cfg.merge_hidden_distance
+                    and (small, big) not in apart
+                    and (not geometric or l1(mean[big], mean[small]) <= cfg.merge_colour)
                     and _hidden_between(
                         members(small)[nearest],
                         members(big)[j[nearest]],
@@ -213,6 +237,7 @@ def merge_fragments(
                         labels,
                         xyz,
                         K,
+                        occluded=geometric,
                     )
                 )
             ):
@@ -242,9 +267,11 @@ def _hidden_between(
     xyz: np.ndarray,
     K: np.ndarray,
     samples: int = 9,
+    occluded: bool = False,
 ) -> bool:
     """Whether the segment from point ``a`` to ``b`` ((3,), metres) is hidden behind
-    something nearer wherever it does not run over the two pieces ``pair`` themselves."""
+    something nearer wherever it does not run over the two pieces ``pair`` themselves
+    (with ``occluded``, somewhere at least: two pieces touching are not hidden apart)."""
     h, w = labels.shape
     t = np.linspace(0.1, 0.9, samples)[:, None]
     q = a[None, :] * (1 - t) + b[None, :] * t
@@ -258,7 +285,25 @@ def _hidden_between(
     # A pixel of another instance without depth (dropout at its silhouette) counts as in
     # front: visible table between the two pieces is what must stop the merge.
     nearer = (seen > 0) & (seen < q[:, 2] - 0.01)
-    return bool(np.all(np.isin(label, pair) | nearer | ((label > 0) & (seen == 0))))
+    own = np.isin(label, pair)
+    if occluded and own.all():
+        return False
+    return bool(np.all(own | nearer | ((label > 0) & (seen == 0))))
+
+
+def _enclosure(labels: np.ndarray, small: int, big: int, radius: int) -> float:
+    """Share of piece ``small``'s outline pixels with a pixel of piece ``big`` at most
+    ``radius`` pixels away (in u and in v)."""
+    v, u = np.nonzero(labels == small)
+    h, w = labels.shape
+    v0, v1 = max(0, v.min() - radius - 1), min(h, v.max() + radius + 2)
+    u0, u1 = max(0, u.min() - radius - 1), min(w, u.max() + radius + 2)
+    crop = labels[v0:v1, u0:u1]
+    mine = (crop == small).astype(np.uint8)
+    outline = (mine > 0) & (cv2.erode(mine, np.ones((3, 3), np.uint8), borderValue=0) == 0)
+    kernel = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    near = cv2.dilate((crop == big).astype(np.uint8), kernel) > 0
+    return float((outline & near).sum()) / max(int(outline.sum()), 1)
 
 
 def _bordering(labels: np.ndarray, radius: int) -> set[tuple[int, int]]:

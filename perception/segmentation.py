@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from perception.creases import crease_components
 from perception.plane import fit_table_plane, signed_distance, table_region
 from perception.regions import (
     chroma_tolerance,
@@ -73,6 +74,35 @@ class SegmentationConfig:
     """Colour links tolerate this many standard deviations of the colour sensor's noise on
     top of ``colour_jump`` (the noise is measured on each frame, ``regions.colour_noise``;
     a render has none, so the renders' segmentation is unchanged)."""
+    grouping: str = "colour"
+    """How candidate pixels are grouped into objects: 'colour' (neighbours linked unless a
+    3D or a chromaticity jump separates them, ``regions.label_components``) or 'creases'
+    (surface patches joined unless a concave crease separates them, colour a soft cue:
+    ``creases.crease_components``)."""
+    step_min: float = 0.006
+    """'creases': a step between neighbours longer than this, metres, ..."""
+    step_ratio: float = 3.0
+    """... and this many times longer than the steps on either side of it is cut: one
+    surface seen past another's edge (a slanted surface's steps are all long)."""
+    patch_pixels: int = 5
+    """'creases': the side of the square cells that cut the surface into patches, pixels."""
+    patch_min_points: int = 8
+    """'creases': a patch with fewer points has no plane; it joins a neighbour."""
+    crease_angle: float = math.radians(20.0)
+    """'creases': touching patches of like colour are cut apart where their surface bends
+    concavely by more than this, rad (a bowl's inside bends ~10-15 deg between patches)."""
+    colour_crease_angle: float = math.radians(10.0)
+    """'creases': ... and patches of unlike colour where it bends by more than this, rad."""
+    convex_tolerance: float = 0.1
+    """'creases': a junction is convex when each patch's centre lies behind the other's
+    plane, or in front by at most this times their distance (depth noise), ratio."""
+    crease_radius: float = 0.03
+    """'creases': ... and in either case by more than their distance over this radius: a
+    smooth concave surface of this radius or more (a bowl's or a mug's inside) is no
+    crease, metres ..."""
+    smooth_bend: float = math.radians(40.0)
+    """... up to this bend at most, rad (patches far apart are as often two surfaces, one
+    seen past the other, as one surface seen at a grazing angle)."""
     min_above_fraction: float = 0.3
     """An instance keeps only if this share of its pixels stands above ``min_height`` (the
     rest are its base, in the table's noise but not of the table's colour)."""
@@ -88,6 +118,13 @@ class SegmentationConfig:
     merge_border_distance: float = 0.05
     """Bordering pieces merge if their points come this close, metres (a mug's inside,
     cut from its outside at the rim, lies 1-3 cm from the outside's visible points)."""
+    merge_enclosed: float = 0.5
+    """'creases': bordering pieces merge only if the bigger borders this share of the smaller
+    one's outline (a mug's inside is surrounded by its rim; another object of its colour
+    behind it is not: ``regions.merge_fragments``)."""
+    crease_fragment: float = 0.25
+    """'creases': the fraction of another piece's pixels a fragment of it has at most (see
+    ``merge_fraction``; a handle is 5-20% of its mug, another object beside one is more)."""
     merge_fraction: float = 0.5
     """A piece of at most this fraction of another's pixels is a fragment of it ..."""
     merge_distance: float = 0.02
@@ -208,12 +245,17 @@ def segment(
     )
     # Whatever connects to something taller than any object (the robot's arm) is not one.
     tall = usable & (height >= cfg.max_height)
-    labels = label_components(xyz, chroma, tolerance, above, base, tall, K[0, 0], cfg)
+    apart: set[tuple[int, int]] = set()
+    if cfg.grouping == "creases":
+        labels, apart = crease_components(xyz, chroma, tolerance, above, base, tall, K[0, 0], cfg)
+    else:
+        labels = label_components(xyz, chroma, tolerance, above, base, tall, K[0, 0], cfg)
     labels = fill_dropout(
         labels, ~valid & ~ignore, chroma, tolerance, cfg.colour_jump, cfg.fill_passes
     )
     t2 = time.perf_counter()
-    labels = merge_fragments(labels, xyz, chroma, valid, K, cfg)
+    geometric = cfg.grouping == "creases"
+    labels = merge_fragments(labels, xyz, chroma, valid, K, cfg, apart=apart, geometric=geometric)
     timing["components"] = 1e3 * (t2 - t1)
     timing["merge"] = 1e3 * (time.perf_counter() - t2)
     instances = []

@@ -84,6 +84,34 @@ def test_predicted_perception_reads_nothing_of_the_scene_but_the_robot():
         scene.close()
 
 
+def test_a_garbage_segmentation_buffer_changes_nothing_the_predicted_perception_finds():
+    # The simulator's body ids shifted by 60 pixels (the robot's among them): a perception
+    # that read them anywhere (the robot's self-filter included) would find other masks.
+    pipeline = Pipeline(PipelineConfig())
+    seed = 6
+    scene = pipeline.new_scene(seed, kind="clutter", num_objects=4)
+    try:
+        rgbd = pipeline.observe(scene, pipeline.camera_pose(seed, 0), np.random.default_rng(0))
+        assert (rgbd.seg == scene.panda.body_id).sum() > 500, "the robot should be in view"
+        clean = pipeline.perceive_frame(scene, rgbd, torch.Generator().manual_seed(0))
+        rgbd.seg = np.roll(rgbd.seg, 60, axis=1)
+        garbage = pipeline.perceive_frame(scene, rgbd, torch.Generator().manual_seed(0))
+        assert len(clean.objects) >= 3
+        np.testing.assert_array_equal(clean.found.labels, garbage.found.labels)
+        np.testing.assert_array_equal(clean.found.ignore, garbage.found.ignore)
+        for a, b in zip(clean.objects, garbage.objects, strict=True):
+            assert a.category == b.category
+            np.testing.assert_array_equal(a.estimate.T_cam_obj, b.estimate.T_cam_obj)
+        # The self-filter is the robot's model: it finds the robot's pixels with depth.
+        robot = (np.roll(rgbd.seg, -60, axis=1) == scene.panda.body_id) & (rgbd.depth > 0)
+        ignore = clean.found.ignore
+        assert (ignore & robot).sum() >= 0.97 * robot.sum()
+        objects = np.isin(np.roll(rgbd.seg, -60, axis=1), [o.body_id for o in scene.objects])
+        assert not (ignore & objects).any()
+    finally:
+        scene.close()
+
+
 def test_obstacles_are_the_observed_points_without_the_target_and_the_robot():
     pipeline = Pipeline(PipelineConfig(perception="oracle"))
     seed = 5

@@ -14,7 +14,7 @@ from envs.camera import CameraIntrinsics, ViewpointSampler, look_at, render
 from envs.categories import CATEGORY_NAMES, instance_seed, make_instance
 from envs.scene import TABLE_TOP_Z, SceneConfig, TabletopScene
 from envs.sensor import DEFAULT_SENSOR, make_depth_model
-from envs.transforms import apply, invert, make_T
+from envs.transforms import apply, invert, make_T, rot_z
 from perception.regions import chromaticity
 from perception.segmentation import SegmentationConfig, segment
 from perception.segmentation_metrics import instance_metrics, match_instances
@@ -204,3 +204,84 @@ def test_a_cameras_colour_noise_does_not_break_objects_apart(scene, sigma, shade
     m = instance_metrics(_segment(noisy, depth, T_world_cam, robot).labels, gt)
     assert m["num_gt"] == 3 and m["num_pred"] == 3, m
     assert m["recall"] == 1.0 and m["precision"] == 1.0 and min(m["matched_iou"]) > 0.85, m
+
+
+CREASES = SegmentationConfig(grouping="creases")
+
+
+def _painted_frame(scene, T_world_cam, seed, weights):
+    """``_frame`` with every object's pattern of ``weights`` painted on and a camera's colour
+    noise (the realistic camera's 'indoor' level)."""
+    from envs.appearance import CameraModel, paint
+    from envs.colour_sensor import ColourNoise
+
+    frame = render(scene.client, INTRINSICS, T_world_cam)
+    rgb = paint(frame, scene, CameraModel(pattern_weights=weights), np.random.default_rng(seed))
+    color, depth, gt, robot = _frame(scene, T_world_cam, seed)
+    return ColourNoise.indoor().apply(rgb, np.random.default_rng(seed + 1)), depth, gt, robot
+
+
+VIEWS = (
+    look_at([0.95, 0.25, 0.45], [0.5, 0.0, 0.03]),
+    look_at([0.5, -0.45, 0.6], [0.5, 0.0, 0.03]),
+    look_at([0.85, -0.3, 0.7], [0.5, 0.0, 0.03]),
+)
+
+
+@pytest.mark.parametrize("kind", ["label", "stripes", "print"])
+def test_a_printed_box_is_one_object_by_its_creases_and_pieces_by_its_colours(scene, kind):
+    from envs.categories import box_instance
+
+    weights = {"label": (0, 1, 0, 0), "stripes": (0, 0, 1, 0), "print": (0, 0, 0, 1)}[kind]
+    box = box_instance((0.12, 0.1, 0.08), rgba=(0.3, 0.55, 0.75, 1))
+    scene.reset(None)
+    scene.add_object(box, make_T(rot_z(0.3), [0.5, 0.0, TABLE_TOP_Z + 0.04 + 5e-4]))
+    split = 0
+    for seed, T_world_cam in enumerate(VIEWS):
+        color, depth, gt, robot = _painted_frame(scene, T_world_cam, seed, weights)
+        by_creases = segment(
+            color, depth, INTRINSICS.K, T_world_cam=T_world_cam, ignore=robot, config=CREASES
+        )
+        m = instance_metrics(by_creases.labels, gt)
+        assert m["num_pred"] == 1 and m["true_positives"] == 1, (seed, m)
+        assert min(m["matched_iou"]) > 0.9
+        split += len(_segment(color, depth, T_world_cam, robot).instances) > 1
+    assert split >= 2, "colour links alone should cut the pattern into pieces"
+
+
+def test_touching_cans_of_one_colour_are_two_objects_by_their_crease(scene):
+    import dataclasses
+
+    blue = (0.3, 0.55, 0.75, 1)
+    cans = [
+        dataclasses.replace(make_instance("can", instance_seed("test", i)), rgba=blue)
+        for i in (1, 2)
+    ]
+    radii = [0.5 * c.size[0] for c in cans]
+    _place_upright(scene, cans, [0.5, 0.5], [-radii[0], radii[1]])
+    merged_by_colour = 0
+    for seed, T_world_cam in enumerate(VIEWS):
+        color, depth, gt, robot = _painted_frame(scene, T_world_cam, seed, (1, 0, 0, 0))
+        by_creases = segment(
+            color, depth, INTRINSICS.K, T_world_cam=T_world_cam, ignore=robot, config=CREASES
+        )
+        m = instance_metrics(by_creases.labels, gt)
+        assert m["num_gt"] == 2 and m["num_pred"] == 2 and m["true_positives"] == 2, (seed, m)
+        merged_by_colour += len(_segment(color, depth, T_world_cam, robot).instances) < 2
+    assert merged_by_colour == len(VIEWS)
+
+
+@pytest.mark.parametrize("sigma", [4.0, 8.0])
+def test_dark_boxes_under_colour_noise_stay_three_by_their_creases_too(scene, sigma):
+    from envs.categories import box_instance
+
+    rgbas = [(0.15, 0.1, 0.08, 1), (0.08, 0.14, 0.1, 1), (0.1, 0.1, 0.16, 1)]
+    boxes = [box_instance((0.12, 0.08, 0.06), rgba=rgba) for rgba in rgbas]
+    _place_upright(scene, boxes, [0.45, 0.55, 0.5], [-0.12, 0.0, 0.12])
+    T_world_cam = look_at([0.95, 0.25, 0.45], [0.5, 0.0, 0.03])
+    color, depth, gt, robot = _frame(scene, T_world_cam, 1)
+    noise = np.random.default_rng(int(sigma)).normal(0.0, sigma, color.shape)
+    noisy = np.clip(color + noise, 0, 255).astype(np.uint8)
+    seg = segment(noisy, depth, INTRINSICS.K, T_world_cam=T_world_cam, ignore=robot, config=CREASES)
+    m = instance_metrics(seg.labels, gt)
+    assert m["num_pred"] == 3 and m["recall"] == 1.0 and min(m["matched_iou"]) > 0.85, m
