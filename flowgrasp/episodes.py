@@ -60,6 +60,7 @@ LATER_OPTIONS = {
     "min_robustness": 0.05,
     "colour_noise": "none",
     "camera": "ideal",
+    "segmenter": "colour",
 }
 """Pipeline options newer than the first records, with the value they had before."""
 

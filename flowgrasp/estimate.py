@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from flowgrasp.options import check_output_file, check_seed
+from perception.segmentation import Grouping
 from perception.shipped import SHIPPED_CHECKPOINT
 
 
@@ -34,9 +35,14 @@ class EstimateConfig:
     """Write the colour image with the projected boxes and axes here (PNG)."""
     samples: bool = False
     """Include every pose sample and its log-likelihood in the JSON."""
-    use_mask: bool = True
-    """Use the capture's mask.png / categories.json when it has them (else segment and
-    classify anyway)."""
+    use_mask: bool = False
+    """Take the instances and categories from the capture's mask.png / categories.json
+    (an explicit choice; by default the frame is segmented and classified, as a camera's
+    frame must be, and the output says which)."""
+    segmenter: Grouping = "creases"
+    """How the frame is segmented: 'creases' (surfaces cut at concave creases, colour a soft
+    cue: what a camera's frames of printed objects need) or 'colour' (links cut at colour
+    jumps: flat-coloured renders); ``perception.segmentation``."""
     checkpoint: Path = SHIPPED_CHECKPOINT
     """Estimator checkpoint (its category head beside it)."""
     num_candidates: int = 50
@@ -72,6 +78,7 @@ def estimate_capture(cfg: EstimateConfig):
     from perception.category import UNKNOWN
     from perception.estimator import PoseEstimator
     from perception.frame import estimate_frame
+    from perception.segmentation import SegmentationConfig
 
     capture = read_capture(cfg.capture)
     estimator = PoseEstimator.from_checkpoint(cfg.checkpoint)
@@ -95,11 +102,14 @@ def estimate_capture(cfg: EstimateConfig):
         T_world_cam=capture.T_world_cam,
         num_candidates=cfg.num_candidates,
         generator=torch.Generator().manual_seed(cfg.seed),
+        config=SegmentationConfig(grouping=cfg.segmenter),
     )
     return capture, result
 
 
-def result_json(capture, result, *, samples: bool, use_mask: bool = True) -> dict:
+def result_json(
+    capture, result, *, samples: bool, use_mask: bool = False, segmenter: str = "creases"
+) -> dict:
     """The output schema: objects (``FrameObject.to_dict``: id, category, its confidence and
     source, T_cam_obj, size, num_points, the points' centroid and extent, the reason when no
     pose[, samples_T_cam_obj, log_likelihoods]), timing_ms, where the instances and
@@ -115,7 +125,7 @@ def result_json(capture, result, *, samples: bool, use_mask: bool = True) -> dic
         categories = "capture" if use_mask and capture.categories else "predicted"
     payload = {
         "capture": capture.source,
-        "instances": "capture mask" if given else "segmented",
+        "instances": "capture mask" if given else f"segmented ({segmenter})",
         "categories": categories,
         "depth_units": capture.depth_units,
         "objects": [
@@ -132,7 +142,9 @@ def run(cfg: EstimateConfig) -> int:
     from perception.overlay import draw_overlay, save_png
 
     capture, result = estimate_capture(cfg)
-    payload = result_json(capture, result, samples=cfg.samples, use_mask=cfg.use_mask)
+    payload = result_json(
+        capture, result, samples=cfg.samples, use_mask=cfg.use_mask, segmenter=cfg.segmenter
+    )
     text = json.dumps(payload, indent=2)
     if cfg.json is None:
         print(text)

@@ -55,6 +55,7 @@ from flowgrasp.pipeline import DEFAULT_CHECKPOINT, REFUSALS, Attempt, Pipeline, 
 from flowgrasp.reports import append_records, read_records
 from flowgrasp.stats import paired_rate_difference, wilson
 from flowgrasp.workers import WorkerPool
+from perception.segmentation import Grouping
 
 STAGES = ("render", "segment", "classify", "estimate", "plan", "execute")
 
@@ -102,6 +103,10 @@ class EvalGraspConfig:
     camera: CameraName = "ideal"
     """'ideal' (flat colours, one light) or 'realistic' (surface patterns, light and shadows,
     exposure, white balance and colour noise: ``envs.appearance``)."""
+    segmenter: Grouping = "colour"
+    """How predicted perception segments a frame: 'colour' (links cut at colour jumps, for
+    flat-coloured renders) or 'creases' (surfaces cut at concave creases, colour a soft
+    cue: printed objects, a camera's colour; ``perception.creases``)."""
     workers: int = 2
     """Worker processes (one PyBullet client and one estimator each)."""
     json: Path | None = None
@@ -204,6 +209,7 @@ def _pipeline_config(cfg: EvalGraspConfig, col: Column) -> PipelineConfig:
         cache_dir=cfg.cache_dir,
         contact_force=cfg.contact_force,
         camera=cfg.camera,
+        segmenter=cfg.segmenter,
     )
 
 

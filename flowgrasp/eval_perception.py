@@ -40,6 +40,8 @@ from flowgrasp.perceivers import UNKNOWN, true_T_cam_obj
 from flowgrasp.pipeline import DEFAULT_CHECKPOINT, Pipeline, PipelineConfig, pose_error
 from flowgrasp.reports import append_records, read_records
 from flowgrasp.stats import paired_rate_difference, wilson
+from perception.segmentation import Grouping
+from perception.segmentation_metrics import aggregate
 
 PERCEPTIONS = ("predicted", "oracle")
 THRESHOLDS = {"5deg2cm": (5.0, 2.0), "10deg5cm": (10.0, 5.0)}
@@ -71,6 +73,10 @@ class EvalPerceptionConfig:
     camera: CameraName = "ideal"
     """'ideal' (flat colours, one light) or 'realistic' (surface patterns, light and shadows,
     exposure, white balance and colour noise: ``envs.appearance``)."""
+    segmenter: Grouping = "colour"
+    """How predicted perception segments a frame: 'colour' (links cut at colour jumps, for
+    flat-coloured renders) or 'creases' (surfaces cut at concave creases, colour a soft
+    cue: printed objects, a camera's colour; ``perception.creases``)."""
     json: Path | None = None
     """Summary file; default runs/eval_perception/SCENE.json (records and table beside it)."""
     overwrite: bool = False
@@ -96,9 +102,11 @@ def run_fingerprint(cfg: EvalPerceptionConfig) -> dict:
     some, so records of exact renders keep their fingerprint)."""
     colour = {} if cfg.colour_noise == "none" else {"colour_noise": cfg.colour_noise}
     camera = {} if cfg.camera == "ideal" else {"camera": cfg.camera}
+    segmenter = {} if cfg.segmenter == "colour" else {"segmenter": cfg.segmenter}
     return {
         **colour,
         **camera,
+        **segmenter,
         "scene": cfg.scene,
         "objects": cfg.objects if cfg.scene != "single" else 1,
         "seed": cfg.seed,
@@ -143,6 +151,7 @@ def evaluate_frame(pipelines: dict[str, Pipeline], cfg: EvalPerceptionConfig, se
             record["segmentation"] = _jsonable(
                 instance_metrics(perceived.found.labels, truth_labels)
             )
+            record["segmentation_by"] = _every_segmenter(rgbd, perceived.found.ignore, truth_labels)
             record["instances_found"] = len(perceived.objects)
             record["unmatched_instances"] = sum(o.body_id is None for o in perceived.objects)
         for o in perceived.objects:
@@ -159,9 +168,32 @@ def evaluate_frame(pipelines: dict[str, Pipeline], cfg: EvalPerceptionConfig, se
     return record
 
 
+def _every_segmenter(rgbd, ignore: np.ndarray, truth_labels: np.ndarray) -> dict:
+    """Segmentation metrics and time of every grouping (``SegmentationConfig.grouping``) on
+    the frame, side by side (the predicted column's own is among them)."""
+    import time
+
+    from perception.segmentation import GROUPINGS, SegmentationConfig, segment
+    from perception.segmentation_metrics import instance_metrics
+
+    out = {}
+    for grouping in GROUPINGS:
+        tick = time.perf_counter()
+        seg = segment(
+            rgbd.rgb,
+            rgbd.depth,
+            rgbd.intrinsics.K,
+            T_world_cam=rgbd.T_world_cam,
+            ignore=ignore,
+            config=SegmentationConfig(grouping=grouping),
+        )
+        ms = 1e3 * (time.perf_counter() - tick)
+        out[grouping] = {**_jsonable(instance_metrics(seg.labels, truth_labels)), "ms": ms}
+    return out
+
+
 def summarise(records: list[dict]) -> dict:
     """The report of a run from its frame records."""
-    from perception.segmentation_metrics import aggregate
 
     objects = [o for r in records for o in r["objects"]]
     report: dict = {
@@ -169,6 +201,7 @@ def summarise(records: list[dict]) -> dict:
         "seeds": _seed_span(records),
         "objects_visible": len(objects),
         "segmentation": aggregate([r["segmentation"] for r in records]),
+        "segmentation_by": _by_segmenter(records),
         "categories": _categories(objects),
         "poses": {},
         "timing_ms": {
@@ -199,6 +232,21 @@ def summarise(records: list[dict]) -> dict:
         )
         report["poses"][metric] = entry
     return report
+
+
+def _by_segmenter(records: list[dict]) -> dict:
+    """Each grouping's segmentation over the frames that record it (every frame's record
+    made since the side-by-side was added)."""
+    groupings = records[0].get("segmentation_by", {}) if records else {}
+    out = {}
+    for grouping in groupings:
+        frames = [r["segmentation_by"][grouping] for r in records if "segmentation_by" in r]
+        if len(frames) == len(records):
+            out[grouping] = {
+                **aggregate(frames),
+                "median_ms": float(np.median([f["ms"] for f in frames])),
+            }
+    return out
 
 
 def _hit(entry: dict | None, deg: float, cm: float) -> bool:
@@ -260,6 +308,7 @@ def run(cfg: EvalPerceptionConfig) -> int:
                 num_candidates=cfg.num_candidates,
                 colour_noise=cfg.colour_noise,
                 camera=cfg.camera,
+                segmenter=cfg.segmenter,
             )
         )
         for name in PERCEPTIONS
@@ -300,6 +349,16 @@ def perception_table(report: dict) -> str:
         ("mask IoU of matched objects (mean)", f"{seg.get('mean_iou', float('nan')):.3f}"),
         ("instance precision / recall (IoU >= 0.5)", _pr(seg)),
         ("over- / under-segmented", f"{seg.get('over_segmented')} / {seg.get('under_segmented')}"),
+    ]
+    for grouping, by in report.get("segmentation_by", {}).items():
+        rows.append(
+            (
+                f"segmenter {grouping}: precision / recall, IoU, over / under, median ms",
+                f"{_pr(by)}, {by.get('mean_iou', float('nan')):.3f}, "
+                f"{by.get('over_segmented')} / {by.get('under_segmented')}, {by['median_ms']:.0f}",
+            )
+        )
+    rows += [
         ("category accuracy (matched objects)", _pct(cat["accuracy"], cat["accuracy_ci95"])),
         ("called unknown (matched objects)", f"{cat['unknown_rate']:.1f}%"),
     ]

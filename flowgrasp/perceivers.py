@@ -27,6 +27,7 @@ import numpy as np
 
 from envs.transforms import invert
 from perception.category import UNKNOWN
+from perception.segmentation import Grouping, SegmentationConfig
 
 if TYPE_CHECKING:
     from envs.camera import RGBD
@@ -119,7 +120,7 @@ class PredictedPerception:
 
     name: PerceptionName = "predicted"
 
-    def __init__(self, classifier: PoseEstimator) -> None:
+    def __init__(self, classifier: PoseEstimator, segmenter: Grouping = "colour") -> None:
         if not classifier.has_category_head:
             raise ValueError(
                 "predicted perception needs the estimator's category head beside its "
@@ -127,6 +128,8 @@ class PredictedPerception:
                 "`flowgrasp train-category`, or run with --perception oracle"
             )
         self.classifier = classifier
+        self.segmentation = SegmentationConfig(grouping=segmenter)
+        """How the frame is segmented (``perception.segmentation``)."""
 
     def find(self, rgbd: RGBD, scene: TabletopScene, generator=None) -> Found:
         """The instances of ``rgbd`` seen as a camera gives it; ``scene`` is read for the
@@ -152,6 +155,7 @@ class PredictedPerception:
             color=frame.color,
             T_world_cam=frame.T_world_cam,
             ignore=ignore,
+            config=self.segmentation,
             generator=generator,
         )
         instances = [
@@ -212,11 +216,12 @@ class OraclePerception:
         )
 
 
-def make_perception(name: PerceptionName, classifier_loader):
+def make_perception(name: PerceptionName, classifier_loader, segmenter: Grouping = "colour"):
     """The perception called ``name``; ``classifier_loader()`` gives the estimator whose
-    category head the predicted perception uses (loaded only when needed)."""
+    category head the predicted perception uses (loaded only when needed), ``segmenter``
+    how it groups the frame's pixels (``SegmentationConfig.grouping``)."""
     if name == "predicted":
-        return PredictedPerception(classifier_loader())
+        return PredictedPerception(classifier_loader(), segmenter)
     if name == "oracle":
         return OraclePerception()
     raise ValueError(f"unknown perception {name!r}; expected 'predicted' or 'oracle'")

@@ -26,6 +26,7 @@ from flowgrasp.pipeline import (
 )
 from flowgrasp.view.config import MAX_OBJECTS, check_port, check_scene_options, scene_kind
 from grasping.planners import planner_class
+from perception.segmentation import Grouping
 
 
 @dataclass(frozen=True)
@@ -67,6 +68,10 @@ class PickConfig:
     camera: CameraName = "ideal"
     """'ideal' (flat colours, one light) or 'realistic' (surface patterns, light and shadows,
     exposure, white balance and colour noise: ``envs.appearance``)."""
+    segmenter: Grouping = "colour"
+    """How predicted perception segments a frame: 'colour' (links cut at colour jumps, for
+    flat-coloured renders) or 'creases' (surfaces cut at concave creases, colour a soft
+    cue: printed objects, a camera's colour; ``perception.creases``)."""
     view: bool = False
     """Serve the viser web UI while the pick runs."""
     port: int = 8080
@@ -104,6 +109,7 @@ class PickConfig:
             cache_dir=self.cache_dir,
             contact_force=self.contact_force,
             camera=self.camera,
+            segmenter=self.segmenter,
         )
 
 

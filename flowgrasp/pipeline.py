@@ -55,6 +55,7 @@ from grasping.reach import PlannerConfig
 from perception.depth_filter import flying_pixels
 from perception.estimator import MAX_CANDIDATES, PoseEstimate
 from perception.metrics import rotation_error
+from perception.segmentation import Grouping, SegmentationConfig
 from perception.shipped import SHIPPED_CHECKPOINT
 from perception.symmetry import Symmetry
 
@@ -117,6 +118,11 @@ class PipelineConfig:
     """'ideal' (flat colours under one light) or 'realistic' (``envs.appearance``: surface
     patterns, light and shadows, exposure and white balance, and at least the 'indoor'
     colour noise)."""
+    segmenter: Grouping = "colour"
+    """How the predicted perception groups a frame's pixels into objects
+    (``SegmentationConfig.grouping``): 'colour' (links cut at colour jumps: flat-coloured
+    renders) or 'creases' (surfaces cut at concave creases, colour a soft cue: printed
+    objects, a camera's colour)."""
     sensor: SensorName = DEFAULT_SENSOR
     """Depth model: 'd435', 'd415' (``envs.sensor.DepthSensor``) or 'simple' (the older
     ``envs.camera.DepthNoise``); see docs/sensor.md."""
@@ -170,6 +176,7 @@ class PipelineConfig:
         make_depth_model(self.sensor)  # an unknown name fails when the config is made
         make_colour_noise(self.colour_noise)
         make_camera_model(self.camera)
+        SegmentationConfig(grouping=self.segmenter)
         if self.estimator == "oracle" and self.perception != "oracle":
             raise ValueError(
                 "the oracle estimator reads the true poses of the scene's objects, so it "
@@ -377,7 +384,9 @@ class Pipeline:
     def perception(self):
         """The configured perception (``flowgrasp.perceivers``), built on first use."""
         if self._perception is None:
-            self._perception = make_perception(self.config.perception, self._classifier)
+            self._perception = make_perception(
+                self.config.perception, self._classifier, self.config.segmenter
+            )
         return self._perception
 
     def _classifier(self):

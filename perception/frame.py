@@ -193,6 +193,7 @@ def estimate_frame(
     T_world_cam: np.ndarray | None = None,
     num_candidates: int = 50,
     generator: torch.Generator | None = None,
+    config: SegmentationConfig | None = None,
 ) -> FrameResult:
     """Every object of a frame with its category and pose distribution.
 
@@ -208,6 +209,8 @@ def estimate_frame(
         num_candidates: pose samples per object.
         generator: seeds subsampling and sampling (default: seed 0, so the same frame gets
             the same answer on every call).
+        config: the segmentation's settings (without ``mask``); ``SegmentationConfig()``
+            if None.
     """
     if generator is None:
         generator = torch.Generator().manual_seed(0)
@@ -221,6 +224,7 @@ def estimate_frame(
         mask=mask,
         categories=categories,
         T_world_cam=T_world_cam,
+        config=config,
         generator=generator,
     )
     labels = np.zeros(depth.shape, dtype=np.int32)

@@ -169,7 +169,7 @@ def merge_fragments(
             colour says little: bordering pieces merge only if the bigger one borders at
             least ``merge_enclosed`` of the smaller one's outline (``_enclosure``: a mug's
             inside, seen over its rim, is all but surrounded by the outside; an object
-            behind another of its colour is not), a fragment is at most ``crease_fragment``
+            behind another of its colour mostly is not), a fragment is at most ``crease_fragment``
             of the other (a handle; a can beside a box is more), neither needs the other's
             colour (a label's), and pieces hidden from each other merge only if their
             colours agree and something nearer does hide part of the way between them.

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -30,6 +31,9 @@ from perception.regions import (
     label_components,
     merge_fragments,
 )
+
+Grouping = Literal["colour", "creases"]
+GROUPINGS: tuple[str, ...] = ("colour", "creases")
 
 
 @dataclass(frozen=True)
@@ -74,7 +78,7 @@ class SegmentationConfig:
     """Colour links tolerate this many standard deviations of the colour sensor's noise on
     top of ``colour_jump`` (the noise is measured on each frame, ``regions.colour_noise``;
     a render has none, so the renders' segmentation is unchanged)."""
-    grouping: str = "colour"
+    grouping: Grouping = "colour"
     """How candidate pixels are grouped into objects: 'colour' (neighbours linked unless a
     3D or a chromaticity jump separates them, ``regions.label_components``) or 'creases'
     (surface patches joined unless a concave crease separates them, colour a soft cue:
@@ -84,7 +88,7 @@ class SegmentationConfig:
     step_ratio: float = 3.0
     """... and this many times longer than the steps on either side of it is cut: one
     surface seen past another's edge (a slanted surface's steps are all long)."""
-    patch_pixels: int = 5
+    patch_pixels: int = 6
     """'creases': the side of the square cells that cut the surface into patches, pixels."""
     patch_min_points: int = 8
     """'creases': a patch with fewer points has no plane; it joins a neighbour."""
@@ -118,11 +122,11 @@ class SegmentationConfig:
     merge_border_distance: float = 0.05
     """Bordering pieces merge if their points come this close, metres (a mug's inside,
     cut from its outside at the rim, lies 1-3 cm from the outside's visible points)."""
-    merge_enclosed: float = 0.5
+    merge_enclosed: float = 0.35
     """'creases': bordering pieces merge only if the bigger borders this share of the smaller
     one's outline (a mug's inside is surrounded by its rim; another object of its colour
     behind it is not: ``regions.merge_fragments``)."""
-    crease_fragment: float = 0.25
+    crease_fragment: float = 0.12
     """'creases': the fraction of another piece's pixels a fragment of it has at most (see
     ``merge_fraction``; a handle is 5-20% of its mug, another object beside one is more)."""
     merge_fraction: float = 0.5
@@ -136,6 +140,10 @@ class SegmentationConfig:
     """Instances with fewer valid-depth pixels are dropped (the pose estimator needs 32)."""
     seed: int = 0
     """Seed of RANSAC's draws, so that one frame always segments the same way."""
+
+    def __post_init__(self) -> None:
+        if self.grouping not in GROUPINGS:
+            raise ValueError(f"unknown grouping {self.grouping!r}; expected one of {GROUPINGS}")
 
 
 @dataclass
@@ -255,7 +263,17 @@ def segment(
     )
     t2 = time.perf_counter()
     geometric = cfg.grouping == "creases"
-    labels = merge_fragments(labels, xyz, chroma, valid, K, cfg, apart=apart, geometric=geometric)
+    # Pieces merge into bigger ones in one pass; a piece only a merged one borders (a
+    # bottle's cap on its neck, the neck on the body) needs another.
+    for _ in range(3 if geometric else 1):
+        count = int(labels.max())
+        merged = merge_fragments(
+            labels, xyz, chroma, valid, K, cfg, apart=apart, geometric=geometric
+        )
+        apart = _renamed(apart, labels, merged)
+        labels = merged
+        if int(labels.max()) == count:
+            break
     timing["components"] = 1e3 * (t2 - t1)
     timing["merge"] = 1e3 * (time.perf_counter() - t2)
     instances = []
@@ -274,6 +292,19 @@ def segment(
             "table height"
         )
     return Segmentation(labels, instances, plane, reason, timing)
+
+
+def _renamed(
+    pairs: set[tuple[int, int]], before: np.ndarray, after: np.ndarray
+) -> set[tuple[int, int]]:
+    """``pairs`` of labels of ``before`` as the labels of ``after`` their pixels took
+    (pairs that merged, or a label that was dropped, fall out)."""
+    if not pairs:
+        return set()
+    ids = np.unique(before[before > 0])
+    new = {int(i): int(after[before == i].max()) for i in ids}
+    out = {(new.get(a, 0), new.get(b, 0)) for a, b in pairs}
+    return {(a, b) for a, b in out if a > 0 and b > 0 and a != b}
 
 
 def _min_height(residual: np.ndarray, cfg: SegmentationConfig) -> float:

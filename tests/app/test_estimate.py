@@ -59,9 +59,9 @@ def test_export_then_estimate_matches_the_truth(tmp_path, seed):
     out = tmp_path / "capture"
     export(ExportCaptureConfig(out=out, seed=seed, kind="clutter", num_objects=3))
     truth = json.loads((out / "gt.json").read_text())["objects"]
-    capture, result = estimate_capture(EstimateConfig(capture=out, use_mask=False))
-    payload = result_json(capture, result, samples=False, use_mask=False)
-    assert payload["instances"] == "segmented" and payload["categories"] == "predicted"
+    capture, result = estimate_capture(EstimateConfig(capture=out))
+    payload = result_json(capture, result, samples=False)
+    assert payload["instances"] == "segmented (creases)" and payload["categories"] == "predicted"
     seen = [t for t in truth if t["num_points"] >= 200]
     rows = _compare(payload["objects"], seen, read_capture(out))
     assert len(rows) == len(seen) >= 2
@@ -74,8 +74,8 @@ def test_export_then_estimate_matches_the_truth(tmp_path, seed):
 
 
 def test_the_capture_mask_and_categories_are_used_when_given():
-    capture, result = estimate_capture(EstimateConfig(capture=EXAMPLE))
-    payload = result_json(capture, result, samples=True)
+    capture, result = estimate_capture(EstimateConfig(capture=EXAMPLE, use_mask=True))
+    payload = result_json(capture, result, samples=True, use_mask=True)
     truth = json.loads((EXAMPLE / "gt.json").read_text())["objects"]
     assert payload["instances"] == "capture mask" and payload["categories"] == "capture"
     assert [o["id"] for o in payload["objects"]] == [t["id"] for t in truth]
@@ -180,7 +180,7 @@ def test_an_empty_table_gives_an_empty_result_with_its_reason(tmp_path, capsys):
 def test_the_view_of_a_capture_holds_every_instance_and_known_pose():
     from flowgrasp.estimate import capture_snapshot
 
-    capture, result = estimate_capture(EstimateConfig(capture=EXAMPLE, use_mask=False))
+    capture, result = estimate_capture(EstimateConfig(capture=EXAMPLE))
     snapshot = capture_snapshot(capture, result)
     assert [i.id for i in snapshot.instances] == [o.id for o in result.objects]
     known = [o for o in result.objects if o.estimate is not None]
@@ -204,7 +204,9 @@ def _example_with(tmp_path, categories: dict | None = None, mask_edit=None) -> P
 def test_capitalised_categories_name_the_category(tmp_path):
     names = json.loads((EXAMPLE / "categories.json").read_text())
     shouted = {k: v.upper() for k, v in names.items()}
-    capture, result = estimate_capture(EstimateConfig(capture=_example_with(tmp_path, shouted)))
+    capture, result = estimate_capture(
+        EstimateConfig(capture=_example_with(tmp_path, shouted), use_mask=True)
+    )
     assert [o.category for o in result.objects] == list(names.values())
     assert all(o.estimate is not None for o in result.objects)
 
@@ -213,7 +215,7 @@ def test_a_category_the_model_does_not_know_is_refused_with_the_file(tmp_path, c
     names = json.loads((EXAMPLE / "categories.json").read_text())
     first = next(iter(names))
     path = _example_with(tmp_path, {**names, first: "teapot"})
-    assert main(["estimate", "--capture", str(path)]) == 2
+    assert main(["estimate", "--capture", str(path), "--use-mask"]) == 2
     err = capsys.readouterr().err
     assert "categories.json: instance" in err and "'teapot', a category this model does not" in err
 
@@ -222,9 +224,9 @@ def test_each_object_says_where_its_category_came_from(tmp_path):
     names = json.loads((EXAMPLE / "categories.json").read_text())
     first = next(iter(names))
     capture, result = estimate_capture(
-        EstimateConfig(capture=_example_with(tmp_path, {first: names[first]}))
+        EstimateConfig(capture=_example_with(tmp_path, {first: names[first]}), use_mask=True)
     )
-    payload = result_json(capture, result, samples=False)
+    payload = result_json(capture, result, samples=False, use_mask=True)
     sources = {o["id"]: o["category_source"] for o in payload["objects"]}
     assert sources.pop(int(first)) == "given" and set(sources.values()) == {"predicted"}
     assert payload["categories"] == f"capture for 1, predicted for {len(sources)}"
@@ -241,9 +243,9 @@ def test_every_instance_has_a_place_and_a_reason_when_it_has_no_pose(tmp_path):
         mask[ys[:5], xs[:5]] = small
 
     capture, result = estimate_capture(
-        EstimateConfig(capture=_example_with(tmp_path, {}, mask_edit=shrink))
+        EstimateConfig(capture=_example_with(tmp_path, {}, mask_edit=shrink), use_mask=True)
     )
-    payload = result_json(capture, result, samples=False)
+    payload = result_json(capture, result, samples=False, use_mask=True)
     tiny = next(o for o in payload["objects"] if o["id"] == small)
     assert tiny["T_cam_obj"] is None and "valid depth point(s); a pose needs 32" in tiny["reason"]
     for o in payload["objects"]:
@@ -279,4 +281,8 @@ def test_estimate_runs_without_pybullet(tmp_path):
         [sys.executable, "-c", _BLOCK_PYBULLET, *argv], capture_output=True, text=True, cwd=ROOT
     )
     assert done.returncode == 0, done.stderr
-    assert len(json.loads(out.read_text())["objects"]) == 4
+    # Segmented (the capture's mask is not read by default): its four objects, and the
+    # robot's hand, which the capture does not mask, as an unknown instance.
+    found = json.loads(out.read_text())["objects"]
+    assert len([o for o in found if o["category"] != "unknown"]) == 4
+    assert len(found) <= 5

@@ -36,6 +36,25 @@ def test_both_perceptions_are_scored_on_the_same_frames(report):
         assert diff["diff"] == pytest.approx(entry["predicted"]["rate"] - entry["oracle"]["rate"])
     table = perception_table(rep)
     assert "predicted minus oracle" in table and "precision / recall" in table
+    # Both segmenters on the same frames; the predicted column's own is the colour one.
+    by = rep["segmentation_by"]
+    assert set(by) == {"colour", "creases"}
+    assert by["colour"]["precision"] == seg["precision"] and by["colour"]["recall"] == seg["recall"]
+    assert "segmenter creases" in table and by["creases"]["median_ms"] > 0
+
+
+def test_on_the_realistic_camera_the_creases_hold_where_colour_links_break(tmp_path):
+    out = tmp_path / "realistic.json"
+    cfg = replace(BASE, json=out, camera="realistic", segmenter="creases", frames=2, seed=60)
+    assert run(cfg) == 0
+    rep = json.loads(out.read_text())
+    by = rep["segmentation_by"]
+    assert by["creases"]["precision"] >= 0.75 and by["creases"]["recall"] >= 0.75, by
+    assert by["colour"]["precision"] < 0.6, "the patterns should cut colour links apart"
+    assert rep["segmentation"]["precision"] == by["creases"]["precision"]
+    records = out.with_suffix(".records.jsonl").read_text().splitlines()
+    stamp = json.loads(records[0])["fingerprint"]
+    assert stamp["camera"] == "realistic" and stamp["segmenter"] == "creases"
 
 
 def test_records_are_saved_per_frame_and_resumed(report):
