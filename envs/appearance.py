@@ -27,7 +27,7 @@ from typing import Literal
 
 import numpy as np
 
-from envs.transforms import invert
+from geometry.rigid import invert
 from perception.capture import deproject
 
 CameraName = Literal["ideal", "realistic"]

@@ -28,7 +28,8 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from envs.panda import ARM_JOINTS, PANDA_URDF, Panda
-from envs.transforms import T_from_pos_quat_xyzw, invert
+from envs.transforms import T_from_pos_quat_xyzw
+from geometry.rigid import invert
 from grasping.kinematics import single_threaded
 
 BASE_LINK = -1

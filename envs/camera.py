@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import pybullet as p
 
-from envs.transforms import apply, invert, make_T
+from geometry.rigid import apply, invert, make_T
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from envs.camera import RGBD
-from envs.transforms import invert
+from geometry.rigid import invert
 from perception.capture import Capture, Intrinsics, write_capture
 
 if TYPE_CHECKING:

@@ -61,7 +61,7 @@ from envs.mesh_objects import (
     load_mesh_object,
 )
 from envs.placement import SceneConfig
-from envs.transforms import rot_x, rot_y, rot_z
+from geometry.rigid import rot_x, rot_y, rot_z
 from perception.symmetry import Symmetry
 
 REQUIRED = ("mesh", "category")

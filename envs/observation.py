@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from envs.camera import RGBD, CameraIntrinsics, deproject, project, render
-from envs.transforms import apply, invert
+from geometry.rigid import apply, invert
 from perception.symmetry import Symmetry
 
 if TYPE_CHECKING:

@@ -31,7 +31,7 @@ from envs.categories import (
     make_instance,
 )
 from envs.shapes import SECTIONS
-from envs.transforms import make_T, rot_x, rot_y, rot_z
+from geometry.rigid import make_T, rot_x, rot_y, rot_z
 
 DROP_CLEARANCE = 0.002
 """Objects start this far above the table (metres) and settle onto it."""

@@ -26,13 +26,8 @@ from envs.placement import (
     draw_layout,
     pile_box_side,
 )
-from envs.transforms import (
-    T_from_pos_quat_xyzw,
-    apply,
-    invert,
-    make_T,
-    pos_quat_xyzw_from_T,
-)
+from envs.transforms import T_from_pos_quat_xyzw, pos_quat_xyzw_from_T
+from geometry.rigid import apply, invert, make_T
 from perception.symmetry import Symmetry
 
 TABLE_TOP_Z = 0.0

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from envs.transforms import invert
+from geometry.rigid import invert
 from perception.category import UNKNOWN
 from perception.segmentation import Grouping, SegmentationConfig
 

@@ -27,9 +27,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from geometry.rigid import make_T
 from grasping.antipodal_rules import AntipodalConfig
 from grasping.cloud import SurfacePoints
-from grasping.frames import make_T
 from grasping.gripper import FINGER_HALF_WIDTH, FINGER_THICKNESS, FINGER_Z, MAX_OPENING
 from grasping.templates import MAX_WIDTH
 

@@ -1,44 +1,12 @@
-"""Small numpy helpers for rigid transforms, used by the templates, the scoring and the planners.
+"""Grasp frames in numpy: the grasp rotation, and the geodesic angle between two rotations.
 
-Transforms are (..., 4, 4) homogeneous matrices named by their frames (``T_a_b`` maps frame b
-to frame a); rotations are (..., 3, 3). Angles in radians.
+Rotations are (..., 3, 3); angles in radians. The rigid transforms themselves (``make_T``,
+``invert``, ...) are in ``geometry.rigid``.
 """
 
 from __future__ import annotations
 
 import numpy as np
-
-
-def rot_x(angle: float) -> np.ndarray:
-    """(3, 3) rotation by ``angle`` about x."""
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
-def rot_z(angle: float) -> np.ndarray:
-    """(3, 3) rotation by ``angle`` about z."""
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def make_T(R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """(..., 4, 4) transform from rotations (..., 3, 3) and translations (..., 3)."""
-    R = np.asarray(R, dtype=float)
-    t = np.asarray(t, dtype=float)
-    batch = np.broadcast_shapes(R.shape[:-2], t.shape[:-1])
-    T = np.zeros((*batch, 4, 4))
-    T[..., :3, :3] = R
-    T[..., :3, 3] = t
-    T[..., 3, 3] = 1.0
-    return T
-
-
-def invert(T_a_b: np.ndarray) -> np.ndarray:
-    """(..., 4, 4) ``T_b_a`` from ``T_a_b`` without a general matrix inverse."""
-    R = T_a_b[..., :3, :3]
-    t = T_a_b[..., :3, 3]
-    R_inv = np.swapaxes(R, -1, -2)
-    return make_T(R_inv, -np.einsum("...ij,...j->...i", R_inv, t))
 
 
 def grasp_rotation(*, approach: np.ndarray, closing: np.ndarray) -> np.ndarray:

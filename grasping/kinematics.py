@@ -27,8 +27,9 @@ import numpy as np
 import pytorch_kinematics as pk
 import torch
 
+from geometry.rigid import invert
 from grasping import panda_ik
-from grasping.frames import invert, rotation_angle
+from grasping.frames import rotation_angle
 
 ARM_DOF = 7
 Q_READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])

@@ -36,9 +36,9 @@ import time
 
 import numpy as np
 
+from geometry.rigid import invert
 from grasping.antipodal import AntipodalPlanner
 from grasping.cloud import voxel_thin
-from grasping.frames import invert
 from grasping.kinematics import PandaKinematics, single_threaded
 from grasping.plan_types import GraspPlan, PlanFailure, PlanFailureReason
 from grasping.reach import PlannerConfig, beyond_reach, solve_ranked

@@ -24,8 +24,8 @@ from typing import Literal
 import numpy as np
 import torch
 
+from geometry.rigid import invert
 from grasping.contact import check_closure
-from grasping.frames import invert
 from grasping.gripper import swept_boxes
 from grasping.shapes import ShapePrior
 from grasping.support import Plane, meets_plane

@@ -32,8 +32,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from geometry.rigid import make_T, rot_z
 from grasping.contact import check_closure
-from grasping.frames import grasp_rotation, make_T, rot_z
+from grasping.frames import grasp_rotation
 from grasping.gripper import FINGER_HALF_WIDTH, FINGER_Z, HAND_HALF_EXTENTS, MAX_OPENING
 from grasping.shapes import ShapePrior
 from perception.symmetry import Symmetry

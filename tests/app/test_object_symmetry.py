@@ -8,7 +8,7 @@ import pytest
 import trimesh
 
 from envs.mesh_objects import load_mesh_object
-from envs.transforms import make_T
+from geometry.rigid import make_T
 
 FAST = dict(decomposition="vhacd", vhacd_resolution=20_000)
 

@@ -10,7 +10,7 @@ from envs.categories import box_instance
 from envs.scene import SceneConfig, TabletopScene
 from flowgrasp.eval_grasp import summarise
 from flowgrasp.pipeline import Pipeline, PipelineConfig
-from grasping.frames import make_T, rot_z
+from geometry.rigid import make_T, rot_z
 
 EXTENTS = np.array([0.15, 0.10, 0.03])
 

@@ -9,7 +9,7 @@ from envs.appearance import CameraModel, make_camera_model, paint, pattern_for
 from envs.camera import CameraIntrinsics, look_at, render
 from envs.categories import box_instance, instance_seed, make_instance
 from envs.scene import TABLE_TOP_Z, SceneConfig, TabletopScene
-from envs.transforms import apply, invert, make_T, rot_z
+from geometry.rigid import apply, invert, make_T, rot_z
 
 INTRINSICS = CameraIntrinsics()
 

@@ -8,7 +8,7 @@ import pytest
 
 from envs.arm_geometry import BASE_LINK, SELF_FILTER, SHAPE_MARGIN, ObservedObstacles, panda_model
 from envs.panda import HOME_Q, Panda
-from envs.transforms import make_T, rot_z
+from geometry.rigid import make_T, rot_z
 
 AABB_MARGIN = 0.004
 """PyBullet grows every link's AABB by this much (the base's, unrotated, shows it)."""

@@ -13,7 +13,7 @@ from envs.categories import CATEGORY_NAMES, instance_seed, make_instance
 from envs.observation import NothingVisibleError, observe, occlude_squares
 from envs.scene import TABLE_TOP_Z, SceneConfig, TabletopScene
 from envs.sensor import DepthSensor
-from envs.transforms import apply, invert, make_T, rot_z
+from geometry.rigid import apply, invert, make_T, rot_z
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ from envs.categories import (
     split_of_seed,
 )
 from envs.generators import BOX_MIN_GAP
-from envs.transforms import rot_x, rot_y, rot_z
+from geometry.rigid import rot_x, rot_y, rot_z
 from perception.symmetry import Symmetry
 
 SEEDS = [instance_seed("train", 3), instance_seed("test", 7), instance_seed("train", 41)]

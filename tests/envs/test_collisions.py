@@ -109,7 +109,7 @@ def test_the_contact_stop_is_the_force_a_real_arm_reacts_to(cache_dir) -> None:
     not at the Panda's reflex of 20 N (the default); 4 kg (~39 N) stops it at 20 N."""
     from envs.categories import box_instance
     from envs.scene import SceneConfig, TabletopScene
-    from grasping.frames import make_T
+    from geometry.rigid import make_T
 
     assert ExecutionConfig().contact_force == 20.0
     scene = TabletopScene(config=SceneConfig(split="test"), cache_dir=cache_dir)

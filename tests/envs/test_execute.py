@@ -21,7 +21,8 @@ from envs.execute import (
 )
 from envs.panda import FINGER_JOINTS, GRASPTARGET_LINK
 from envs.scene import TABLE_TOP_Z, SceneConfig, TabletopScene
-from grasping.frames import make_T, rot_x, rotation_angle
+from geometry.rigid import make_T, rot_x
+from grasping.frames import rotation_angle
 from grasping.kinematics import PandaKinematics
 from grasping.planners import (
     PlanFailure,

@@ -10,7 +10,7 @@ from execute_helpers import TABLE_PLANE, plan_oracle, sim_state
 from envs.categories import box_instance
 from envs.execute import Outcome, execute_plan, result_of_failure
 from envs.scene import SceneConfig, TabletopScene
-from grasping.frames import make_T, rot_x, rot_z
+from geometry.rigid import make_T, rot_x, rot_z
 from grasping.kinematics import PandaKinematics
 from grasping.planners import GraspPlan, PlanFailure
 

@@ -15,7 +15,7 @@ from envs.collision_bench import bottle, inside_pieces, l_bracket, shapes
 from envs.convex_decomposition import Decomposition, coacd_pieces
 from envs.mesh_objects import load_mesh_object
 from envs.scene import TabletopScene
-from envs.transforms import make_T
+from geometry.rigid import make_T
 
 NECK_PROBE = 0.002
 """Radius of the sphere put beside the bottle's neck, metres."""

@@ -13,7 +13,7 @@ from envs.categories import make_instance
 from envs.mesh_objects import load_mesh_object
 from envs.observation import observe
 from envs.scene import TabletopScene
-from envs.transforms import apply, invert, make_T, rot_x
+from geometry.rigid import apply, invert, make_T, rot_x
 
 # V-HACD with coarse voxels: about a second per mesh here (CoACD takes a minute and more on
 # this many-part mug); the bottle-neck tests in test_mesh_collision.py cover CoACD.

@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from envs.mesh_objects import load_mesh_object
 from envs.object_sets import draw_indices, load_object_set, object_set_sha256
-from envs.transforms import rot_x, rot_z
+from geometry.rigid import rot_x, rot_z
 from perception.symmetry import Symmetry
 
 FAST = dict(decomposition="vhacd", vhacd_resolution=20_000)

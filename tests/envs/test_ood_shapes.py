@@ -34,7 +34,7 @@ from envs.ood_shapes import (
     ood_category,
 )
 from envs.scene import TABLE_TOP_Z, SceneConfig, TabletopScene
-from envs.transforms import apply
+from geometry.rigid import apply
 from perception.symmetry import Symmetry
 
 

@@ -10,7 +10,8 @@ from envs.camera import CameraIntrinsics, ViewpointSampler, render
 from envs.categories import instance_seed, make_instance
 from envs.panda import GRASPTARGET_LINK, HOME_Q, MAX_WIDTH
 from envs.scene import SceneConfig, TabletopScene
-from envs.transforms import T_from_pos_quat_xyzw, make_T, pos_quat_xyzw_from_T
+from envs.transforms import T_from_pos_quat_xyzw, pos_quat_xyzw_from_T
+from geometry.rigid import make_T
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ import pytest
 from envs.categories import CATEGORY_NAMES, instance_seed, make_instance
 from envs.placement import bbox_corners
 from envs.scene import TABLE_TOP_Z, SceneConfig, TabletopScene
-from envs.transforms import apply, make_T, rot_x, rot_z
+from geometry.rigid import apply, make_T, rot_x, rot_z
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ from envs.camera import CameraIntrinsics, ViewpointSampler, look_at, render
 from envs.categories import CATEGORY_NAMES, instance_seed, make_instance
 from envs.scene import TABLE_TOP_Z, SceneConfig, TabletopScene
 from envs.sensor import DEFAULT_SENSOR, make_depth_model
-from envs.transforms import apply, invert, make_T, rot_z
+from geometry.rigid import apply, invert, make_T, rot_z
 from perception.regions import chromaticity
 from perception.segmentation import SegmentationConfig, segment
 from perception.segmentation_metrics import instance_metrics, match_instances

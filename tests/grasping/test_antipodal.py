@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from geometry.rigid import invert, make_T, rot_z
 from grasping.antipodal import AntipodalConfig, AntipodalPlanner
-from grasping.frames import invert, make_T, rot_z, rotation_angle
+from grasping.frames import rotation_angle
 from grasping.gripper import MAX_OPENING
 from grasping.kinematics import PandaKinematics
 from grasping.planners import PLANNERS, GraspPlan, PlanFailure, PlanFailureReason, make_planner

@@ -6,10 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from geometry.rigid import make_T
 from grasping.antipodal_frames import antipodal_pairs, farthest_points
 from grasping.closing_region import closing_region
 from grasping.cloud import surface_points, voxel_thin
-from grasping.frames import grasp_rotation, make_T
+from grasping.frames import grasp_rotation
 
 
 def _cap(rng, radius: float = 0.05, num: int = 800) -> np.ndarray:

@@ -11,7 +11,7 @@ import pytest
 
 from flowgrasp.eval_grasp import EvalGraspConfig
 from flowgrasp.pipeline import PipelineConfig, ranked_targets
-from grasping.frames import make_T, rot_z
+from geometry.rigid import make_T, rot_z
 from grasping.kinematics import PandaKinematics
 from grasping.planners import (
     PLANNERS,

@@ -8,7 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from grasping.frames import make_T, rot_x, rot_z, rotation_angle
+from geometry.rigid import make_T, rot_x, rot_z
+from grasping.frames import rotation_angle
 from grasping.kinematics import Q_READY, PandaKinematics
 
 HOME_Q = np.array([0.0, -1.7, 0.0, -3.0, 0.0, 1.6, np.pi / 4])

@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from grasping.frames import make_T, rot_x, rot_z
+from geometry.rigid import make_T, rot_x, rot_z
 from grasping.kinematics import PandaKinematics
 from grasping.planners import GraspPlan, PlanFailure, PlanFailureReason, make_planner
 from grasping.planners import oracle_estimate as _oracle

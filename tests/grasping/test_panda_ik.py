@@ -7,8 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from geometry.rigid import make_T, rot_x
 from grasping import panda_ik
-from grasping.frames import make_T, rot_x, rotation_angle
+from grasping.frames import rotation_angle
 from grasping.kinematics import Q_READY, PandaKinematics
 
 

@@ -7,7 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from grasping.frames import make_T, rot_z, rotation_angle
+from geometry.rigid import make_T, rot_z
+from grasping.frames import rotation_angle
 from grasping.kinematics import PandaKinematics
 from grasping.planners import (
     GraspPlan,

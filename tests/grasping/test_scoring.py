@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from grasping.frames import make_T, rot_z
+from geometry.rigid import make_T, rot_z
 from grasping.scoring import (
     LazyRanking,
     map_templates,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from grasping.frames import invert, make_T, rot_z
+from geometry.rigid import invert, make_T, rot_z
 from grasping.gripper import MAX_OPENING
 from grasping.shapes import ShapePrior, polygon_sdf
 from grasping.templates import RING_STEP, make_templates

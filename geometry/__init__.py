@@ -1,0 +1,1 @@
+"""Numpy geometry below every other package: rigid transforms (``geometry.rigid``)."""
