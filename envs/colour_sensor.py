@@ -7,7 +7,9 @@ The presets are for a consumer RGB-D camera's colour stream at indoor light: a f
 at mid-grey (more in the dark, where the camera's gain is higher). A level is clipped to
 0-255 after the noise, as the camera's output is.
 
-``make_colour_noise(name)``: 'none' (the exact render), 'indoor' or 'dim'.
+``make_colour_noise(name)``: 'none' (the exact render), 'indoor' or 'dim'; 'sigma2',
+'sigma4' and 'sigma8' add a constant Gaussian noise of that many levels (no shot noise),
+the evaluation's fixed conditions.
 """
 
 from __future__ import annotations
@@ -18,8 +20,8 @@ from typing import Literal
 
 import numpy as np
 
-ColourNoiseName = Literal["none", "indoor", "dim"]
-COLOUR_NOISES: tuple[str, ...] = ("none", "indoor", "dim")
+ColourNoiseName = Literal["none", "indoor", "dim", "sigma2", "sigma4", "sigma8"]
+COLOUR_NOISES: tuple[str, ...] = ("none", "indoor", "dim", "sigma2", "sigma4", "sigma8")
 
 
 @dataclass(frozen=True)
@@ -75,4 +77,6 @@ def make_colour_noise(name: str) -> ColourNoise | None:
         return ColourNoise.indoor()
     if name == "dim":
         return ColourNoise.dim()
+    if name in ("sigma2", "sigma4", "sigma8"):
+        return ColourNoise(read_sigma=float(name[5:]), shot_gain=0.0)
     raise ValueError(f"unknown colour noise {name!r}; expected one of {COLOUR_NOISES}")

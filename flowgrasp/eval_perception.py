@@ -32,12 +32,19 @@ from tqdm import tqdm
 from envs.appearance import CameraName
 from envs.colour_sensor import ColourNoiseName
 from envs.heldout import seed_range_name
-from envs.placement import MAX_OBJECTS, SCENE_KINDS, SceneKind
+from envs.placement import MAX_OBJECTS, SCENE_KINDS
 from envs.sensor import sensor_fingerprint
+from envs.touching import touching_pairs
 from flowgrasp import fingerprint
 from flowgrasp.options import check_output_file, check_seed
 from flowgrasp.perceivers import UNKNOWN, true_T_cam_obj
-from flowgrasp.pipeline import DEFAULT_CHECKPOINT, Pipeline, PipelineConfig, pose_error
+from flowgrasp.pipeline import (
+    DEFAULT_CHECKPOINT,
+    Pipeline,
+    PipelineConfig,
+    pose_error,
+    scene_instances,
+)
 from flowgrasp.reports import append_records, read_records
 from flowgrasp.stats import paired_rate_difference, wilson
 from perception.segmentation import Grouping
@@ -46,6 +53,8 @@ from perception.segmentation_metrics import aggregate
 PERCEPTIONS = ("predicted", "oracle")
 THRESHOLDS = {"5deg2cm": (5.0, 2.0), "10deg5cm": (10.0, 5.0)}
 """Pose metric name -> (degrees, centimetres)."""
+PERCEPTION_SCENES = (*SCENE_KINDS, "touching")
+"""The scene kinds of the pick, and the touching pairs (``envs.touching``)."""
 MIN_PIXELS = 50
 """A true object with fewer valid depth pixels in the frame is not counted as visible."""
 
@@ -54,9 +63,11 @@ MIN_PIXELS = 50
 class EvalPerceptionConfig:
     """Options of `flowgrasp eval-perception`."""
 
-    scene: SceneKind = "clutter"
+    scene: str = "clutter"
     """'single' (one object a frame), or ``objects`` objects a frame: 'clutter' (apart),
-    'packed' (upright and tight) or 'pile' (dropped in a heap)."""
+    'packed' (upright and tight) or 'pile' (dropped in a heap); or 'touching' (two pairs
+    of same-coloured objects in contact, side by side 0-5 mm apart or stacked:
+    ``envs.touching``; ``objects`` does not apply)."""
     frames: int = 100
     """Frames (scenes) to evaluate."""
     objects: int = 5
@@ -69,7 +80,8 @@ class EvalPerceptionConfig:
     """Pose candidates per object."""
     colour_noise: ColourNoiseName = "none"
     """The colour camera's noise on every frame (``envs.colour_sensor``): 'none', 'indoor'
-    or 'dim'."""
+    or 'dim', or a constant Gaussian noise of 2, 4 or 8 levels ('sigma2', 'sigma4',
+    'sigma8')."""
     camera: CameraName = "ideal"
     """'ideal' (flat colours, one light) or 'realistic' (surface patterns, light and shadows,
     exposure, white balance and colour noise: ``envs.appearance``)."""
@@ -86,8 +98,8 @@ class EvalPerceptionConfig:
         if self.frames < 1 or self.num_candidates < 1:
             raise ValueError("--frames and --num-candidates must be at least 1")
         check_seed(self.seed, span=self.frames)
-        if self.scene not in SCENE_KINDS:
-            raise ValueError(f"unknown scene {self.scene!r}; expected one of {SCENE_KINDS}")
+        if self.scene not in PERCEPTION_SCENES:
+            raise ValueError(f"unknown scene {self.scene!r}; expected one of {PERCEPTION_SCENES}")
         if not 2 <= self.objects <= MAX_OBJECTS:
             raise ValueError(
                 f"objects must be 2 to {MAX_OBJECTS} (a multi-object scene), got {self.objects}"
@@ -108,7 +120,7 @@ def run_fingerprint(cfg: EvalPerceptionConfig) -> dict:
         **camera,
         **segmenter,
         "scene": cfg.scene,
-        "objects": cfg.objects if cfg.scene != "single" else 1,
+        "objects": {"single": 1, "touching": 4}.get(cfg.scene, cfg.objects),
         "seed": cfg.seed,
         "num_candidates": cfg.num_candidates,
         "checkpoint_sha256": fingerprint.checkpoint_sha256(cfg.checkpoint),
@@ -125,7 +137,13 @@ def evaluate_frame(pipelines: dict[str, Pipeline], cfg: EvalPerceptionConfig, se
 
     first = pipelines[PERCEPTIONS[0]]
     kind = cfg.scene
-    scene = first.new_scene(seed, kind=kind, num_objects=cfg.objects)
+    pairs = []
+    if kind == "touching":
+        scene = first.new_scene(seed, kind="single", instances=[])
+        instances = scene_instances(seed, kind="clutter", num_objects=4, category=None)
+        pairs = touching_pairs(scene, instances, np.random.default_rng([seed, 29]))
+    else:
+        scene = first.new_scene(seed, kind=kind, num_objects=cfg.objects)
     rng = np.random.default_rng([seed, 13, 0])
     rgbd = first.observe(scene, first.camera_pose(seed, 0), rng)
     truth_labels = np.zeros(rgbd.depth.shape, dtype=np.int32)
@@ -151,7 +169,13 @@ def evaluate_frame(pipelines: dict[str, Pipeline], cfg: EvalPerceptionConfig, se
             record["segmentation"] = _jsonable(
                 instance_metrics(perceived.found.labels, truth_labels)
             )
-            record["segmentation_by"] = _every_segmenter(rgbd, perceived.found.ignore, truth_labels)
+            by = _every_segmenter(rgbd, perceived.found.ignore, truth_labels)
+            labels_by = {grouping: entry.pop("labels") for grouping, entry in by.items()}
+            record["segmentation_by"] = by
+            if kind == "touching":
+                record["pairs"] = _pairs_merged(
+                    perceived.found.labels, rgbd.seg, pairs, visible, labels_by
+                )
             record["instances_found"] = len(perceived.objects)
             record["unmatched_instances"] = sum(o.body_id is None for o in perceived.objects)
         for o in perceived.objects:
@@ -168,9 +192,31 @@ def evaluate_frame(pipelines: dict[str, Pipeline], cfg: EvalPerceptionConfig, se
     return record
 
 
+def _pairs_merged(labels, seg, pairs, visible, labels_by: dict) -> dict:
+    """For the touching pairs both of whose objects are visible: how many, and how many the
+    predicted segmentation (and each segmenter's ``labels_by``) took as one instance (one
+    label holding the most of both objects' pixels)."""
+    shown = [(a, b) for a, b in pairs if a in visible and b in visible]
+    out = {"pairs": len(shown), "merged": sum(_one(labels, seg, a, b) for a, b in shown)}
+    for grouping, by in labels_by.items():
+        out[f"merged_{grouping}"] = sum(_one(by, seg, a, b) for a, b in shown)
+    return out
+
+
+def _one(labels: np.ndarray, seg: np.ndarray, a: int, b: int) -> bool:
+    def main(body: int) -> int:
+        ids, counts = np.unique(labels[seg == body], return_counts=True)
+        keep = ids > 0
+        return int(ids[keep][np.argmax(counts[keep])]) if keep.any() else 0
+
+    first = main(a)
+    return first > 0 and first == main(b)
+
+
 def _every_segmenter(rgbd, ignore: np.ndarray, truth_labels: np.ndarray) -> dict:
-    """Segmentation metrics and time of every grouping (``SegmentationConfig.grouping``) on
-    the frame, side by side (the predicted column's own is among them)."""
+    """Segmentation metrics, time and (H, W) labels (under "labels", which the caller drops
+    before recording) of every grouping (``SegmentationConfig.grouping``) on the frame,
+    side by side (the predicted column's own is among them)."""
     import time
 
     from perception.segmentation import GROUPINGS, SegmentationConfig, segment
@@ -188,7 +234,11 @@ def _every_segmenter(rgbd, ignore: np.ndarray, truth_labels: np.ndarray) -> dict
             config=SegmentationConfig(grouping=grouping),
         )
         ms = 1e3 * (time.perf_counter() - tick)
-        out[grouping] = {**_jsonable(instance_metrics(seg.labels, truth_labels)), "ms": ms}
+        out[grouping] = {
+            **_jsonable(instance_metrics(seg.labels, truth_labels)),
+            "ms": ms,
+            "labels": seg.labels,
+        }
     return out
 
 
@@ -202,6 +252,7 @@ def summarise(records: list[dict]) -> dict:
         "objects_visible": len(objects),
         "segmentation": aggregate([r["segmentation"] for r in records]),
         "segmentation_by": _by_segmenter(records),
+        **_touching(records),
         "categories": _categories(objects),
         "poses": {},
         "timing_ms": {
@@ -232,6 +283,23 @@ def summarise(records: list[dict]) -> dict:
         )
         report["poses"][metric] = entry
     return report
+
+
+def _touching(records: list[dict]) -> dict:
+    """Touching frames: the pairs both of whose objects were visible and the share of them
+    each segmentation merged into one instance, with its 95% interval."""
+    if not records or "pairs" not in records[0]:
+        return {}
+    total = sum(r["pairs"]["pairs"] for r in records)
+    out = {"pairs": total}
+    for key in [k for k in records[0]["pairs"] if k.startswith("merged")]:
+        merged = sum(r["pairs"][key] for r in records)
+        out[key] = {
+            "count": merged,
+            "rate": 100 * merged / max(total, 1),
+            "ci95": wilson(merged, total),
+        }
+    return {"touching_pairs": out}
 
 
 def _by_segmenter(records: list[dict]) -> dict:
@@ -358,6 +426,18 @@ def perception_table(report: dict) -> str:
                 f"{by.get('over_segmented')} / {by.get('under_segmented')}, {by['median_ms']:.0f}",
             )
         )
+    pairs = report.get("touching_pairs")
+    if pairs:
+        for key, entry in pairs.items():
+            if key == "pairs":
+                continue
+            who = "predicted" if key == "merged" else f"segmenter {key.split('_', 1)[1]}"
+            rows.append(
+                (
+                    f"touching pairs merged, {who}",
+                    f"{entry['count']} of {pairs['pairs']}: {_pct(entry['rate'], entry['ci95'])}",
+                )
+            )
     rows += [
         ("category accuracy (matched objects)", _pct(cat["accuracy"], cat["accuracy_ci95"])),
         ("called unknown (matched objects)", f"{cat['unknown_rate']:.1f}%"),

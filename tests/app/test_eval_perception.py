@@ -72,9 +72,26 @@ def test_a_rerun_with_other_settings_is_refused_naming_them(report):
         run(replace(BASE, json=out, num_candidates=30))
 
 
+def test_touching_frames_count_the_pairs_each_segmenter_merges(tmp_path):
+    out = tmp_path / "touching.json"
+    assert run(replace(BASE, json=out, scene="touching", frames=2, seed=100)) == 0
+    rep = json.loads(out.read_text())
+    pairs = rep["touching_pairs"]
+    assert pairs["pairs"] >= 2 and rep["objects_visible"] >= 6
+    for key in ("merged", "merged_colour", "merged_creases"):
+        assert 0 <= pairs[key]["count"] <= pairs["pairs"]
+    # The predicted column segments with the colour links: its merges are theirs.
+    assert pairs["merged"]["count"] == pairs["merged_colour"]["count"]
+    assert "touching pairs merged, segmenter creases" in perception_table(rep)
+
+
 @pytest.mark.parametrize(
     "fields, message",
-    [({"frames": 0}, "at least 1"), ({"objects": 9}, "objects must be 2 to 8")],
+    [
+        ({"frames": 0}, "at least 1"),
+        ({"objects": 9}, "objects must be 2 to 8"),
+        ({"scene": "heap"}, "unknown scene 'heap'"),
+    ],
 )
 def test_bad_options_are_refused(fields, message):
     with pytest.raises(ValueError, match=message):

@@ -28,6 +28,15 @@ def test_shot_noise_grows_with_the_signal_and_the_same_seed_gives_the_same_image
     assert make_colour_noise("none") is None
 
 
+@pytest.mark.parametrize("sigma", [2, 4, 8])
+def test_the_fixed_conditions_have_their_sigma_at_every_level(sigma):
+    model = make_colour_noise(f"sigma{sigma}")
+    for level in (40, 200):
+        grey = np.full((200, 300, 3), level, np.uint8)
+        noisy = model.apply(grey, np.random.default_rng(sigma)).astype(float)
+        assert noisy.std() == pytest.approx(sigma, rel=0.05)
+
+
 def test_bad_input_is_refused():
     with pytest.raises(ValueError, match="unknown colour noise 'kinect'"):
         make_colour_noise("kinect")
