@@ -17,6 +17,7 @@ from typing import Literal
 
 import numpy as np
 
+from envs.appearance import CameraName
 from envs.categories import get_category
 from envs.export_capture import export_frame
 from envs.scene import OffTableError
@@ -43,6 +44,9 @@ class ExportCaptureConfig:
     """Draw every object from this category (None: any)."""
     depth_noise: bool = True
     """Apply the depth sensor model, as the pipeline does."""
+    camera: CameraName = "realistic"
+    """'realistic' (surface patterns, light and shadows, exposure, white balance and colour
+    noise, as a camera's frame: ``envs.appearance``) or 'ideal' (flat colours)."""
     sensor: SensorName = DEFAULT_SENSOR
     """Depth model: 'd435', 'd415' or 'simple' (the older one); see docs/sensor.md."""
     depth_format: Literal["png", "npy", "exr"] = "png"
@@ -73,7 +77,9 @@ def run(cfg: ExportCaptureConfig) -> int:
         raise FileExistsError(f"{out} is not empty; pass --overwrite to replace its capture")
     # The pipeline's own episode recipe (instances, layout, view, noise draws): one recipe,
     # not a copy that could drift from what `pick` sees.
-    pipeline = Pipeline(PipelineConfig(depth_noise=cfg.depth_noise, sensor=cfg.sensor))
+    pipeline = Pipeline(
+        PipelineConfig(depth_noise=cfg.depth_noise, sensor=cfg.sensor, camera=cfg.camera)
+    )
     try:
         scene = pipeline.new_scene(
             cfg.seed, kind=cfg.kind, num_objects=cfg.num_objects, category=cfg.category
@@ -94,6 +100,7 @@ def run(cfg: ExportCaptureConfig) -> int:
             "category": cfg.category,
             "depth_noise": cfg.depth_noise,
             "sensor": sensor_fingerprint(cfg.sensor) if cfg.depth_noise else None,
+            "camera": cfg.camera,
         }
         path = export_frame(
             rgbd,

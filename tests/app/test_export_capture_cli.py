@@ -9,7 +9,7 @@ import pytest
 
 from envs.sensor import sensor_fingerprint
 from flowgrasp.export_capture import ExportCaptureConfig, run
-from flowgrasp.pipeline import Pipeline
+from flowgrasp.pipeline import Pipeline, PipelineConfig
 from perception.capture import read_capture
 
 
@@ -17,7 +17,7 @@ def test_run_writes_the_pipelines_first_view(tmp_path):
     cfg = ExportCaptureConfig(out=tmp_path / "c", seed=7, kind="clutter", num_objects=3)
     assert run(cfg) == 0
     capture = read_capture(tmp_path / "c")
-    pipeline = Pipeline()
+    pipeline = Pipeline(PipelineConfig(camera="realistic"))  # export-capture's default
     scene = pipeline.new_scene(7, kind="clutter", num_objects=3)
     try:
         rng = np.random.default_rng([7, 13, 0])  # the first attempt's, as run_episode draws
@@ -32,6 +32,7 @@ def test_run_writes_the_pipelines_first_view(tmp_path):
     meta = json.loads((tmp_path / "c" / "meta.json").read_text())
     assert meta["provenance"]["seed"] == 7 and meta["provenance"]["depth_noise"] is True
     assert meta["provenance"]["sensor"] == sensor_fingerprint("d435")
+    assert meta["provenance"]["camera"] == "realistic"
     with pytest.raises(FileExistsError, match="is not empty; pass --overwrite"):
         run(cfg)
     (tmp_path / "c" / "notes.txt").write_text("kept")
