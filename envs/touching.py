@@ -18,7 +18,7 @@ import pybullet as p
 
 from envs.categories import ObjectInstance, random_rgba
 from envs.scene import TABLE_TOP_Z, TabletopScene
-from envs.transforms import make_T, rot_z
+from geometry.rigid import make_T, rot_z
 
 PAIR_CENTRES = ((0.47, -0.11), (0.53, 0.11))
 """Where on the table the two pairs stand, world (x, y), metres."""
