@@ -100,10 +100,10 @@ class EvalGraspConfig:
     contact_force: float = ExecutionConfig.contact_force
     """Net external force on the arm that stops a motion as a collision, N (a Panda's
     collision reflex: 20 N; 1 N reproduces the earlier stop)."""
-    camera: CameraName = "ideal"
+    camera: CameraName = "realistic"
     """'ideal' (flat colours, one light) or 'realistic' (surface patterns, light and shadows,
     exposure, white balance and colour noise: ``envs.appearance``)."""
-    segmenter: Grouping = "colour"
+    segmenter: Grouping = "creases"
     """How predicted perception segments a frame: 'colour' (links cut at colour jumps, for
     flat-coloured renders) or 'creases' (surfaces cut at concave creases, colour a soft
     cue: printed objects, a camera's colour; ``perception.creases``)."""

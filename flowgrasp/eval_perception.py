@@ -82,10 +82,10 @@ class EvalPerceptionConfig:
     """The colour camera's noise on every frame (``envs.colour_sensor``): 'none', 'indoor'
     or 'dim', or a constant Gaussian noise of 2, 4 or 8 levels ('sigma2', 'sigma4',
     'sigma8')."""
-    camera: CameraName = "ideal"
+    camera: CameraName = "realistic"
     """'ideal' (flat colours, one light) or 'realistic' (surface patterns, light and shadows,
     exposure, white balance and colour noise: ``envs.appearance``)."""
-    segmenter: Grouping = "colour"
+    segmenter: Grouping = "creases"
     """How predicted perception segments a frame: 'colour' (links cut at colour jumps, for
     flat-coloured renders) or 'creases' (surfaces cut at concave creases, colour a soft
     cue: printed objects, a camera's colour; ``perception.creases``)."""

@@ -114,11 +114,11 @@ class PipelineConfig:
     colour_noise: ColourNoiseName = "none"
     """The colour camera's noise (``envs.colour_sensor``): 'none' (the exact render, or
     'indoor' with the realistic camera), 'indoor' or 'dim'."""
-    camera: CameraName = "ideal"
+    camera: CameraName = "realistic"
     """'ideal' (flat colours under one light) or 'realistic' (``envs.appearance``: surface
     patterns, light and shadows, exposure and white balance, and at least the 'indoor'
     colour noise)."""
-    segmenter: Grouping = "colour"
+    segmenter: Grouping = "creases"
     """How the predicted perception groups a frame's pixels into objects
     (``SegmentationConfig.grouping``): 'colour' (links cut at colour jumps: flat-coloured
     renders) or 'creases' (surfaces cut at concave creases, colour a soft cue: printed

@@ -36,22 +36,30 @@ def test_both_perceptions_are_scored_on_the_same_frames(report):
         assert diff["diff"] == pytest.approx(entry["predicted"]["rate"] - entry["oracle"]["rate"])
     table = perception_table(rep)
     assert "predicted minus oracle" in table and "precision / recall" in table
-    # Both segmenters on the same frames; the predicted column's own is the colour one.
+    # Both segmenters on the same frames; the predicted column's own is the crease one.
     by = rep["segmentation_by"]
     assert set(by) == {"colour", "creases"}
-    assert by["colour"]["precision"] == seg["precision"] and by["colour"]["recall"] == seg["recall"]
-    assert "segmenter creases" in table and by["creases"]["median_ms"] > 0
+    assert by["creases"]["precision"] == seg["precision"]
+    assert by["creases"]["recall"] == seg["recall"]
+    assert "segmenter colour" in table and by["colour"]["median_ms"] > 0
 
 
 def test_on_the_realistic_camera_the_creases_hold_where_colour_links_break(tmp_path):
     out = tmp_path / "realistic.json"
-    cfg = replace(BASE, json=out, camera="realistic", segmenter="creases", frames=2, seed=60)
+    cfg = replace(BASE, json=out, frames=2, seed=60)  # the realistic camera, the creases
     assert run(cfg) == 0
     rep = json.loads(out.read_text())
     by = rep["segmentation_by"]
     assert by["creases"]["precision"] >= 0.75 and by["creases"]["recall"] >= 0.75, by
     assert by["colour"]["precision"] < 0.6, "the patterns should cut colour links apart"
     assert rep["segmentation"]["precision"] == by["creases"]["precision"]
+    # Flat colours: the colour links hold again, and the records say which camera it was.
+    flat = tmp_path / "ideal.json"
+    assert run(replace(cfg, json=flat, camera="ideal", segmenter="colour")) == 0
+    ideal = json.loads(flat.read_text())["segmentation_by"]
+    assert ideal["colour"]["precision"] >= 0.9 and ideal["colour"]["recall"] >= 0.9, ideal
+    stamp_ideal = json.loads(flat.with_suffix(".records.jsonl").read_text().splitlines()[0])
+    assert "camera" not in stamp_ideal["fingerprint"]
     records = out.with_suffix(".records.jsonl").read_text().splitlines()
     stamp = json.loads(records[0])["fingerprint"]
     assert stamp["camera"] == "realistic" and stamp["segmenter"] == "creases"
@@ -80,8 +88,8 @@ def test_touching_frames_count_the_pairs_each_segmenter_merges(tmp_path):
     assert pairs["pairs"] >= 2 and rep["objects_visible"] >= 6
     for key in ("merged", "merged_colour", "merged_creases"):
         assert 0 <= pairs[key]["count"] <= pairs["pairs"]
-    # The predicted column segments with the colour links: its merges are theirs.
-    assert pairs["merged"]["count"] == pairs["merged_colour"]["count"]
+    # The predicted column segments by creases: its merges are theirs.
+    assert pairs["merged"]["count"] == pairs["merged_creases"]["count"]
     assert "touching pairs merged, segmenter creases" in perception_table(rep)
 
 

@@ -106,12 +106,16 @@ def test_shipped_model_pick_succeeds_with_a_small_pose_error(tmp_path):
 def test_run_pick_clears_a_seeded_clutter(tmp_path):
     printed, counts, _ = _picks(tmp_path, "--seed", "3", "--objects", "3")
     assert counts == (3, 3, 3), printed
-    # The printed category is the head's: the mug, seen from where its handle is hidden,
-    # may be called a cup (what any observer would call it there).
-    named = sorted(p["category"] for p in printed)
-    assert named in (["box", "can", "mug"], ["box", "can", "cup"]), printed
+    # The printed category is the head's, and a wrong one names the truth beside it: the
+    # head is right on about 90% of the objects of the realistic camera's clutter (the
+    # README's perception table), so one of the three may carry another category (the mug,
+    # seen from where its handle is hidden, a cup; the printed can, a bottle).
+    truth = sorted(p["truly"] or p["category"] for p in printed)
+    assert truth in (["box", "can", "mug"], ["box", "can", "cup"]), printed
+    assert sum(p["truly"] is not None for p in printed) <= 1, printed
     for pick in printed:
-        assert pick["rot_deg"] < 10.0 and pick["trans_cm"] < 2.0, pick
+        if pick["truly"] is None:
+            assert pick["rot_deg"] < 10.0 and pick["trans_cm"] < 2.0, pick
 
 
 def test_run_pick_rejects_an_unknown_category():
