@@ -17,7 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
-from flowgrasp.options import check_output_file, check_seed
+from flowgrasp.options import (
+    DEFAULT_CANDIDATES,
+    check_candidates,
+    check_output_file,
+    check_port,
+    check_seed,
+)
 from perception.segmentation import Grouping
 from perception.shipped import SHIPPED_CHECKPOINT
 
@@ -45,7 +51,7 @@ class EstimateConfig:
     jumps: flat-coloured renders); ``perception.segmentation``."""
     checkpoint: Path = SHIPPED_CHECKPOINT
     """Estimator checkpoint (its category head beside it)."""
-    num_candidates: int = 50
+    num_candidates: int = DEFAULT_CANDIDATES
     """Pose candidates per object."""
     seed: int = 0
     """Seeds the subsampling and the sampling."""
@@ -57,10 +63,7 @@ class EstimateConfig:
     """Address the web UI binds to."""
 
     def __post_init__(self) -> None:
-        from flowgrasp.view.config import check_port
-
-        if self.num_candidates < 1:
-            raise ValueError(f"num_candidates must be >= 1, got {self.num_candidates}")
+        check_candidates(self.num_candidates)
         check_port(self.port)
         check_seed(self.seed)
         for name in ("json", "overlay"):

@@ -32,7 +32,6 @@ import sys
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 from tqdm import tqdm
@@ -50,8 +49,21 @@ from flowgrasp.episodes import (
     record_results,
     run_job,
 )
-from flowgrasp.options import check_output_file, check_seed
-from flowgrasp.pipeline import DEFAULT_CHECKPOINT, REFUSALS, Attempt, Pipeline, PipelineConfig
+from flowgrasp.options import (
+    DEFAULT_CANDIDATES,
+    PerceptionName,
+    check_candidates,
+    check_output_file,
+    check_seed,
+)
+from flowgrasp.pipeline import (
+    DEFAULT_CHECKPOINT,
+    REFUSALS,
+    Attempt,
+    EstimatorName,
+    Pipeline,
+    PipelineConfig,
+)
 from flowgrasp.reports import append_records, read_records
 from flowgrasp.stats import paired_rate_difference, wilson
 from flowgrasp.workers import WorkerPool
@@ -70,9 +82,9 @@ class EvalGraspConfig:
     planner: str = "robust"
     """Grasp planner of the first column: 'robust', 'mean', 'oracle', 'random',
     'antipodal', 'robust+antipodal' or 'mean+antipodal'."""
-    estimator: Literal["rfm", "icp", "oracle", "none"] = "rfm"
+    estimator: EstimatorName = "rfm"
     """Pose estimator of the first column ('none': no estimator, for 'antipodal')."""
-    perception: Literal["predicted", "oracle"] = "predicted"
+    perception: PerceptionName = "predicted"
     """Masks and categories of the first column: 'predicted' (from the frame) or 'oracle'
     (the simulator's)."""
     compare: tuple[str, ...] = ()
@@ -89,7 +101,7 @@ class EvalGraspConfig:
     """Episode k uses scene seed ``seed + k``."""
     checkpoint: Path = DEFAULT_CHECKPOINT
     """Checkpoint of the learned ('rfm') estimator: RFMPose or a trained baseline."""
-    num_candidates: int = 50
+    num_candidates: int = DEFAULT_CANDIDATES
     """Pose candidates per object."""
     grasp_kinds: tuple[str, ...] = ()
     """Only grasps of these template kinds, in every column but the model-free one (e.g.
@@ -136,8 +148,7 @@ class EvalGraspConfig:
             raise ValueError(
                 f"objects must be 1 to {MAX_OBJECTS} (a round's objects), got {self.objects}"
             )
-        if self.num_candidates < 1:
-            raise ValueError(f"num_candidates must be >= 1, got {self.num_candidates}")
+        check_candidates(self.num_candidates)
         for spec in self.compare:
             parts = spec.split(":")
             if (

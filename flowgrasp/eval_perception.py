@@ -36,7 +36,12 @@ from envs.placement import MAX_OBJECTS, SCENE_KINDS
 from envs.sensor import sensor_fingerprint
 from envs.touching import touching_pairs
 from flowgrasp import fingerprint
-from flowgrasp.options import check_output_file, check_seed
+from flowgrasp.options import (
+    DEFAULT_CANDIDATES,
+    check_candidates,
+    check_output_file,
+    check_seed,
+)
 from flowgrasp.perceivers import UNKNOWN, true_T_cam_obj
 from flowgrasp.pipeline import (
     DEFAULT_CHECKPOINT,
@@ -76,7 +81,7 @@ class EvalPerceptionConfig:
     """Frame k is the scene of episode seed ``seed + k`` (published figures: 1,000,000+)."""
     checkpoint: Path = DEFAULT_CHECKPOINT
     """Estimator checkpoint (its category head beside it)."""
-    num_candidates: int = 50
+    num_candidates: int = DEFAULT_CANDIDATES
     """Pose candidates per object."""
     colour_noise: ColourNoiseName = "none"
     """The colour camera's noise on every frame (``envs.colour_sensor``): 'none', 'indoor'
@@ -97,6 +102,7 @@ class EvalPerceptionConfig:
     def __post_init__(self) -> None:
         if self.frames < 1 or self.num_candidates < 1:
             raise ValueError("--frames and --num-candidates must be at least 1")
+        check_candidates(self.num_candidates)
         check_seed(self.seed, span=self.frames)
         if self.scene not in PERCEPTION_SCENES:
             raise ValueError(f"unknown scene {self.scene!r}; expected one of {PERCEPTION_SCENES}")

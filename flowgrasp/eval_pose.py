@@ -34,7 +34,12 @@ import torch
 from tqdm import tqdm
 
 from flowgrasp import fingerprint
-from flowgrasp.options import check_output_file, check_seed
+from flowgrasp.options import (
+    DEFAULT_CANDIDATES,
+    check_candidates,
+    check_output_file,
+    check_seed,
+)
 from flowgrasp.pipeline import DEFAULT_CHECKPOINT, _load_estimator
 from flowgrasp.pose_report import PAIRED_METRICS, write_pose_markdown
 from flowgrasp.reports import append_records, read_records, write_plots_or_warn, write_pose_plots
@@ -81,7 +86,7 @@ class EvalPoseConfig:
     refine_ablation: bool = False
     """Ablation: add a column of the first estimator whose box poses are not refined
     against the observed points (``perception.refine``)."""
-    num_candidates: int = 50
+    num_candidates: int = DEFAULT_CANDIDATES
     """Pose candidates per object (every column without its own count)."""
     steps: int = 10
     """Sampler steps of the learned columns (each method's own solver)."""
@@ -113,14 +118,15 @@ class EvalPoseConfig:
         check_seed(self.seed)
         if self.max_objects is not None and self.max_objects < 1:
             raise ValueError(f"max_objects must be >= 1 (or left out), got {self.max_objects}")
-        for name in ("batch_size", "num_candidates", "steps"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
         # The estimator's own limits, here too: it would refuse them only once the set is
         # rendered and the first column has run.
-        for name, most in (("num_candidates", MAX_CANDIDATES), ("steps", MAX_STEPS)):
-            if getattr(self, name) > most:
-                raise ValueError(f"{name} must be 1-{most}, got {getattr(self, name)}")
+        check_candidates(self.num_candidates)
+        if self.steps < 1:
+            raise ValueError(f"steps must be >= 1, got {self.steps}")
+        if self.steps > MAX_STEPS:
+            raise ValueError(f"steps must be 1-{MAX_STEPS}, got {self.steps}")
         if any(not 1 <= count <= MAX_CANDIDATES for count in self.candidates):
             raise ValueError(
                 f"every --candidates entry must be 1-{MAX_CANDIDATES}, got {list(self.candidates)}"

@@ -21,10 +21,11 @@ buffer); nothing of the simulator's truth is read at run time.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from flowgrasp.options import PerceptionName
 from geometry.rigid import invert
 from perception.category import UNKNOWN
 from perception.segmentation import Grouping, SegmentationConfig
@@ -34,8 +35,6 @@ if TYPE_CHECKING:
     from envs.scene import TabletopScene
     from perception.capture import Capture
     from perception.estimator import PoseEstimator
-
-PerceptionName = Literal["predicted", "oracle"]
 
 
 @dataclass

@@ -15,8 +15,15 @@ from pathlib import Path
 
 from envs.appearance import CameraName
 from envs.categories import get_category
-from flowgrasp.options import check_output_file, check_seed
-from flowgrasp.perceivers import PerceptionName
+from flowgrasp.options import (
+    DEFAULT_CANDIDATES,
+    MAX_OBJECTS,
+    PerceptionName,
+    check_output_file,
+    check_port,
+    check_scene_options,
+    check_seed,
+)
 from flowgrasp.pipeline import (
     DEFAULT_CHECKPOINT,
     Attempt,
@@ -24,7 +31,7 @@ from flowgrasp.pipeline import (
     Pipeline,
     PipelineConfig,
 )
-from flowgrasp.view.config import MAX_OBJECTS, check_port, check_scene_options, scene_kind
+from flowgrasp.view.config import scene_kind
 from grasping.planners import planner_class
 from perception.segmentation import Grouping
 
@@ -58,7 +65,7 @@ class PickConfig:
     --perception oracle) or 'none' (no pose estimator; needs --planner antipodal)."""
     checkpoint: Path = DEFAULT_CHECKPOINT
     """Checkpoint of the learned ('rfm') estimator: RFMPose or a trained baseline."""
-    num_candidates: int = 50
+    num_candidates: int = DEFAULT_CANDIDATES
     """Pose candidates per object."""
     grasp_kinds: tuple[str, ...] = ()
     """Only grasps of these template kinds (e.g. handle: a mug by its handle); empty: all."""

@@ -19,7 +19,7 @@ import itertools
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 import torch
@@ -40,10 +40,10 @@ from envs.panda import HOME_Q
 from envs.placement import MAX_OBJECTS, SceneKind
 from envs.scene import OffTableError, SceneConfig, TabletopScene
 from envs.sensor import DEFAULT_SENSOR, SensorName, make_depth_model
+from flowgrasp.options import DEFAULT_CANDIDATES, PerceptionName, check_candidates
 from flowgrasp.perceivers import (
     Found,
     FoundInstance,
-    PerceptionName,
     make_perception,
     match_bodies,
     true_T_cam_obj,
@@ -53,7 +53,7 @@ from grasping.plan_types import GraspPlan, PlanFailure, PlanFailureReason
 from grasping.planners import PLANNERS, make_planner, oracle_estimate, planner_class
 from grasping.reach import PlannerConfig
 from perception.depth_filter import flying_pixels
-from perception.estimator import MAX_CANDIDATES, PoseEstimate
+from perception.estimator import PoseEstimate
 from perception.metrics import rotation_error
 from perception.segmentation import Grouping, SegmentationConfig
 from perception.shipped import SHIPPED_CHECKPOINT
@@ -100,7 +100,7 @@ class PipelineConfig:
     observed points only, every instance with enough of them, whatever its category) or
     'robust+antipodal' / 'mean+antipodal' (the first, and the model-free planner for an
     object it has no plan for or no estimate of)."""
-    num_candidates: int = 50
+    num_candidates: int = DEFAULT_CANDIDATES
     """Pose candidates per object."""
     grasp_kinds: tuple[str, ...] = ()
     """Only grasps of these template kinds (``grasping.reach.PlannerConfig.grasp_kinds``;
@@ -154,11 +154,7 @@ class PipelineConfig:
         object.__setattr__(self, "grasp_kinds", tuple(self.grasp_kinds))
         # Bad kinds or thresholds fail when the config is made.
         PlannerConfig(grasp_kinds=self.grasp_kinds, min_robustness=self.min_robustness)
-        if not 1 <= self.num_candidates <= MAX_CANDIDATES:
-            raise ValueError(
-                f"num_candidates must be 1-{MAX_CANDIDATES} (pose samples per object), "
-                f"got {self.num_candidates}"
-            )
+        check_candidates(self.num_candidates)
         if not (isinstance(self.contact_force, (int, float)) and self.contact_force > 0):
             raise ValueError(
                 f"contact_force must be a positive force in N, got {self.contact_force}"
@@ -169,7 +165,7 @@ class PipelineConfig:
             raise ValueError(
                 f"looks and max_failures must be >= 1, got {self.looks} and {self.max_failures}"
             )
-        if self.perception not in ("predicted", "oracle"):
+        if self.perception not in get_args(PerceptionName):
             raise ValueError(
                 f"unknown perception {self.perception!r}; expected 'predicted' or 'oracle'"
             )

@@ -40,7 +40,12 @@ from flowgrasp.episodes import (
     record_results,
     run_job,
 )
-from flowgrasp.options import check_output_file, check_seed
+from flowgrasp.options import (
+    DEFAULT_CANDIDATES,
+    check_candidates,
+    check_output_file,
+    check_seed,
+)
 from flowgrasp.pipeline import DEFAULT_CHECKPOINT, PipelineConfig, SceneKind
 from flowgrasp.reports import append_records, read_records
 from flowgrasp.workers import WorkerPool
@@ -75,7 +80,7 @@ class SoakConfig:
     """First episode seed (clear of every published evaluation's seeds)."""
     checkpoint: Path = DEFAULT_CHECKPOINT
     """The learned estimator's checkpoint."""
-    num_candidates: int = 50
+    num_candidates: int = DEFAULT_CANDIDATES
     """Pose candidates per object."""
     json: Path = Path("runs/soak/soak.json")
     """Summary file (the records beside it)."""
@@ -100,6 +105,7 @@ def _check(cfg: SoakConfig) -> None:
     if cfg.episodes < 1 or cfg.workers < 1 or cfg.kill_workers < 0:
         raise SystemExit("--episodes and --workers must be at least 1, --kill-workers >= 0")
     check_seed(cfg.seed, span=cfg.episodes)
+    check_candidates(cfg.num_candidates)
     check_output_file(cfg.json, flag="--json")
     if not cfg.kinds or any(k not in known for k in cfg.kinds):
         raise SystemExit(f"--kinds must be among {known}, got {cfg.kinds}")

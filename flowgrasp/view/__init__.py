@@ -14,7 +14,8 @@ import importlib
 import time
 from collections.abc import Callable
 
-from flowgrasp.view.config import ViewConfig, check_host
+from flowgrasp.options import check_host
+from flowgrasp.view.config import ViewConfig
 from flowgrasp.view.controller import ViewController
 
 __all__ = ["ViewConfig", "ViewController", "run"]

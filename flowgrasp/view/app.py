@@ -19,8 +19,9 @@ from pathlib import Path
 import numpy as np
 import viser
 
+from flowgrasp.options import check_host
 from flowgrasp.view import stage
-from flowgrasp.view.config import ViewConfig, check_host, free_port
+from flowgrasp.view.config import ViewConfig, free_port
 from flowgrasp.view.controller import ViewController
 from flowgrasp.view.gui import ANY_CATEGORY, NO_OBJECT, Controls, build_controls
 from flowgrasp.view.layers import SceneLayers

@@ -1,18 +1,20 @@
-"""Options of ``flowgrasp view``, and the checks of the address a web UI listens on."""
+"""Options of ``flowgrasp view``, and the free port a web UI listens on."""
 
 from __future__ import annotations
 
 import socket
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, get_args
+from typing import get_args
 
-from flowgrasp.options import check_seed
+from flowgrasp.options import (
+    DEFAULT_CANDIDATES,
+    PerceptionName,
+    check_port,
+    check_scene_options,
+    check_seed,
+)
 
-PerceptionName = Literal["predicted", "oracle"]
-"""``flowgrasp.perceivers.PerceptionName``, spelled out so the options load no model code."""
-MAX_OBJECTS = 8
-"""Most objects a scene holds (``envs.placement.MAX_OBJECTS``)."""
 SCENE_KINDS = ("single", "clutter", "packed", "pile")
 """``envs.placement.SCENE_KINDS``, spelled out so the options load no simulation code."""
 UI_MAX_CANDIDATES = 200
@@ -30,52 +32,12 @@ def scene_kind(kind: str | None, objects: int) -> str:
     return kind
 
 
-def check_scene_options(objects: int, num_candidates: int) -> None:
-    """The objects of a pick scene (1-8) and the pose candidates (>= 1): a ValueError if not."""
-    if not 1 <= objects <= MAX_OBJECTS:
-        raise ValueError(f"objects must be 1-{MAX_OBJECTS}, got {objects}")
-    if num_candidates < 1:
-        raise ValueError(f"num_candidates must be >= 1, got {num_candidates}")
-
-
-def check_port(port: int, *, name: str = "port") -> None:
-    """A ValueError unless ``port`` is a TCP port number, 1-65535.
-
-    viser's server thread dies on a number outside that range and never says so: the
-    command would wait for it forever.
-    """
-    if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
-        raise ValueError(f"{name} must be an integer in 1-65535, got {port!r}")
-
-
-def check_host(host: str, *, name: str = "host") -> None:
-    """A ValueError unless this machine can listen on ``host`` (an address or a name).
-
-    viser retries a host it cannot bind on 1000 ports and then waits forever; binding a
-    throw-away socket first turns that into an error.
-    """
-    if not isinstance(host, str) or not host:
-        raise ValueError(f"{name} must be an address or a host name, got {host!r}")
-    try:
-        family, kind, _, _, address = socket.getaddrinfo(host, None, type=socket.SOCK_STREAM)[0]
-    except (OSError, UnicodeError) as err:
-        raise ValueError(f"{name} {host!r} is not an address or a known host name") from err
-    try:
-        with socket.socket(family, kind) as probe:
-            probe.bind((address[0], 0))
-    except OSError as err:
-        raise ValueError(
-            f"cannot listen on {name} {host!r} ({err.strerror}): it is not an address of this "
-            "computer; use 127.0.0.1, or 0.0.0.0 for every interface"
-        ) from err
-
-
 def free_port(host: str, port: int) -> int:
     """The first port from ``port`` up to 65535 that this machine can listen on at ``host``.
 
     viser moves past a taken port by itself, but past 65535 its server thread dies of an
     OverflowError and the command waits for it forever; choosing the port here turns "every
-    port from N up is taken" into an error. ``host`` must pass :func:`check_host`.
+    port from N up is taken" into an error. ``host`` must pass ``flowgrasp.options.check_host``.
     """
     family, kind, _, _, address = socket.getaddrinfo(host, None, type=socket.SOCK_STREAM)[0]
     for candidate in range(port, 65536):
@@ -111,7 +73,7 @@ class ViewConfig:
     scene: str | None = None
     """Kind of the first scene: 'single', 'clutter', 'packed' (upright and tight) or 'pile'
     (dropped in a heap); None: single for one object, clutter for more."""
-    num_candidates: int = 50
+    num_candidates: int = DEFAULT_CANDIDATES
     """Pose candidates per object (the panel's slider starts here)."""
     perception: PerceptionName = "predicted"
     """Where the instance masks and categories come from: 'predicted' (segmentation of the
@@ -132,12 +94,12 @@ class ViewConfig:
     def __post_init__(self) -> None:
         check_port(self.port)
         check_seed(self.seed)
-        check_scene_options(self.objects, self.num_candidates)
         if self.num_candidates > UI_MAX_CANDIDATES:  # viser's slider would refuse it in its words
             raise ValueError(
                 f"num_candidates must be 1-{UI_MAX_CANDIDATES} in the web UI (its slider's "
                 f"range), got {self.num_candidates}"
             )
+        check_scene_options(self.objects, self.num_candidates)
         scene_kind(self.scene, self.objects)
         if self.perception not in get_args(PerceptionName):
             raise ValueError(

@@ -7,7 +7,8 @@ from dataclasses import dataclass
 
 import viser
 
-from flowgrasp.view.config import AUTO_KIND, MAX_OBJECTS, SCENE_KINDS, UI_MAX_CANDIDATES, ViewConfig
+from flowgrasp.options import MAX_OBJECTS
+from flowgrasp.view.config import AUTO_KIND, SCENE_KINDS, UI_MAX_CANDIDATES, ViewConfig
 from flowgrasp.view.layers import LAYERS
 
 ANY_CATEGORY = "any"

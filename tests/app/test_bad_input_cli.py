@@ -432,7 +432,7 @@ EVAL_POSE = _prefixed(
             "candidates-100000",
             "--num-candidates 100000 (the first column ran before the refusal)",
             ONE_LINE,
-            "num_candidates must be 1-10000, got 100000",
+            "num_candidates must be 1-10000 (pose samples per object), got 100000",
             _c(
                 "eval-pose --set {split} --num-candidates 100000 --json {tmp}/e.json",
                 stop="evaluate",

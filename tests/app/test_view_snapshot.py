@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import typing
 
 import numpy as np
 import pytest
@@ -194,12 +193,9 @@ def test_instance_labels_show_category_confidence_and_the_truth():
 
 
 def test_the_view_names_the_perceptions_unknown_category():
-    from flowgrasp.perceivers import PerceptionName
-    from flowgrasp.view.config import PerceptionName as ViewPerceptionName
     from perception.category import UNKNOWN
 
     assert UNKNOWN == UNKNOWN_CATEGORY
-    assert typing.get_args(ViewPerceptionName) == typing.get_args(PerceptionName)
 
 
 def test_instance_palette_is_deterministic_and_distinct():

@@ -1,0 +1,111 @@
+"""The pipeline options many commands share are declared once, in ``flowgrasp.options``."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import typing
+from pathlib import Path
+
+import pytest
+
+from flowgrasp.options import (
+    DEFAULT_CANDIDATES,
+    MAX_OBJECTS,
+    PerceptionName,
+    check_candidates,
+    check_scene_options,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
+SOURCES = sorted((ROOT / "flowgrasp").rglob("*.py"))
+
+
+def _lines(pattern: str) -> list[str]:
+    regex = re.compile(pattern)
+    return [
+        f"{path.relative_to(ROOT)}:{n}: {line.strip()}"
+        for path in SOURCES
+        for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1)
+        if regex.search(line)
+    ]
+
+
+def test_the_perception_names_are_declared_once():
+    assert SOURCES
+    declared = _lines(r"^\s*PerceptionName\s*(:[^=]*)?=\s*(typing\.)?Literal\[")
+    assert len(declared) == 1 and declared[0].startswith("flowgrasp/options.py:"), declared
+    values = "|".join(re.escape(f'"{v}"') for v in typing.get_args(PerceptionName))
+    spelled = _lines(rf"Literal\[\s*({values})\s*,\s*({values})\s*\]")
+    assert spelled == [declared[0]], spelled
+
+
+def test_every_command_draws_the_shared_default_of_candidates():
+    assert _lines(r"num_candidates\s*:\s*int\s*=\s*50\b") == []
+    from flowgrasp.estimate import EstimateConfig
+    from flowgrasp.eval_grasp import EvalGraspConfig
+    from flowgrasp.eval_perception import EvalPerceptionConfig
+    from flowgrasp.eval_pose import EvalPoseConfig
+    from flowgrasp.pick import PickConfig
+    from flowgrasp.pipeline import PipelineConfig
+    from flowgrasp.soak import SoakConfig
+    from flowgrasp.view.config import ViewConfig
+
+    for cls in (
+        EstimateConfig,
+        EvalGraspConfig,
+        EvalPerceptionConfig,
+        EvalPoseConfig,
+        PickConfig,
+        PipelineConfig,
+        SoakConfig,
+        ViewConfig,
+    ):
+        fields = {f.name: f for f in cls.__dataclass_fields__.values()}
+        assert fields["num_candidates"].default == DEFAULT_CANDIDATES == 50, cls.__name__
+
+
+def test_the_perceptions_and_the_configs_share_one_name():
+    from flowgrasp import eval_grasp, perceivers, pick, pipeline
+    from flowgrasp.view import config
+
+    for module in (perceivers, pipeline, pick, eval_grasp, config):
+        assert module.PerceptionName is PerceptionName, module.__name__
+    assert typing.get_args(PerceptionName) == ("predicted", "oracle")
+
+
+def test_check_candidates_takes_one_to_the_estimators_most():
+    from perception.estimator import MAX_CANDIDATES
+
+    check_candidates(1)
+    check_candidates(MAX_CANDIDATES)
+    with pytest.raises(ValueError, match="num_candidates must be >= 1, got 0"):
+        check_candidates(0)
+    with pytest.raises(
+        ValueError,
+        match=rf"num_candidates must be 1-{MAX_CANDIDATES} \(pose samples per object\), "
+        rf"got {MAX_CANDIDATES + 1}",
+    ):
+        check_candidates(MAX_CANDIDATES + 1)
+    with pytest.raises(ValueError, match=f"got {MAX_CANDIDATES + 1}"):
+        check_scene_options(1, MAX_CANDIDATES + 1)
+
+
+def test_the_scene_bound_is_the_simulations():
+    from envs.placement import MAX_OBJECTS as PLACED
+
+    assert MAX_OBJECTS == PLACED
+    check_scene_options(MAX_OBJECTS, DEFAULT_CANDIDATES)
+    with pytest.raises(ValueError, match=f"objects must be 1-{MAX_OBJECTS}, got 9"):
+        check_scene_options(MAX_OBJECTS + 1, DEFAULT_CANDIDATES)
+
+
+def test_the_options_load_no_model_or_simulation_code():
+    code = (
+        "import sys, flowgrasp.options, flowgrasp.view.config; "
+        "heavy = sorted({'torch', 'pybullet', 'envs', 'scipy'} & set(sys.modules)); "
+        "assert not heavy, heavy"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert run.returncode == 0, run.stderr
