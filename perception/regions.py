@@ -199,12 +199,20 @@ def merge_fragments(
     def members(k: int) -> np.ndarray:
         return pts[starts[k] : starts[k + 1]]
 
+    # Each piece's axis-aligned box: the gap between two boxes bounds their points' gap from
+    # below, so pieces out of reach are passed over without a tree query.
+    lo = np.full((num + 1, 3), np.inf)
+    hi = np.full((num + 1, 3), -np.inf)
+    for k in keep.tolist():
+        lo[k], hi[k] = members(k).min(axis=0), members(k).max(axis=0)
     for i in range(len(keep) - 1, 0, -1):
         small = int(keep[i])
         bigger = keep[:i]
         best, best_gap = -1, np.inf
         alike = l1(mean[bigger], mean[small]) <= cfg.merge_colour
-        for big in (bigger if geometric else bigger[alike]).tolist():
+        apart_box = np.maximum(0.0, np.maximum(lo[bigger] - hi[small], lo[small] - hi[bigger]))
+        within = np.einsum("ij,ij->i", apart_box, apart_box) < reach**2
+        for big in bigger[within if geometric else within & alike].tolist():
             if big not in trees:
                 trees[big] = cKDTree(members(big), balanced_tree=False, compact_nodes=False)
             gap, j = trees[big].query(members(small), distance_upper_bound=min(reach, best_gap))

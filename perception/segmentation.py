@@ -301,9 +301,10 @@ def _renamed(
     (pairs that merged, or a label that was dropped, fall out)."""
     if not pairs:
         return set()
-    ids = np.unique(before[before > 0])
-    new = {int(i): int(after[before == i].max()) for i in ids}
-    out = {(new.get(a, 0), new.get(b, 0)) for a, b in pairs}
+    inside = before > 0
+    new = np.zeros(int(before.max()) + 1, np.int64)
+    np.maximum.at(new, before[inside], after[inside])
+    out = {(int(new[a]), int(new[b])) if max(a, b) < len(new) else (0, 0) for a, b in pairs}
     return {(a, b) for a, b in out if a > 0 and b > 0 and a != b}
 
 
