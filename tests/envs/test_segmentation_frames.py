@@ -183,9 +183,10 @@ def test_a_mug_keeps_its_handle(scene, index, sensor_name):
     assert _share_with_body(seg.labels, gt, handle) >= 0.8
 
 
+@pytest.mark.parametrize("grouping", ["colour", "creases"])
 @pytest.mark.parametrize("sigma", [2.0, 4.0, 8.0])
 @pytest.mark.parametrize("shade", ["dark", "bright"])
-def test_a_cameras_colour_noise_does_not_break_objects_apart(scene, sigma, shade):
+def test_a_cameras_colour_noise_does_not_break_objects_apart(scene, sigma, shade, grouping):
     # Three boxes apart; a camera's colour noise (sigma in 8-bit levels, Gaussian per channel
     # and pixel) made 11 or 0 instances of the dark ones and 14 of the bright ones at 8
     # before the colour links allowed for the noise measured on the frame.
@@ -201,7 +202,9 @@ def test_a_cameras_colour_noise_does_not_break_objects_apart(scene, sigma, shade
     color, depth, gt, robot = _frame(scene, T_world_cam, 1)
     noise = np.random.default_rng(int(sigma)).normal(0.0, sigma, color.shape)
     noisy = np.clip(color + noise, 0, 255).astype(np.uint8)
-    m = instance_metrics(_segment(noisy, depth, T_world_cam, robot).labels, gt)
+    config = SegmentationConfig(grouping=grouping)
+    seg = segment(noisy, depth, INTRINSICS.K, T_world_cam=T_world_cam, ignore=robot, config=config)
+    m = instance_metrics(seg.labels, gt)
     assert m["num_gt"] == 3 and m["num_pred"] == 3, m
     assert m["recall"] == 1.0 and m["precision"] == 1.0 and min(m["matched_iou"]) > 0.85, m
 
@@ -269,19 +272,3 @@ def test_touching_cans_of_one_colour_are_two_objects_by_their_crease(scene):
         assert m["num_gt"] == 2 and m["num_pred"] == 2 and m["true_positives"] == 2, (seed, m)
         merged_by_colour += len(_segment(color, depth, T_world_cam, robot).instances) < 2
     assert merged_by_colour == len(VIEWS)
-
-
-@pytest.mark.parametrize("sigma", [4.0, 8.0])
-def test_dark_boxes_under_colour_noise_stay_three_by_their_creases_too(scene, sigma):
-    from envs.categories import box_instance
-
-    rgbas = [(0.15, 0.1, 0.08, 1), (0.08, 0.14, 0.1, 1), (0.1, 0.1, 0.16, 1)]
-    boxes = [box_instance((0.12, 0.08, 0.06), rgba=rgba) for rgba in rgbas]
-    _place_upright(scene, boxes, [0.45, 0.55, 0.5], [-0.12, 0.0, 0.12])
-    T_world_cam = look_at([0.95, 0.25, 0.45], [0.5, 0.0, 0.03])
-    color, depth, gt, robot = _frame(scene, T_world_cam, 1)
-    noise = np.random.default_rng(int(sigma)).normal(0.0, sigma, color.shape)
-    noisy = np.clip(color + noise, 0, 255).astype(np.uint8)
-    seg = segment(noisy, depth, INTRINSICS.K, T_world_cam=T_world_cam, ignore=robot, config=CREASES)
-    m = instance_metrics(seg.labels, gt)
-    assert m["num_pred"] == 3 and m["recall"] == 1.0 and min(m["matched_iou"]) > 0.85, m
