@@ -1,0 +1,149 @@
+"""The import graph keeps the documented layering (docs/architecture.md).
+
+Read from the source (every ``import`` statement but those under ``if TYPE_CHECKING``,
+function-local ones included, since they run too): a package imports only the packages
+below it (geometry < perception < grasping < envs < flowgrasp), the one upward arrow
+being the ``envs/run_pick.py`` entry; perception, grasping and geometry never import
+PyBullet; and the module cycles are the two known ones, which may shrink but not grow.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+ORDER = ("geometry", "perception", "grasping", "envs", "flowgrasp")
+"""Bottom to top: a package may import those before it."""
+ENTRY_POINTS = {"envs.run_pick"}
+"""Scripts above every package (``python envs/run_pick.py`` runs the pick command)."""
+KNOWN_CYCLES = [
+    # The method registry and the methods it registers import each other (issue 30, item 4).
+    {"perception.methods", "perception.rfm", "perception.euclid_fm", "perception.score_diffusion"},
+    # The view package's __init__ re-exports its app, whose parts import the package.
+    {
+        "flowgrasp.view",
+        "flowgrasp.view.app",
+        "flowgrasp.view.gui",
+        "flowgrasp.view.layers",
+        "flowgrasp.view.masks",
+    },
+]
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for package in ORDER:
+        for path in (ROOT / package).rglob("*.py"):
+            parts = list(path.relative_to(ROOT).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            out[".".join(parts)] = path
+    return out
+
+
+def _imports(path: Path) -> set[str]:
+    """Every absolute name ``path`` imports at run time (module and module.name)."""
+    tree = ast.parse(path.read_text())
+    typing_only = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            typing_only.update(id(sub) for sub in ast.walk(node))
+    names = set()
+    for node in ast.walk(tree):
+        if id(node) in typing_only:
+            continue
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+            names.update(f"{node.module}.{alias.name}" for alias in node.names)
+        elif isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+    return names
+
+
+def _graph() -> dict[str, set[str]]:
+    modules = _modules()
+    return {m: {n for n in _imports(p) if n in modules and n != m} for m, p in modules.items()}
+
+
+def test_packages_import_only_what_lies_below_them():
+    upward = []
+    for module, targets in _graph().items():
+        level = ORDER.index(module.split(".")[0])
+        for target in targets:
+            if ORDER.index(target.split(".")[0]) > level and module not in ENTRY_POINTS:
+                upward.append(f"{module} -> {target}")
+    assert not upward, "imports against the layering: " + ", ".join(sorted(upward))
+
+
+def test_perception_grasping_and_geometry_never_import_pybullet():
+    modules = _modules()
+    found = [
+        m
+        for m, path in modules.items()
+        if m.split(".")[0] in ("geometry", "perception", "grasping")
+        and any(n.split(".")[0] == "pybullet" for n in _imports(path))
+    ]
+    assert not found, f"PyBullet imported by {found}"
+
+
+def test_no_new_import_cycle():
+    graph = _graph()
+    cycles = _strongly_connected(graph)
+    for cycle in cycles:
+        assert any(cycle <= known for known in KNOWN_CYCLES), f"a new import cycle: {sorted(cycle)}"
+    # The check itself finds a cycle when one is there.
+    assert _strongly_connected({"a": {"b"}, "b": {"a"}, "c": {"a"}}) == [{"a", "b"}]
+
+
+def _strongly_connected(graph: dict[str, set[str]]) -> list[set[str]]:
+    """The strongly connected components of more than one module (Tarjan, iterative)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    out = []
+    counter = 0
+    for root in graph:
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph.get(root, ()))))]
+        index[root] = low[root] = counter
+        counter += 1
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            node, children = work[-1]
+            child = next(children, None)
+            if child is not None:
+                if child not in index:
+                    index[child] = low[child] = counter
+                    counter += 1
+                    stack.append(child)
+                    on_stack.add(child)
+                    work.append((child, iter(sorted(graph.get(child, ())))))
+                elif child in on_stack:
+                    low[node] = min(low[node], index[child])
+                continue
+            work.pop()
+            if work:
+                parent = work[-1][0]
+                low[parent] = min(low[parent], low[node])
+            if low[node] == index[node]:
+                component = set()
+                while True:
+                    member = stack.pop()
+                    on_stack.discard(member)
+                    component.add(member)
+                    if member == node:
+                        break
+                if len(component) > 1:
+                    out.append(component)
+    return out
+
+
+def test_the_architecture_document_names_every_package_in_its_layer_order():
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    block = text.split("## Packages and who imports whom", 1)[1].split("```")[1]
+    shown = [line.split("/")[0] for line in block.splitlines() if line[:1].isalpha()]
+    assert shown == list(reversed(ORDER)), shown
