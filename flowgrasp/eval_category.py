@@ -31,6 +31,7 @@ from envs.object_views import render_object_points
 from envs.ood_shapes import OOD_FAMILIES, make_ood_instance
 from perception.category_eval import evaluate_categories
 from perception.estimator import PoseEstimator
+from perception.shipped import SHIPPED_CHECKPOINT
 
 KNOWN_RENDERS = "known (rendered)"
 """The entry of the OOD table that holds the rendered known-category objects."""
@@ -40,7 +41,7 @@ KNOWN_RENDERS = "known (rendered)"
 class EvalCategoryConfig:
     """Options of the category-head evaluation."""
 
-    checkpoint: str = "perception/assets/default.safetensors"
+    checkpoint: str = str(SHIPPED_CHECKPOINT)
     """Pose checkpoint with its category head beside it."""
     split_dir: str = "data/val"
     """Split of known-category objects (shard format)."""

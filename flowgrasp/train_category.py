@@ -12,6 +12,8 @@ from pathlib import Path
 
 from envs.ood_fit import render_outlier_views
 from perception import train_category
+from perception.checkpoint import load_checkpoint
+from perception.data import Split
 from perception.train_category import TrainCategoryConfig
 
 __all__ = ["TrainCategoryConfig", "run"]
@@ -19,6 +21,9 @@ __all__ = ["TrainCategoryConfig", "run"]
 
 def run(cfg: TrainCategoryConfig) -> dict:
     """Renders the outlier views when missing, trains the head; returns its summary."""
+    # A missing checkpoint or training split fails now, not after a minute of rendering.
+    load_checkpoint(cfg.checkpoint)
+    Split.read(cfg.train_dir)
     if cfg.outliers is not None and not Path(cfg.outliers).is_file():
         render_outlier_views(cfg.outliers)
     return train_category.run(cfg)

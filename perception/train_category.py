@@ -55,17 +55,16 @@ from perception.checkpoint import load_checkpoint
 from perception.data import Augment, ShardStream, Split, _subsample, load_objects
 from perception.estimator import PoseEstimator
 from perception.networks import RFMPoseModel
+from perception.shipped import SHIPPED_CHECKPOINT
 
 __all__ = ["TrainCategoryConfig", "read_outlier_points", "run"]
-
-SHIPPED_CHECKPOINT = "perception/assets/default.safetensors"
 
 
 @dataclass(frozen=True)
 class TrainCategoryConfig:
     """Options of ``flowgrasp train-category``."""
 
-    checkpoint: str = SHIPPED_CHECKPOINT
+    checkpoint: str = str(SHIPPED_CHECKPOINT)
     """Pose checkpoint whose frozen encoder feeds the head (the shipped model by default)."""
     train_dir: str = "data/train"
     """Training split directory (shard format)."""

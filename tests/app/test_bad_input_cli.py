@@ -1004,6 +1004,13 @@ TRAIN_CATEGORY = _prefixed(
             "checkpoint file not found",
             _c("train-category --checkpoint {tmp}/nope.safetensors"),
         ),
+        Cell(
+            "train-dir-missing",
+            "a --train-dir that holds no training split (refused before any rendering)",
+            ONE_LINE,
+            "no manifest.json in split directory",
+            _c("train-category --train-dir {tmp}/none"),
+        ),
     ],
 )
 
