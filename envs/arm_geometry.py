@@ -188,6 +188,34 @@ def panda_model() -> PandaModel:
     return PandaModel()
 
 
+def points_on_arm(
+    points: np.ndarray,
+    shape_frames: np.ndarray,
+    margin: float,
+    *,
+    exact: bool = True,
+    tree: cKDTree | None = None,
+) -> np.ndarray:
+    """(N,) bool: which of the (N, 3) world points lie within ``margin`` metres of the arm's
+    hulls placed at ``shape_frames`` ((L, 4, 4), ``PandaModel.shape_frames`` of one
+    configuration); ``exact`` False tests the coarse polytopes (a superset, cheaper).
+    ``tree``: a KD-tree of ``points`` already built, to find each hull's neighbours with."""
+    own = np.zeros(len(points), dtype=bool)
+    for hull, T in zip(panda_model().hulls, shape_frames):
+        R, t = T[:3, :3], T[:3, 3]
+        centre = R @ hull.centre + t
+        reach = hull.radius + margin
+        if tree is not None:
+            index = np.asarray(tree.query_ball_point(centre, reach), dtype=np.intp)
+        else:
+            gap = points - centre
+            index = np.flatnonzero(np.einsum("ij,ij->i", gap, gap) <= reach**2)
+        if len(index):
+            local = (points[index] - t) @ R
+            own[index[hull.contains(local, margin, exact=exact)]] = True
+    return own
+
+
 def _tree(points: np.ndarray) -> cKDTree | None:
     # An unbalanced tree builds ~2.5x faster here (6 vs 16 ms for 75k points) and answers the
     # few hundred ball queries of a path about as fast.
@@ -226,13 +254,7 @@ class ObservedObstacles:
         """(P', 3) the finite points that are not the arm's own."""
         self.tree = _tree(self.points)
         if self.tree is not None:
-            own = np.zeros(len(self.points), dtype=bool)
-            for hull, T in zip(panda_model().hulls, arm_frames):
-                centre = T[:3, :3] @ hull.centre + T[:3, 3]
-                near = self.tree.query_ball_point(centre, hull.radius + SELF_FILTER)
-                index = np.asarray(near, dtype=np.intp)
-                local = (self.points[index] - T[:3, 3]) @ T[:3, :3]
-                own[index[hull.contains(local, SELF_FILTER, exact=False)]] = True
+            own = points_on_arm(self.points, arm_frames, SELF_FILTER, exact=False, tree=self.tree)
             if own.any():
                 self.points = self.points[~own]
                 self.tree = _tree(self.points)

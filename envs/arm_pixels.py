@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from envs.arm_geometry import panda_model
+from envs.arm_geometry import panda_model, points_on_arm
 from perception.capture import deproject
 
 ARM_MARGIN = 0.015
@@ -40,25 +40,11 @@ def arm_pixels(
         margin: see ``ARM_MARGIN``.
     """
     depth = np.asarray(depth)
-    h, w = depth.shape
-    valid = np.flatnonzero(depth.ravel() > 0)
-    out = np.zeros(h * w, dtype=bool)
-    if len(valid) == 0:
-        return out.reshape(h, w)
-    mask = np.zeros(h * w, dtype=bool)
-    mask[valid] = True
-    points_cam = deproject(depth, K, mask.reshape(h, w))
-    points = points_cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
-    for hull, T in zip(panda_model().hulls, shape_frames):
-        R, t = T[:3, :3], T[:3, 3]
-        centre = R @ hull.centre + t
-        gap = points - centre
-        near = np.flatnonzero(np.einsum("ij,ij->i", gap, gap) <= (hull.radius + margin) ** 2)
-        if len(near) == 0:
-            continue
-        local = (points[near] - t) @ R
-        out[valid[near[hull.contains(local, margin)]]] = True
-    return out.reshape(h, w)
+    out = np.zeros(depth.size, dtype=bool)
+    # deproject keeps the pixels with depth in row-major order: those of flatnonzero.
+    points = deproject(depth, K) @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+    out[np.flatnonzero(depth.ravel() > 0)] = points_on_arm(points, shape_frames, margin)
+    return out.reshape(depth.shape)
 
 
 def panda_pixels(depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray, panda) -> np.ndarray:
