@@ -229,6 +229,8 @@ def _every_segmenter(rgbd, ignore: np.ndarray, truth_labels: np.ndarray) -> dict
     from perception.segmentation_metrics import instance_metrics
 
     out = {}
+    # The predicted column's own grouping is run again here, so that every grouping's time
+    # is taken the same way on the same frame.
     for grouping in GROUPINGS:
         tick = time.perf_counter()
         seg = segment(
