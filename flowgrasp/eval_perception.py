@@ -36,20 +36,15 @@ from envs.placement import MAX_OBJECTS, SCENE_KINDS
 from envs.sensor import sensor_fingerprint
 from envs.touching import touching_pairs
 from flowgrasp import fingerprint
+from flowgrasp.eval.truth import pose_error, true_T_cam_obj
 from flowgrasp.options import (
     DEFAULT_CANDIDATES,
     check_candidates,
     check_output_file,
     check_seed,
 )
-from flowgrasp.perceivers import UNKNOWN, true_T_cam_obj
-from flowgrasp.pipeline import (
-    DEFAULT_CHECKPOINT,
-    Pipeline,
-    PipelineConfig,
-    pose_error,
-    scene_instances,
-)
+from flowgrasp.perceivers import UNKNOWN
+from flowgrasp.pipeline import DEFAULT_CHECKPOINT, Pipeline, PipelineConfig, scene_instances
 from flowgrasp.reports import append_records, read_records
 from flowgrasp.stats import paired_rate_difference, wilson
 from perception.segmentation import Grouping

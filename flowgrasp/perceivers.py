@@ -8,7 +8,10 @@ pipeline has no oracle branches:
   the estimator's category head (``PoseEstimator.classify_batch``); an instance below the
   head's confidence or beyond its out-of-distribution threshold is ``unknown``.
 - ``OraclePerception`` (``--perception oracle``): the simulator's instance masks and true
-  categories; reported as its own column, never the default.
+  categories; reported as its own column, never the default. It reads the simulator's
+  truth on purpose, behind its flag, so it lives here beside the perception it stands in
+  for; the truth the evaluations score against (which body an instance is, its true pose)
+  is ``flowgrasp.eval.truth``'s.
 
 Both fit the table plane from the depth (planning needs it in either case), and both ignore
 the robot's own pixels: the robot knows its body, and its pixels are those whose depth
@@ -26,7 +29,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from flowgrasp.options import PerceptionName
-from geometry.rigid import invert
 from perception.category import UNKNOWN
 from perception.segmentation import Grouping, SegmentationConfig
 
@@ -172,7 +174,8 @@ class PredictedPerception:
 
 
 class OraclePerception:
-    """The simulator's instance masks and true categories (an explicit oracle)."""
+    """The simulator's instance masks and true categories (an explicit oracle: it reads the
+    simulator's truth by design, only under ``--perception oracle``)."""
 
     name: PerceptionName = "oracle"
 
@@ -224,38 +227,3 @@ def make_perception(name: PerceptionName, classifier_loader, segmenter: Grouping
     if name == "oracle":
         return OraclePerception()
     raise ValueError(f"unknown perception {name!r}; expected 'predicted' or 'oracle'")
-
-
-def match_bodies(
-    labels: np.ndarray, seg: np.ndarray, body_ids: list[int], *, min_iou: float = 0.5
-) -> dict[int, int]:
-    """Evaluation only: instance label -> the scene body whose true mask it overlaps with
-    IoU >= ``min_iou`` (each body matched at most once, best IoU first).
-
-    labels: (H, W) predicted instance labels (0 = none); seg: (H, W) true body id per pixel.
-    """
-    ids = [int(i) for i in np.unique(labels) if i > 0]
-    if not ids or not body_ids:
-        return {}
-    pred = labels.ravel()
-    true = seg.ravel()
-    iou = np.zeros((len(ids), len(body_ids)))
-    for a, i in enumerate(ids):
-        mine = pred == i
-        for b, body in enumerate(body_ids):
-            theirs = true == body
-            union = np.count_nonzero(mine | theirs)
-            iou[a, b] = np.count_nonzero(mine & theirs) / union if union else 0.0
-    out: dict[int, int] = {}
-    for flat in np.argsort(-iou, axis=None):
-        a, b = np.unravel_index(flat, iou.shape)
-        if iou[a, b] < min_iou:
-            break
-        if ids[a] not in out and body_ids[b] not in out.values():
-            out[ids[a]] = body_ids[b]
-    return out
-
-
-def true_T_cam_obj(scene: TabletopScene, body_id: int, T_world_cam: np.ndarray) -> np.ndarray:
-    """Evaluation only: (4, 4) true pose of ``body_id`` in the camera frame."""
-    return invert(T_world_cam) @ scene.T_world_obj(body_id)

@@ -15,6 +15,7 @@ import numpy as np
 
 from envs.categories import CATEGORY_NAMES
 from envs.scene import TABLE_TOP_Z, TABLE_X, TABLE_Y, TabletopScene
+from flowgrasp.eval.truth import pose_error
 from flowgrasp.pipeline import (
     Attempt,
     Perceived,
@@ -22,7 +23,6 @@ from flowgrasp.pipeline import (
     PipelineConfig,
     best_target,
     nothing_to_pick,
-    pose_error,
 )
 from flowgrasp.view import glyphs
 from flowgrasp.view.config import scene_kind

@@ -8,8 +8,9 @@ strings them together and returns one ``Attempt`` record per pick.
 At run time the pipeline reads the rendered frame and the robot's own state only: instances
 and categories come from ``flowgrasp.perceivers`` (predicted by default, the simulator's
 under ``perception='oracle'``), planning and the pre-move path check use the observed depth
-points, and the physics judges the pick. The scene's truth is read for the records (pose
-errors, the true category of the picked object) and by the explicit oracles.
+points, and the physics judges the pick. The scene's truth (which body an instance is, its
+true pose, what the records say of a pick) comes from ``flowgrasp.eval.truth``, read for
+the records after perception is done and by the explicit oracles behind their flags.
 """
 
 from __future__ import annotations
@@ -40,24 +41,17 @@ from envs.panda import HOME_Q
 from envs.placement import MAX_OBJECTS, SceneKind
 from envs.scene import OffTableError, SceneConfig, TabletopScene
 from envs.sensor import DEFAULT_SENSOR, SensorName, make_depth_model
+from flowgrasp.eval import truth
 from flowgrasp.options import DEFAULT_CANDIDATES, PerceptionName, check_candidates
-from flowgrasp.perceivers import (
-    Found,
-    FoundInstance,
-    make_perception,
-    match_bodies,
-    true_T_cam_obj,
-)
+from flowgrasp.perceivers import Found, FoundInstance, make_perception
 from grasping.cloud import VoxelIndex
 from grasping.plan_types import GraspPlan, PlanFailure, PlanFailureReason
-from grasping.planners import PLANNERS, make_planner, oracle_estimate, planner_class
+from grasping.planners import PLANNERS, make_planner, planner_class
 from grasping.reach import PlannerConfig
 from perception.depth_filter import flying_pixels
 from perception.estimator import PoseEstimate
-from perception.metrics import rotation_error
 from perception.segmentation import Grouping, SegmentationConfig
 from perception.shipped import SHIPPED_CHECKPOINT
-from perception.symmetry import Symmetry
 
 EstimatorName = Literal["rfm", "icp", "oracle", "none"]
 REFUSALS = frozenset(
@@ -250,8 +244,9 @@ class PerceivedObject:
     estimate: PoseEstimate | None
     """Camera-frame pose distribution; None for an unknown category or too few points."""
     body_id: int | None = None
-    """Evaluation only (never read by planning): the scene body this instance matches
-    (mask IoU >= 0.5), None if it matches none."""
+    """Evaluation only (never read by planning but the explicit oracles'): the scene body
+    this instance matches (mask IoU >= 0.5, ``flowgrasp.eval.truth.match_objects``), None
+    if it matches none."""
     T_cam_obj_true: np.ndarray | None = None
     """Evaluation only: (4, 4) that body's true pose when the frame was taken."""
 
@@ -476,13 +471,9 @@ class Pipeline:
         t3 = time.perf_counter()
         # Evaluation only, after perception is done: which scene body each instance is (the
         # records and the oracle columns read it; planning does not).
-        matched = match_bodies(found.labels, rgbd.seg, [o.body_id for o in scene.objects])
-        for o in objects:
-            o.body_id = matched.get(o.id)
-            if o.body_id is not None:
-                o.T_cam_obj_true = true_T_cam_obj(scene, o.body_id, rgbd.T_world_cam)
+        truth.match_objects(scene, rgbd, found.labels, objects)
         if self.config.estimator == "oracle":
-            self._true_estimates(scene, rgbd, objects)
+            truth.oracle_estimates(scene, objects, min_points=MIN_POINTS)
         timing = {
             **found.timing_ms,
             "estimate": 1e3 * (t3 - t2),
@@ -510,16 +501,6 @@ class Pipeline:
         for o, estimate in zip(known, found):
             o.estimate = estimate
 
-    @staticmethod
-    def _true_estimates(scene, rgbd, objects: list[PerceivedObject]) -> None:
-        """The oracle estimator: the true pose of each instance's body (oracle perception
-        only, PipelineConfig checks, so every instance is a body)."""
-        for o in objects:
-            if o.body_id is None or len(o.points_cam) < MIN_POINTS:
-                continue
-            obj = scene.object(o.body_id)
-            o.estimate = _truth(obj.category, obj.symmetry, o.T_cam_obj_true, obj.size)
-
     def plannable(self, o: PerceivedObject) -> bool:
         """Whether the planner can plan for ``o``: it has an estimate, or (a planner that
         needs none) enough observed points."""
@@ -541,14 +522,7 @@ class Pipeline:
                     PlanFailureReason.EMPTY_ESTIMATE,
                     "the oracle planner's instance matches no object of the scene",
                 )
-            obj = scene.object(target.body_id)
-            estimate_world = oracle_estimate(
-                category=obj.category,
-                symmetry=obj.symmetry,
-                T_frame_obj=scene.T_world_obj(target.body_id),
-                frame="world",
-                size=obj.size,
-            )
+            estimate_world = truth.true_world_estimate(scene, target.body_id)
         elif target.estimate is None:
             estimate_world = None
         else:
@@ -681,7 +655,7 @@ class Pipeline:
         look again from another viewpoint (up to ``config.looks`` views) before the attempt
         is given up as a refusal."""
         last = self.config.looks - 1
-        up_before = {o.body_id: scene.T_world_obj(o.body_id)[:3, 2] for o in scene.objects}
+        up_before = truth.up_axes(scene)
         for look in range(self.config.looks):
             perceived = self.perceive(scene, self.camera_pose(seed, index, look), rng)
             if observer is not None:
@@ -711,56 +685,35 @@ class Pipeline:
                 break
         if refusal is not None:
             record = Attempt(seed, index, "", *refusal, looks=look + 1)
-            # For the records: the largest instance that is an object (its true category,
-            # and what perception called it), so per-category rates count the refusal.
-            seen = [o for o in perceived.objects if o.body_id is not None]
-            if seen:
-                top = max(seen, key=lambda o: len(o.points_cam))
-                record.category = scene.object(top.body_id).category
-                record.predicted_category = top.category
-                record.category_confidence = top.instance.confidence
+            truth.describe_refusal(record, scene, perceived)
             record.timing_ms.update(perceived.timing_ms)
             if observer is not None:
                 observer.finished(scene, record)
             return record
         execute_ms = 1e3 * (time.perf_counter() - t1)
-        record = self.describe(scene, perceived, target, plan, result, seed=seed, index=index)
+        record = _pick_record(perceived.object(target), plan, result, seed=seed, index=index)
+        truth.describe_target(record, scene, perceived.object(target))
         record.looks = look + 1
         record.timing_ms.update(perceived.timing_ms, plan=plan_ms, execute=execute_ms)
         if observer is not None:
             observer.finished(scene, record)
         record.knocked_off = self.clear_after(scene, result)
-        record.tipped = _tipped_others(scene, up_before, perceived.object(target).body_id)
-        return record
-
-    def describe(self, scene, perceived, instance_id, plan, result, *, seed: int, index: int):
-        """The ``Attempt`` record of one executed (or failed) pick: the physics' outcome
-        and, for the evaluation, the truth of the object the target instance is."""
-        target = perceived.object(instance_id)
-        true_category = "" if target.body_id is None else scene.object(target.body_id).category
-        record = Attempt(seed, index, true_category, result.outcome.name, result.reason)
-        record.predicted_category = target.category
-        record.category_confidence = target.instance.confidence
-        if target.estimate is not None and target.T_cam_obj_true is not None:
-            record.rot_err_deg, record.trans_err_cm = pose_error(
-                target.estimate, target.T_cam_obj_true, scene.object(target.body_id).symmetry
-            )
-        if isinstance(plan, GraspPlan):
-            record.grasp, record.robustness = plan.name, float(plan.robustness)
+        record.tipped = truth.tipped_others(scene, up_before, perceived.object(target).body_id)
         return record
 
 
-def _tipped_others(scene: TabletopScene, up_before: dict, target_body: int | None) -> list[str]:
-    """Categories of the objects still in ``scene``, other than the target, whose up axis
-    turned past ``ExecutionConfig.tipped_angle`` from ``up_before`` (body -> (3,) world)."""
-    limit = np.cos(ExecutionConfig.tipped_angle)
-    return [
-        o.category
-        for o in scene.objects
-        if o.body_id != target_body
-        and o.body_id in up_before
-        and float(scene.T_world_obj(o.body_id)[:3, 2] @ up_before[o.body_id]) < limit
-    ]
+def _pick_record(
+    target: PerceivedObject, plan, result: ExecutionResult, *, seed: int, index: int
+) -> Attempt:
+    """The ``Attempt`` record of one executed (or failed) pick as the robot knows it: the
+    physics' outcome, what perception called the target, the grasp; its truth (the object's
+    category, the pose error) is ``flowgrasp.eval.truth.describe_target``'s to add."""
+    record = Attempt(seed, index, "", result.outcome.name, result.reason)
+    record.predicted_category = target.category
+    record.category_confidence = target.instance.confidence
+    if isinstance(plan, GraspPlan):
+        record.grasp, record.robustness = plan.name, float(plan.robustness)
+    return record
 
 
 def nothing_to_pick(perceived: Perceived, *, needs_estimate: bool = True) -> tuple[str, str] | None:
@@ -782,26 +735,6 @@ def nothing_to_pick(perceived: Perceived, *, needs_estimate: bool = True) -> tup
             f"{max(o.instance.confidence for o in unknown):.2f}); nothing attempted",
         )
     return Outcome.EMPTY_ESTIMATE.name, f"every object has fewer than {MIN_POINTS} points"
-
-
-def pose_error(
-    estimate: PoseEstimate, T_cam_obj_true: np.ndarray, symmetry: Symmetry | None = None
-) -> tuple[float, float]:
-    """Symmetry-aware rotation error (deg) and translation error (cm) of the fused pose of a
-    camera-frame estimate against the true ``T_cam_obj_true`` (4, 4). ``symmetry``: the
-    object's own (``ObjectInstance.symmetry``, which may differ from its category's);
-    the estimate's category symmetry if None."""
-    group = estimate.symmetry if symmetry is None else symmetry
-    rot = rotation_error(T_cam_obj_true[:3, :3], estimate.T_cam_obj[:3, :3], group)
-    trans = np.linalg.norm(T_cam_obj_true[:3, 3] - estimate.T_cam_obj[:3, 3])
-    return float(np.degrees(rot)), float(100.0 * trans)
-
-
-def _truth(category: str, symmetry, T_cam_obj: np.ndarray, size: np.ndarray) -> PoseEstimate:
-    """A one-sample camera-frame estimate at the true pose (the oracle estimator's)."""
-    return oracle_estimate(
-        category=category, symmetry=symmetry, T_frame_obj=T_cam_obj, frame="cam", size=size
-    )
 
 
 class TargetSearch:

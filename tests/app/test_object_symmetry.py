@@ -19,7 +19,7 @@ def cache_dir(tmp_path_factory):
 
 
 def test_a_square_section_box_is_scored_with_its_dihedral_group(tmp_path, cache_dir):
-    from flowgrasp.pipeline import pose_error
+    from flowgrasp.eval.truth import pose_error
     from grasping.planners import oracle_estimate
     from perception.symmetry import Symmetry
 
@@ -82,7 +82,8 @@ def test_the_shipped_estimator_reads_a_square_section_boxs_group_from_its_size(c
     from envs.camera import look_at
     from envs.observation import observe
     from envs.scene import SceneConfig, TabletopScene
-    from flowgrasp.pipeline import DEFAULT_CHECKPOINT, pose_error
+    from flowgrasp.eval.truth import pose_error
+    from flowgrasp.pipeline import DEFAULT_CHECKPOINT
     from perception.estimator import PoseEstimator
     from perception.symmetry import Symmetry
 

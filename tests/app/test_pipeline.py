@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from flowgrasp.perceivers import true_T_cam_obj
-from flowgrasp.pipeline import Pipeline, PipelineConfig, pose_error
+from flowgrasp.eval.truth import pose_error, true_T_cam_obj
+from flowgrasp.pipeline import Pipeline, PipelineConfig
 from grasping.cloud import voxel_thin
 from grasping.plan_types import GraspPlan
 from perception.depth_filter import flying_pixels

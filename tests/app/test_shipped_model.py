@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from envs.categories import CATEGORY_NAMES
-from flowgrasp.perceivers import true_T_cam_obj
-from flowgrasp.pipeline import DEFAULT_CHECKPOINT, Pipeline, PipelineConfig, pose_error
+from flowgrasp.eval.truth import pose_error, true_T_cam_obj
+from flowgrasp.pipeline import DEFAULT_CHECKPOINT, Pipeline, PipelineConfig
 from perception.estimator import PoseEstimator
 
 
