@@ -2,7 +2,7 @@
 
 The category head (``perception.train_category``) learns to spread its probability evenly
 over the known categories on these shapes. They are deliberately not the families that
-``envs.ood_shapes`` defines and ``flowgrasp.eval_category`` reports (torus, blob, toy, cone,
+``envs.ood_shapes`` defines and ``flowgrasp.eval.eval_category`` reports (torus, blob, toy, cone,
 bracket, pyramid): other generators, other category names (``'unknown:fit-<family>'``), so
 every reported rejection rate stays one measured on shapes of no family trained on.
 

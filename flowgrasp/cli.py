@@ -29,18 +29,22 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
         "TrainCategoryConfig",
         "Fit the category head on the estimator's point encoder.",
     ),
-    "eval-pose": ("flowgrasp.eval_pose", "EvalPoseConfig", "Pose metrics on a test set."),
+    "eval-pose": ("flowgrasp.eval.eval_pose", "EvalPoseConfig", "Pose metrics on a test set."),
     "eval-perception": (
-        "flowgrasp.eval_perception",
+        "flowgrasp.eval.eval_perception",
         "EvalPerceptionConfig",
         "Segmentation, categories and poses from rendered frames.",
     ),
     "eval-category": (
-        "flowgrasp.eval_category",
+        "flowgrasp.eval.eval_category",
         "EvalCategoryConfig",
         "Category head: accuracy, calibration, unknown-shape rejection.",
     ),
-    "eval-grasp": ("flowgrasp.eval_grasp", "EvalGraspConfig", "Grasp success-rate evaluation."),
+    "eval-grasp": (
+        "flowgrasp.eval.eval_grasp",
+        "EvalGraspConfig",
+        "Grasp success-rate evaluation.",
+    ),
     "bench": ("flowgrasp.bench", "BenchConfig", "Latency of the estimator and the planner."),
     "pick": ("flowgrasp.pick", "PickConfig", "One seeded pick: observe, estimate, plan, execute."),
     "estimate": (
@@ -54,7 +58,11 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
         "Write a simulated frame as a capture (with its truth).",
     ),
     "view": ("flowgrasp.view", "ViewConfig", "Serve the viser web UI on a ready scene."),
-    "soak": ("flowgrasp.soak", "SoakConfig", "Many seeded episodes, workers killed on purpose."),
+    "soak": (
+        "flowgrasp.eval.soak",
+        "SoakConfig",
+        "Many seeded episodes, workers killed on purpose.",
+    ),
     "bench-collision": (
         "envs.collision_bench",
         "CollisionBenchConfig",

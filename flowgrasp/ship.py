@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from flowgrasp.fingerprint import checkpoint_sha256
+from flowgrasp.eval.fingerprint import checkpoint_sha256
 from perception.checkpoint import checkpoint_paths, load_checkpoint
 from perception.shipped import SHIPPED_CHECKPOINT as SHIPPED
 

@@ -1238,11 +1238,11 @@ def _prepare(cell: Cell, tmp: Path, split: Path, monkeypatch) -> list[str]:
             content = (split / name.split("/")[-1]).read_text()
         target.write_bytes(content) if isinstance(content, bytes) else target.write_text(content)
     if cell.case.stop == "evaluate":
-        import flowgrasp.eval_pose as eval_pose
+        import flowgrasp.eval.eval_pose as eval_pose
 
         monkeypatch.setattr(eval_pose, "_run_column", _raise_reached)
     if cell.case.stop == "spawn":
-        import flowgrasp.eval_grasp as eval_grasp
+        import flowgrasp.eval.eval_grasp as eval_grasp
 
         monkeypatch.setattr(eval_grasp, "WorkerPool", _raise_reached)
     nohead = tmp / "nohead.safetensors"  # the shipped model, its category head left behind

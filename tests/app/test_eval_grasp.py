@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from flowgrasp.eval_grasp import EvalGraspConfig, _error_check, run, summarise
-from flowgrasp.reports import write_grasp_plot, write_plots_or_warn
-from flowgrasp.stats import wilson
+from flowgrasp.eval.eval_grasp import EvalGraspConfig, _error_check, run, summarise
+from flowgrasp.eval.reports import write_grasp_plot, write_plots_or_warn
+from flowgrasp.eval.stats import wilson
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -12,9 +12,9 @@ import pytest
 from safetensors.numpy import load_file, save_file
 
 from envs.sensor import sensor_fingerprint
-from flowgrasp import eval_grasp, fingerprint
-from flowgrasp.episodes import EpisodeJob, error_record, pipeline_fingerprint
-from flowgrasp.eval_grasp import EvalGraspConfig, column_fingerprint, run, summarise
+from flowgrasp.eval import eval_grasp, fingerprint
+from flowgrasp.eval.episodes import EpisodeJob, error_record, pipeline_fingerprint
+from flowgrasp.eval.eval_grasp import EvalGraspConfig, column_fingerprint, run, summarise
 from flowgrasp.pipeline import DEFAULT_CHECKPOINT, PipelineConfig
 
 

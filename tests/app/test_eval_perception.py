@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import pytest
 
-from flowgrasp.eval_perception import EvalPerceptionConfig, perception_table, run
+from flowgrasp.eval.eval_perception import EvalPerceptionConfig, perception_table, run
 
 BASE = EvalPerceptionConfig(scene="clutter", frames=2, objects=4, seed=40, num_candidates=20)
 

@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from flowgrasp.eval_pose import EvalPoseConfig, run
+from flowgrasp.eval.eval_pose import EvalPoseConfig, run
 
 
 def test_icp_column_writes_the_documented_schema(tiny_split, tmp_path):
@@ -135,8 +135,8 @@ def test_a_named_set_rendered_with_another_depth_model_is_stale():
     from envs import datagen
     from envs.sensor import DEFAULT_SENSOR
     from flowgrasp.cli import load_config
-    from flowgrasp.eval_pose import _stale_because
-    from flowgrasp.object_set_renders import CONFIG_DIR
+    from flowgrasp.eval.eval_pose import _stale_because
+    from flowgrasp.eval.object_set_renders import CONFIG_DIR
 
     noisy = load_config(datagen.DatagenConfig, CONFIG_DIR / "test_noisy.yaml")
     clean = load_config(datagen.DatagenConfig, CONFIG_DIR / "test_clean.yaml")

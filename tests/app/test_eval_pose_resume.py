@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from safetensors.numpy import load_file, save_file
 
-from flowgrasp.eval_pose import EvalPoseConfig, run
+from flowgrasp.eval.eval_pose import EvalPoseConfig, run
 from flowgrasp.pipeline import DEFAULT_CHECKPOINT
 
 FAST = dict(max_objects=2, num_candidates=4, steps=2)

@@ -122,7 +122,7 @@ def test_eval_grasp_cycles_through_the_set_and_fingerprints_it(folder, cache, tm
 
 
 def test_clutter_rounds_draw_the_episodes_objects_by_its_seed():
-    from flowgrasp.eval_grasp import EvalGraspConfig, set_indices
+    from flowgrasp.eval.eval_grasp import EvalGraspConfig, set_indices
 
     cfg = EvalGraspConfig(scene="clutter", objects=3, seed=40)
     rounds = [set_indices(cfg, k, 5) for k in range(20)]

@@ -44,12 +44,12 @@ def test_the_perception_names_are_declared_once():
 def test_every_command_draws_the_shared_default_of_candidates():
     assert _lines(r"num_candidates\s*:\s*int\s*=\s*50\b") == []
     from flowgrasp.estimate import EstimateConfig
-    from flowgrasp.eval_grasp import EvalGraspConfig
-    from flowgrasp.eval_perception import EvalPerceptionConfig
-    from flowgrasp.eval_pose import EvalPoseConfig
+    from flowgrasp.eval.eval_grasp import EvalGraspConfig
+    from flowgrasp.eval.eval_perception import EvalPerceptionConfig
+    from flowgrasp.eval.eval_pose import EvalPoseConfig
+    from flowgrasp.eval.soak import SoakConfig
     from flowgrasp.pick import PickConfig
     from flowgrasp.pipeline import PipelineConfig
-    from flowgrasp.soak import SoakConfig
     from flowgrasp.view.config import ViewConfig
 
     for cls in (
@@ -67,7 +67,8 @@ def test_every_command_draws_the_shared_default_of_candidates():
 
 
 def test_the_perceptions_and_the_configs_share_one_name():
-    from flowgrasp import eval_grasp, perceivers, pick, pipeline
+    from flowgrasp import perceivers, pick, pipeline
+    from flowgrasp.eval import eval_grasp
     from flowgrasp.view import config
 
     for module in (perceivers, pipeline, pick, eval_grasp, config):

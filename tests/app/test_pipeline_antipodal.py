@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flowgrasp.eval_grasp import EvalGraspConfig
+from flowgrasp.eval.eval_grasp import EvalGraspConfig
 from flowgrasp.pipeline import Pipeline, PipelineConfig
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -8,7 +8,7 @@ import pytest
 
 from envs.categories import box_instance
 from envs.scene import SceneConfig, TabletopScene
-from flowgrasp.eval_grasp import summarise
+from flowgrasp.eval.eval_grasp import summarise
 from flowgrasp.pipeline import Pipeline, PipelineConfig
 from geometry.rigid import make_T, rot_z
 

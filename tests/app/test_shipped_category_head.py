@@ -15,7 +15,7 @@ import torch
 from envs.categories import CATEGORY_NAMES, instance_seed, make_instance
 from envs.object_views import render_object_points
 from envs.ood_shapes import make_ood_instance
-from flowgrasp import fingerprint
+from flowgrasp.eval import fingerprint
 from flowgrasp.pipeline import DEFAULT_CHECKPOINT
 from perception.category import UNKNOWN, category_head_paths, checkpoint_sha256
 from perception.estimator import PoseEstimator

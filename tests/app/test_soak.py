@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from flowgrasp.soak import SoakConfig, episode_plan, run
+from flowgrasp.eval.soak import SoakConfig, episode_plan, run
 
 
 def test_the_plan_cycles_the_kinds_by_the_mix_and_the_clutter_sizes():

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flowgrasp.stats import paired_rate_difference, wilson
+from flowgrasp.eval.stats import paired_rate_difference, wilson
 
 
 def test_wilson_brackets_the_rate_and_narrows_with_trials():

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from flowgrasp.workers import WorkerPool
+from flowgrasp.eval.workers import WorkerPool
 
 
 def _square_dying_once(job: tuple[int, str]) -> int:
@@ -73,7 +73,7 @@ def test_an_exception_is_the_jobs_result_and_the_worker_goes_on():
 
 PARENT = """
 import sys, time
-from flowgrasp.workers import WorkerPool
+from flowgrasp.eval.workers import WorkerPool
 
 def slow(job):
     time.sleep(1.5)

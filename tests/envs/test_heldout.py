@@ -17,7 +17,7 @@ from envs.heldout import (
     seed_range_name,
 )
 from envs.placement import SceneConfig, draw_layout
-from flowgrasp.eval_pose import DEV_SETS, PUBLISHED_SETS
+from flowgrasp.eval.eval_pose import DEV_SETS, PUBLISHED_SETS
 from flowgrasp.pipeline import scene_instances
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"

@@ -9,7 +9,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from flowgrasp.eval_grasp import EvalGraspConfig
+from flowgrasp.eval.eval_grasp import EvalGraspConfig
 from flowgrasp.pipeline import PipelineConfig, ranked_targets
 from geometry.rigid import make_T, rot_z
 from grasping.kinematics import PandaKinematics

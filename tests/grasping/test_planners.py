@@ -275,7 +275,7 @@ def test_grasp_kinds_keep_only_the_templates_asked_for(kinematics) -> None:
 
 
 def test_later_options_are_in_the_fingerprint_only_when_set() -> None:
-    from flowgrasp.episodes import pipeline_fingerprint
+    from flowgrasp.eval.episodes import pipeline_fingerprint
     from flowgrasp.pipeline import PipelineConfig
 
     every = pipeline_fingerprint(PipelineConfig(), None)

@@ -1,7 +1,7 @@
 """Category-head evaluation: known objects of a split, rendered known and out-of-category ones.
 
-``python -m flowgrasp.eval_category`` (or ``run(EvalCategoryConfig(...))``) scores the head
-stored beside ``checkpoint`` with ``perception.category_eval.evaluate_categories`` on
+``python -m flowgrasp.eval.eval_category`` (or ``run(EvalCategoryConfig(...))``) scores the
+head stored beside ``checkpoint`` with ``perception.category_eval.evaluate_categories`` on
 
 - the split's objects (by default the validation split's report half, never fitted on);
 - single-object renders of known categories (``envs.object_views``: one object, random
@@ -136,7 +136,9 @@ def markdown(summary: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m flowgrasp.eval_category", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="python -m flowgrasp.eval.eval_category", description=__doc__
+    )
     defaults = EvalCategoryConfig()
     for name in ("checkpoint", "split_dir", "half", "stream", "out"):
         parser.add_argument(f"--{name.replace('_', '-')}", default=getattr(defaults, name))

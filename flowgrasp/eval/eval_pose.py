@@ -6,7 +6,7 @@ appended to ``OUT.records.jsonl`` as they come, so an interrupted run resumes wh
 stopped. The summary goes to ``OUT.json`` (single column: the documented schema; several:
 one such entry per column), a markdown table ``OUT.md`` and error-CDF plots.
 
-Every record carries its column's fingerprint (``flowgrasp.fingerprint``): the estimator
+Every record carries its column's fingerprint (``flowgrasp.eval.fingerprint``): the estimator
 kind, the checkpoint's and the test set manifest's content hashes, the sampler settings
 (candidates, steps, fusion, seed, batch size) and the scoring convention. A rerun whose
 settings differ refuses and names them (``--overwrite`` starts afresh). Objects are
@@ -14,7 +14,7 @@ estimated in fixed blocks of ``batch_size`` consecutive objects, each seeded by 
 index, so an object's result never depends on ``max_objects`` or on where a run was cut.
 
 ``--object-set FILE`` scores the user's own objects instead: the objects of an object-set
-YAML rendered with the sampling of the named ``--set`` (``flowgrasp.object_set_renders``,
+YAML rendered with the sampling of the named ``--set`` (``flowgrasp.eval.object_set_renders``,
 cached by the set's content), reported per category as usual; the rendered set's manifest,
 which holds the object set's content hash, is in every record's fingerprint.
 """
@@ -33,7 +33,14 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from flowgrasp import fingerprint
+from flowgrasp.eval import fingerprint
+from flowgrasp.eval.pose_report import PAIRED_METRICS, write_pose_markdown
+from flowgrasp.eval.reports import (
+    append_records,
+    read_records,
+    write_plots_or_warn,
+    write_pose_plots,
+)
 from flowgrasp.options import (
     DEFAULT_CANDIDATES,
     check_candidates,
@@ -41,8 +48,6 @@ from flowgrasp.options import (
     check_seed,
 )
 from flowgrasp.pipeline import DEFAULT_CHECKPOINT, _load_estimator
-from flowgrasp.pose_report import PAIRED_METRICS, write_pose_markdown
-from flowgrasp.reports import append_records, read_records, write_plots_or_warn, write_pose_plots
 from perception.data import Split
 from perception.estimator import MAX_CANDIDATES, MAX_STEPS
 from perception.fusion import FusionConfig
@@ -204,7 +209,7 @@ def resolve_set(name: str) -> Path:
             raise SystemExit(f"unknown test set {name!r}: expected one of {SETS} or a split dir")
         return path
     from envs import datagen
-    from flowgrasp.object_set_renders import named_set_config
+    from flowgrasp.eval.object_set_renders import named_set_config
 
     data_cfg = named_set_config(name, dev_sets=DEV_SETS)
     manifest_path = Path(data_cfg.out) / "manifest.json"
@@ -373,7 +378,7 @@ def _score(rec: dict) -> ObjectScore:
 
 def _resolve_object_set(cfg: EvalPoseConfig) -> Path:
     """The split of ``cfg.object_set`` rendered with ``cfg.set``'s sampling (cached)."""
-    from flowgrasp.object_set_renders import named_set_config, render_object_set
+    from flowgrasp.eval.object_set_renders import named_set_config, render_object_set
 
     return render_object_set(
         cfg.object_set,

@@ -2,7 +2,7 @@
 
 Runs ``episodes`` pick episodes (the learned estimator, the robust planner, the shipped
 model by default) over every scene kind in a fixed cycle, in the crash-safe worker pool
-(``flowgrasp.workers``). Each finished episode is appended to ``OUT.records.jsonl`` at
+(``flowgrasp.eval.workers``). Each finished episode is appended to ``OUT.records.jsonl`` at
 once, with the run's fingerprint, so an interrupted soak resumes like eval-grasp. With
 ``--kill-workers K`` it SIGKILLs K workers at seeded random moments: each killed episode
 must be reported and run again, and none lost. The summary ``OUT.json`` counts episodes,
@@ -32,14 +32,16 @@ from tqdm import tqdm
 from envs.categories import CATEGORY_NAMES
 from envs.execute import Outcome
 from envs.placement import MAX_OBJECTS
-from flowgrasp import fingerprint
-from flowgrasp.episodes import (
+from flowgrasp.eval import fingerprint
+from flowgrasp.eval.episodes import (
     EpisodeJob,
     is_error,
     pipeline_fingerprint,
     record_results,
     run_job,
 )
+from flowgrasp.eval.reports import append_records, read_records
+from flowgrasp.eval.workers import WorkerPool
 from flowgrasp.options import (
     DEFAULT_CANDIDATES,
     check_candidates,
@@ -47,8 +49,6 @@ from flowgrasp.options import (
     check_seed,
 )
 from flowgrasp.pipeline import DEFAULT_CHECKPOINT, PipelineConfig, SceneKind
-from flowgrasp.reports import append_records, read_records
-from flowgrasp.workers import WorkerPool
 
 COLUMN = "soak"
 

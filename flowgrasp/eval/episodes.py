@@ -1,6 +1,6 @@
 """One seeded pick episode as a job for a worker process, and the record it leaves.
 
-``eval-grasp`` and ``soak`` hand ``EpisodeJob``s to a ``flowgrasp.workers.WorkerPool``;
+``eval-grasp`` and ``soak`` hand ``EpisodeJob``s to a ``flowgrasp.eval.workers.WorkerPool``;
 ``run_job`` runs one in the worker (its ``Pipeline`` built once per worker and setting) and
 returns the episode's record. An exception inside the episode does not end the run: the
 record then ends with an ``ERROR`` attempt whose reason is the exception, and keeps the
@@ -98,7 +98,7 @@ def pipeline_fingerprint(pipeline: PipelineConfig, checkpoint_sha256: str | None
     learned = pipeline.estimator == "rfm"
     # The predicted perception's categories come from the shipped model's head unless the
     # learned estimator's own checkpoint has one (flowgrasp.pipeline: _classifier).
-    from flowgrasp import fingerprint
+    from flowgrasp.eval import fingerprint
     from flowgrasp.pipeline import DEFAULT_CHECKPOINT
 
     head = None
@@ -171,7 +171,7 @@ def error_record(job: EpisodeJob, message: str, attempts: list[Attempt] = ()) ->
 
 
 def record_results(pool, jobs: list[EpisodeJob], records: list[dict], sink, bar) -> None:
-    """Run ``jobs`` in ``pool`` (a ``flowgrasp.workers.WorkerPool``), appending each episode's
+    """Run ``jobs`` in ``pool`` (a ``flowgrasp.eval.workers.WorkerPool``), appending each episode's
     record to ``records`` and to the open records file ``sink`` the moment it finishes, so a
     killed run loses nothing; a job that failed becomes its ``ERROR`` record."""
     for result in pool.imap(jobs):

@@ -23,7 +23,7 @@ from envs.object_cache import resolve_cache_dir
 from envs.object_sets import load_object_set, object_set_sha256
 from envs.shards import MANIFEST_FILE
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 """Where the named pose sets' data configs live."""
 PLACE_ONLY = ("out", "workers", "overwrite", "cache_dir", "object_set")
 """Data options that say where or how fast, not what: left out of the key."""

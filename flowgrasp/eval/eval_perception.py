@@ -35,7 +35,9 @@ from envs.heldout import seed_range_name
 from envs.placement import MAX_OBJECTS, SCENE_KINDS
 from envs.sensor import sensor_fingerprint
 from envs.touching import touching_pairs
-from flowgrasp import fingerprint
+from flowgrasp.eval import fingerprint
+from flowgrasp.eval.reports import append_records, read_records
+from flowgrasp.eval.stats import paired_rate_difference, wilson
 from flowgrasp.eval.truth import pose_error, true_T_cam_obj
 from flowgrasp.options import (
     DEFAULT_CANDIDATES,
@@ -45,8 +47,6 @@ from flowgrasp.options import (
 )
 from flowgrasp.perceivers import UNKNOWN
 from flowgrasp.pipeline import DEFAULT_CHECKPOINT, Pipeline, PipelineConfig, scene_instances
-from flowgrasp.reports import append_records, read_records
-from flowgrasp.stats import paired_rate_difference, wilson
 from perception.segmentation import Grouping
 from perception.segmentation_metrics import aggregate
 

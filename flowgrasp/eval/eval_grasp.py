@@ -16,12 +16,12 @@ nothing, and the same seeds give the same results.
 its objects, clutter rounds draw ``--objects`` of them by the episode's seed; the set's
 content hash joins the fingerprint, so records of another set are refused.
 
-Each record carries the fingerprint of its column (``flowgrasp.fingerprint``: scene,
+Each record carries the fingerprint of its column (``flowgrasp.eval.fingerprint``: scene,
 planner, estimator, the checkpoint's content hash, candidates, objects or categories, the
 seed base and the pipeline's code-level settings); a rerun whose settings differ from the
 records' refuses and names the difference (``--overwrite`` starts afresh). An episode that
 raises, or whose worker dies twice, is recorded with an ``ERROR`` outcome and the run goes
-on (``flowgrasp.workers``).
+on (``flowgrasp.eval.workers``).
 """
 
 from __future__ import annotations
@@ -41,14 +41,17 @@ from envs.execute import ExecutionConfig
 from envs.heldout import seed_range_name
 from envs.object_sets import draw_indices
 from envs.placement import MAX_OBJECTS, SCENE_KINDS, SceneKind
-from flowgrasp import fingerprint
-from flowgrasp.episodes import (
+from flowgrasp.eval import fingerprint
+from flowgrasp.eval.episodes import (
     EpisodeJob,
     is_error,
     pipeline_fingerprint,
     record_results,
     run_job,
 )
+from flowgrasp.eval.reports import append_records, read_records
+from flowgrasp.eval.stats import paired_rate_difference, wilson
+from flowgrasp.eval.workers import WorkerPool
 from flowgrasp.options import (
     DEFAULT_CANDIDATES,
     PerceptionName,
@@ -64,9 +67,6 @@ from flowgrasp.pipeline import (
     Pipeline,
     PipelineConfig,
 )
-from flowgrasp.reports import append_records, read_records
-from flowgrasp.stats import paired_rate_difference, wilson
-from flowgrasp.workers import WorkerPool
 from perception.segmentation import Grouping
 
 STAGES = ("render", "segment", "classify", "estimate", "plan", "execute")
@@ -233,7 +233,7 @@ def column_fingerprint(
     """Every setting that decides the records of column ``col``: the scene, the seed base
     (episode k is seed+k), the objects (clutter) or the categories (single), the object
     set's content hash (with ``--object-set``, in place of the categories) and the
-    pipeline's settings (``flowgrasp.episodes.pipeline_fingerprint``)."""
+    pipeline's settings (``flowgrasp.eval.episodes.pipeline_fingerprint``)."""
     pipeline = _pipeline_config(cfg, col)
     scene = {"objects": cfg.objects} if cfg.scene != "single" else {}
     if object_set_sha256 is not None:
@@ -379,7 +379,7 @@ def _seed_span(episodes: list[dict]) -> dict:
 
 def paired_vs_first(mine: list[dict], first: list[dict]) -> dict:
     """Success (and declutter) rate of one column minus the first's over the episodes both
-    ran, with a paired bootstrap 95% interval (``flowgrasp.stats``)."""
+    ran, with a paired bootstrap 95% interval (``flowgrasp.eval.stats``)."""
     by_seed = {e["seed"]: e for e in first}
     both = [(e, by_seed[e["seed"]]) for e in mine if e["seed"] in by_seed]
     if not both:
@@ -438,7 +438,7 @@ def _error_check(reports: dict[str, dict]) -> int:
 
 
 def run(cfg: EvalGraspConfig) -> int:
-    from flowgrasp.reports import write_grasp_plot, write_plots_or_warn
+    from flowgrasp.eval.reports import write_grasp_plot, write_plots_or_warn
 
     instances, set_sha256 = None, None
     if cfg.object_set is not None:
