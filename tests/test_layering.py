@@ -4,7 +4,9 @@ Read from the source (every ``import`` statement but those under ``if TYPE_CHECK
 function-local ones included, since they run too): a package imports only the packages
 below it (geometry < perception < grasping < envs < flowgrasp), the one upward arrow
 being the ``envs/run_pick.py`` entry; perception, grasping and geometry never import
-PyBullet; and the module cycles are the two known ones, which may shrink but not grow.
+PyBullet; the module cycles are the two known ones, which may shrink but not grow; the
+rest of flowgrasp reads of its evaluation wing only the truth and the fingerprints; and
+each command's module is named as the command is.
 """
 
 from __future__ import annotations
@@ -29,6 +31,14 @@ KNOWN_CYCLES = [
         "flowgrasp.view.masks",
     },
 ]
+
+EVAL_WING = "flowgrasp.eval"
+EVAL_SHARED = {"flowgrasp.eval", "flowgrasp.eval.truth", "flowgrasp.eval.fingerprint"}
+"""What the rest of flowgrasp may import of the evaluation wing: the truth the pipeline's
+records, its explicit oracles and the UI's pose errors read, and the checkpoint hash that
+``make ship`` checks (the wing's own ``__init__`` holds nothing)."""
+MISNAMED_COMMANDS = {"bench-collision": "envs.collision_bench"}
+"""Commands whose module is not yet named as the command is (issue 30, item 1)."""
 
 
 def _modules() -> dict[str, Path]:
@@ -94,6 +104,38 @@ def test_no_new_import_cycle():
         assert any(cycle <= known for known in KNOWN_CYCLES), f"a new import cycle: {sorted(cycle)}"
     # The check itself finds a cycle when one is there.
     assert _strongly_connected({"a": {"b"}, "b": {"a"}, "c": {"a"}}) == [{"a", "b"}]
+
+
+def _in_wing(module: str) -> bool:
+    return module == EVAL_WING or module.startswith(EVAL_WING + ".")
+
+
+def test_the_rest_of_flowgrasp_reads_of_the_eval_wing_only_its_truth_and_fingerprints():
+    graph = _graph()
+    found = sorted(
+        f"{module} -> {target}"
+        for module, targets in graph.items()
+        if module.startswith("flowgrasp") and not _in_wing(module)
+        for target in targets
+        if _in_wing(target) and target not in EVAL_SHARED
+    )
+    assert not found, "the eval wing imported from outside it: " + ", ".join(found)
+    # What the pipeline imports of the wing imports nothing of flowgrasp back: no cycle.
+    for shared in EVAL_SHARED:
+        back = {t for t in graph[shared] if t.startswith("flowgrasp")}
+        assert not back, f"{shared} imports {sorted(back)}"
+
+
+def test_every_commands_module_is_named_as_the_command_is():
+    from flowgrasp.cli import SUBCOMMANDS
+
+    modules = _modules()
+    misnamed = {}
+    for command, (module, _, _) in SUBCOMMANDS.items():
+        assert module in modules, f"{command}: no module {module}"
+        if module.rsplit(".", 1)[-1] != command.replace("-", "_"):
+            misnamed[command] = module
+    assert misnamed == MISNAMED_COMMANDS, misnamed
 
 
 def _strongly_connected(graph: dict[str, set[str]]) -> list[set[str]]:
