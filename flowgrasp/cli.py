@@ -29,6 +29,11 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
         "TrainCategoryConfig",
         "Fit the category head on the estimator's point encoder.",
     ),
+    "train-boundary": (
+        "flowgrasp.train_boundary",
+        "TrainBoundaryConfig",
+        "Train the network that finds boundaries between touching objects.",
+    ),
     "eval-pose": ("flowgrasp.eval.eval_pose", "EvalPoseConfig", "Pose metrics on a test set."),
     "eval-perception": (
         "flowgrasp.eval.eval_perception",

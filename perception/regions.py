@@ -147,6 +147,7 @@ def merge_fragments(
     cfg: SegmentationConfig,
     *,
     apart: set[tuple[int, int]] = frozenset(),
+    never: set[tuple[int, int]] = frozenset(),
     geometric: bool = False,
 ) -> np.ndarray:
     """Merge pieces of one object, drop what stays under ``min_pixels`` valid-depth pixels,
@@ -165,6 +166,9 @@ def merge_fragments(
         K: (3, 3) camera matrix.
         apart: pairs of piece ids that a crease separates where they touch
             (``creases.crease_components``): never merged as hidden from each other.
+        never: pairs of piece ids (both orders) never merged, unless one is a fragment of
+            the other (a learned boundary separates them where they meet:
+            ``SegmentationConfig.boundary_keep_apart``).
         geometric: pieces that colour did not separate (``creases``), so that like
             colour says little: bordering pieces merge only if the bigger one borders at
             least ``merge_enclosed`` of the smaller one's outline (``_enclosure``: a mug's
@@ -213,6 +217,8 @@ def merge_fragments(
         apart_box = np.maximum(0.0, np.maximum(lo[bigger] - hi[small], lo[small] - hi[bigger]))
         within = np.einsum("ij,ij->i", apart_box, apart_box) < reach**2
         for big in bigger[within if geometric else within & alike].tolist():
+            if (small, big) in never and sizes[small] > fragment * sizes[big]:
+                continue
             if big not in trees:
                 trees[big] = cKDTree(members(big), balanced_tree=False, compact_nodes=False)
             gap, j = trees[big].query(members(small), distance_upper_bound=min(reach, best_gap))

@@ -13,6 +13,7 @@ z forward), metres.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -32,8 +33,8 @@ from perception.regions import (
     merge_fragments,
 )
 
-Grouping = Literal["colour", "creases"]
-GROUPINGS: tuple[str, ...] = ("colour", "creases")
+Grouping = Literal["colour", "creases", "boundary"]
+GROUPINGS: tuple[str, ...] = ("colour", "creases", "boundary")
 
 
 @dataclass(frozen=True)
@@ -82,7 +83,24 @@ class SegmentationConfig:
     """How candidate pixels are grouped into objects: 'colour' (neighbours linked unless a
     3D or a chromaticity jump separates them, ``regions.label_components``) or 'creases'
     (surface patches joined unless a concave crease separates them, colour a soft cue:
-    ``creases.crease_components``)."""
+    ``creases.crease_components``), or 'boundary' (the creases' grouping of the pixels
+    away from the boundaries a network predicts between touching objects, grown back into
+    them: ``perception.boundary``)."""
+    boundary_model: str = ""
+    """'boundary': the network's weights; '' for the shipped one
+    (``boundary.SHIPPED_BOUNDARY``)."""
+    boundary_threshold: float = 0.7
+    """'boundary': pixels whose boundary probability passes this are left out of the
+    grouping, then take the label of a neighbour (``boundary.grow_into``)."""
+    boundary_grow: float = 0.01
+    """'boundary': ... a neighbour at most this close in 3D, metres ..."""
+    boundary_passes: int = 8
+    """'boundary': ... up to this many pixels deep (the band is 2 x 4 pixels wide)."""
+    boundary_keep_apart: bool = False
+    """'boundary': pieces that meet in the band are never merged later, but for fragments
+    (``crease_fragment``). Merges fewer touching pairs and splits more objects at their own
+    rims, which the network also takes for boundaries: on development frames, touching
+    pairs merged 4 / 55 instead of 13 / 55, precision 0.77 instead of 0.91 (README)."""
     step_min: float = 0.006
     """'creases': a step between neighbours longer than this, metres, ..."""
     step_ratio: float = 3.0
@@ -254,7 +272,12 @@ def segment(
     # Whatever connects to something taller than any object (the robot's arm) is not one.
     tall = usable & (height >= cfg.max_height)
     apart: set[tuple[int, int]] = set()
-    if cfg.grouping == "creases":
+    never: set[tuple[int, int]] = set()
+    if cfg.grouping == "boundary":
+        labels, apart, never = _boundary_components(
+            color, xyz, chroma, tolerance, above, base, tall, K, cfg
+        )
+    elif cfg.grouping == "creases":
         labels, apart = crease_components(xyz, chroma, tolerance, above, base, tall, K[0, 0], cfg)
     else:
         labels = label_components(xyz, chroma, tolerance, above, base, tall, K[0, 0], cfg)
@@ -262,15 +285,16 @@ def segment(
         labels, ~valid & ~ignore, chroma, tolerance, cfg.colour_jump, cfg.fill_passes
     )
     t2 = time.perf_counter()
-    geometric = cfg.grouping == "creases"
+    geometric = cfg.grouping in ("creases", "boundary")
     # Pieces merge into bigger ones in one pass; a piece only a merged one borders (a
     # bottle's cap on its neck, the neck on the body) needs another.
     for _ in range(3 if geometric else 1):
         count = int(labels.max())
         merged = merge_fragments(
-            labels, xyz, chroma, valid, K, cfg, apart=apart, geometric=geometric
+            labels, xyz, chroma, valid, K, cfg, apart=apart, never=never, geometric=geometric
         )
         apart = _renamed(apart, labels, merged)
+        never = _renamed(never, labels, merged)
         labels = merged
         if int(labels.max()) == count:
             break
@@ -292,6 +316,41 @@ def segment(
             "table height"
         )
     return Segmentation(labels, instances, plane, reason, timing)
+
+
+def _boundary_components(color, xyz, chroma, tolerance, above, base, tall, K, cfg):
+    """'boundary' grouping: labels, the pairs a crease keeps apart (``crease_components``)
+    and the pairs a predicted boundary separates (never merged)."""
+    from perception.boundary import grow_into
+
+    model = _boundary_model(cfg.boundary_model)
+    candidate = above | base | tall
+    band = candidate & ~tall & (model.probability(color, xyz, candidate) > cfg.boundary_threshold)
+    labels, apart = crease_components(
+        xyz, chroma, tolerance, above & ~band, base & ~band, tall, K[0, 0], cfg
+    )
+    labels = grow_into(labels, band, xyz, cfg.boundary_grow, cfg.boundary_passes)
+    # Groups that meet inside the band were told apart by it: never merged later as pieces
+    # of one object.
+    never: set[tuple[int, int]] = set()
+    for (a, b), (ba, bb) in (
+        ((labels[:, :-1], labels[:, 1:]), (band[:, :-1], band[:, 1:])),
+        ((labels[:-1], labels[1:]), (band[:-1], band[1:])),
+    ):
+        if not cfg.boundary_keep_apart:
+            break
+        meet = (a > 0) & (b > 0) & (a != b) & (ba | bb)
+        for x, y in set(zip(a[meet].tolist(), b[meet].tolist())):
+            never |= {(x, y), (y, x)}
+    return labels, apart, never
+
+
+@functools.cache
+def _boundary_model(path: str):
+    """The boundary network of ``path`` ('' = the shipped one), loaded once."""
+    from perception.boundary import SHIPPED_BOUNDARY, BoundaryModel
+
+    return BoundaryModel.load(path or SHIPPED_BOUNDARY)
 
 
 def _renamed(

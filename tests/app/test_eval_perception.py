@@ -38,7 +38,7 @@ def test_both_perceptions_are_scored_on_the_same_frames(report):
     assert "predicted minus oracle" in table and "precision / recall" in table
     # Both segmenters on the same frames; the predicted column's own is the crease one.
     by = rep["segmentation_by"]
-    assert set(by) == {"colour", "creases"}
+    assert set(by) == {"colour", "creases", "boundary"}
     assert by["creases"]["precision"] == seg["precision"]
     assert by["creases"]["recall"] == seg["recall"]
     assert "segmenter colour" in table and by["colour"]["median_ms"] > 0

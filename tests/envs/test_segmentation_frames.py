@@ -183,7 +183,7 @@ def test_a_mug_keeps_its_handle(scene, index, sensor_name):
     assert _share_with_body(seg.labels, gt, handle) >= 0.8
 
 
-@pytest.mark.parametrize("grouping", ["colour", "creases"])
+@pytest.mark.parametrize("grouping", ["colour", "creases", "boundary"])
 @pytest.mark.parametrize("sigma", [2.0, 4.0, 8.0])
 @pytest.mark.parametrize("shade", ["dark", "bright"])
 def test_a_cameras_colour_noise_does_not_break_objects_apart(scene, sigma, shade, grouping):
@@ -210,6 +210,7 @@ def test_a_cameras_colour_noise_does_not_break_objects_apart(scene, sigma, shade
 
 
 CREASES = SegmentationConfig(grouping="creases")
+BOUNDARY = SegmentationConfig(grouping="boundary")
 
 
 def _painted_frame(scene, T_world_cam, seed, weights):
@@ -232,7 +233,8 @@ VIEWS = (
 
 
 @pytest.mark.parametrize("kind", ["label", "stripes", "print"])
-def test_a_printed_box_is_one_object_by_its_creases_and_pieces_by_its_colours(scene, kind):
+@pytest.mark.parametrize("config", [CREASES, BOUNDARY], ids=["creases", "boundary"])
+def test_a_printed_box_is_one_object_by_its_creases_and_pieces_by_its_colours(scene, kind, config):
     from envs.categories import box_instance
 
     weights = {"label": (0, 1, 0, 0), "stripes": (0, 0, 1, 0), "print": (0, 0, 0, 1)}[kind]
@@ -243,7 +245,7 @@ def test_a_printed_box_is_one_object_by_its_creases_and_pieces_by_its_colours(sc
     for seed, T_world_cam in enumerate(VIEWS):
         color, depth, gt, robot = _painted_frame(scene, T_world_cam, seed, weights)
         by_creases = segment(
-            color, depth, INTRINSICS.K, T_world_cam=T_world_cam, ignore=robot, config=CREASES
+            color, depth, INTRINSICS.K, T_world_cam=T_world_cam, ignore=robot, config=config
         )
         m = instance_metrics(by_creases.labels, gt)
         assert m["num_pred"] == 1 and m["true_positives"] == 1, (seed, m)
@@ -252,7 +254,8 @@ def test_a_printed_box_is_one_object_by_its_creases_and_pieces_by_its_colours(sc
     assert split >= 2, "colour links alone should cut the pattern into pieces"
 
 
-def test_touching_cans_of_one_colour_are_two_objects_by_their_crease(scene):
+@pytest.mark.parametrize("config", [CREASES, BOUNDARY], ids=["creases", "boundary"])
+def test_touching_cans_of_one_colour_are_two_objects_by_their_crease(scene, config):
     import dataclasses
 
     blue = (0.3, 0.55, 0.75, 1)
@@ -266,9 +269,38 @@ def test_touching_cans_of_one_colour_are_two_objects_by_their_crease(scene):
     for seed, T_world_cam in enumerate(VIEWS):
         color, depth, gt, robot = _painted_frame(scene, T_world_cam, seed, (1, 0, 0, 0))
         by_creases = segment(
-            color, depth, INTRINSICS.K, T_world_cam=T_world_cam, ignore=robot, config=CREASES
+            color, depth, INTRINSICS.K, T_world_cam=T_world_cam, ignore=robot, config=config
         )
         m = instance_metrics(by_creases.labels, gt)
         assert m["num_gt"] == 2 and m["num_pred"] == 2 and m["true_positives"] == 2, (seed, m)
         merged_by_colour += len(_segment(color, depth, T_world_cam, robot).instances) < 2
     assert merged_by_colour == len(VIEWS)
+
+
+def test_a_learned_boundary_separates_a_cup_and_a_can_the_creases_merge(scene):
+    # One colour, one label pattern, touching side by side: their surfaces meet with no
+    # crease the depth noise leaves visible, so the creases take them for one object from
+    # every view; the boundary network sees where the cup ends.
+    import dataclasses
+
+    green = (0.3, 0.7, 0.35, 1)
+    pair = [
+        dataclasses.replace(make_instance(c, instance_seed("test", i)), rgba=green)
+        for c, i in (("cup", 3), ("can", 13))
+    ]
+    _place_upright(scene, pair, [0.5, 0.5], [-pair[0].size[1] / 2, pair[1].size[1] / 2])
+    scene.settle()
+    for seed, T_world_cam in enumerate(VIEWS):
+        color, depth, gt, robot = _painted_frame(scene, T_world_cam, seed, (0, 1, 0, 0))
+        found = {
+            name: instance_metrics(
+                segment(
+                    color, depth, INTRINSICS.K, T_world_cam=T_world_cam, ignore=robot, config=c
+                ).labels,
+                gt,
+            )
+            for name, c in (("creases", CREASES), ("boundary", BOUNDARY))
+        }
+        assert found["creases"]["num_pred"] == 1, (seed, found)
+        assert found["boundary"]["num_pred"] == 2, (seed, found)
+        assert found["boundary"]["true_positives"] == 2, (seed, found)
