@@ -296,6 +296,9 @@ def _touching(records: list[dict]) -> dict:
     total = sum(r["pairs"]["pairs"] for r in records)
     out = {"pairs": total}
     for key in [k for k in records[0]["pairs"] if k.startswith("merged")]:
+        # A grouping added since some frames were recorded is reported on none of them.
+        if any(key not in r["pairs"] for r in records):
+            continue
         merged = sum(r["pairs"][key] for r in records)
         out[key] = {
             "count": merged,
@@ -311,7 +314,11 @@ def _by_segmenter(records: list[dict]) -> dict:
     groupings = records[0].get("segmentation_by", {}) if records else {}
     out = {}
     for grouping in groupings:
-        frames = [r["segmentation_by"][grouping] for r in records if "segmentation_by" in r]
+        frames = [
+            r["segmentation_by"][grouping]
+            for r in records
+            if grouping in r.get("segmentation_by", {})
+        ]
         if len(frames) == len(records):
             out[grouping] = {
                 **aggregate(frames),

@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import pytest
 
-from flowgrasp.eval.eval_perception import EvalPerceptionConfig, perception_table, run
+from flowgrasp.eval.eval_perception import EvalPerceptionConfig, perception_table, run, summarise
 
 BASE = EvalPerceptionConfig(scene="clutter", frames=2, objects=4, seed=40, num_candidates=20)
 
@@ -86,11 +86,25 @@ def test_touching_frames_count_the_pairs_each_segmenter_merges(tmp_path):
     rep = json.loads(out.read_text())
     pairs = rep["touching_pairs"]
     assert pairs["pairs"] >= 2 and rep["objects_visible"] >= 6
-    for key in ("merged", "merged_colour", "merged_creases"):
+    for key in ("merged", "merged_colour", "merged_creases", "merged_boundary"):
         assert 0 <= pairs[key]["count"] <= pairs["pairs"]
     # The predicted column segments by creases: its merges are theirs.
     assert pairs["merged"]["count"] == pairs["merged_creases"]["count"]
     assert "touching pairs merged, segmenter creases" in perception_table(rep)
+
+
+def test_frames_recorded_before_a_grouping_existed_still_summarise(tmp_path):
+    # Records resumed from before the 'boundary' grouping: it is left out of the summary
+    # (reported on none of the frames), the others are summarised as before.
+    out = tmp_path / "touching.json"
+    assert run(replace(BASE, json=out, scene="touching", frames=2, seed=100)) == 0
+    path = out.with_suffix(".records.jsonl")
+    records = [json.loads(line) for line in path.read_text().splitlines()]
+    del records[0]["segmentation_by"]["boundary"], records[0]["pairs"]["merged_boundary"]
+    rep = summarise(records)
+    assert "boundary" not in rep["segmentation_by"] and "creases" in rep["segmentation_by"]
+    assert "merged_boundary" not in rep["touching_pairs"]
+    assert rep["touching_pairs"]["merged_creases"]["count"] <= rep["touching_pairs"]["pairs"]
 
 
 @pytest.mark.parametrize(
