@@ -11,7 +11,7 @@ import torch
 
 from perception.estimator import PoseEstimate, PoseEstimator
 from perception.fusion import DEFAULT_FUSION, FusionConfig
-from perception.methods import LikelihoodMode
+from perception.methods.base import LikelihoodMode
 
 __all__ = ["bench_estimator"]
 

@@ -23,7 +23,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from perception.methods import get_method
+from perception.methods.registry import get_method
 from perception.networks import ModelConfig, RFMPoseModel
 from perception.symmetry import Symmetry
 
@@ -44,7 +44,7 @@ class CheckpointMeta:
     """Everything in a checkpoint besides the weights."""
 
     method: str
-    """Name of the generative method (:data:`perception.methods.METHODS`)."""
+    """Name of the generative method (:data:`perception.methods.registry.METHODS`)."""
     model: ModelConfig
     """Architecture and normalisation."""
     categories: tuple[str, ...]

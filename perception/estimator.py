@@ -27,10 +27,11 @@ from perception.category import (
 )
 from perception.checkpoint import CheckpointMeta, load_checkpoint
 from perception.fusion import DEFAULT_FUSION, FusionConfig, fuse
-from perception.methods import LikelihoodMode, SamplerConfig, get_method
+from perception.methods.base import LikelihoodMode, SamplerConfig
+from perception.methods.registry import get_method
+from perception.methods.solver import SolverMethod
 from perception.networks import RFMPoseModel
 from perception.refine import BOXES, refine_box_pose
-from perception.solver import SolverMethod
 from perception.symmetry import Symmetry, symmetry_from_size
 
 __all__ = ["MIN_POINTS", "PoseEstimate", "PoseEstimator"]

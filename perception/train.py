@@ -37,7 +37,8 @@ from perception.data import (
     merge_groups,
 )
 from perception.estimator import PoseEstimator
-from perception.methods import ObjectiveConfig, get_method
+from perception.methods.base import ObjectiveConfig
+from perception.methods.registry import get_method
 from perception.networks import ModelConfig, RFMPoseModel
 from perception.so3 import Exp
 from perception.symmetry import Symmetry
@@ -57,8 +58,8 @@ class TrainConfig:
     out_dir: str = "runs/default"
     """Run directory: checkpoint (model.safetensors + config.json), train state, log.jsonl."""
     method: str = "rfm"
-    """Generative method (perception.methods.METHODS): 'rfm', or the baselines 'euclid_fm' and
-    'score_diffusion'."""
+    """Generative method (perception.methods.registry.METHODS): 'rfm', or the baselines
+    'euclid_fm' and 'score_diffusion'."""
     steps: int = 15000
     """Optimizer steps."""
     batch_objects: int = 64

@@ -15,7 +15,7 @@ import torch
 from perception.data import Batch
 from perception.estimator import PoseEstimator
 from perception.fusion import FusionConfig
-from perception.methods import LikelihoodMode
+from perception.methods.base import LikelihoodMode
 from perception.symmetry import Symmetry
 from perception.symmetry_ops import symmetric_rotation_error
 

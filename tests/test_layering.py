@@ -4,7 +4,7 @@ Read from the source (every ``import`` statement but those under ``if TYPE_CHECK
 function-local ones included, since they run too): a package imports only the packages
 below it (geometry < perception < grasping < envs < flowgrasp), the one upward arrow
 being the ``envs/run_pick.py`` entry; perception, grasping and geometry never import
-PyBullet; the module cycles are the two known ones, which may shrink but not grow; the
+PyBullet; the only module cycle is the known one, which may shrink but not grow; the
 rest of flowgrasp reads of its evaluation wing only the truth and the fingerprints; and
 each command's module is named as the command is.
 """
@@ -20,8 +20,6 @@ ORDER = ("geometry", "perception", "grasping", "envs", "flowgrasp")
 ENTRY_POINTS = {"envs.run_pick"}
 """Scripts above every package (``python envs/run_pick.py`` runs the pick command)."""
 KNOWN_CYCLES = [
-    # The method registry and the methods it registers import each other (issue 30, item 4).
-    {"perception.methods", "perception.rfm", "perception.euclid_fm", "perception.score_diffusion"},
     # The view package's __init__ re-exports its app, whose parts import the package.
     {
         "flowgrasp.view",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from perception.flow import (
+from perception.methods.flow import (
     cfm_loss,
     pair_targets,
     sample_path,
@@ -13,8 +13,8 @@ from perception.flow import (
     sample_times,
     target_field,
 )
+from perception.methods.solver import solve
 from perception.so3 import Exp, Log, geodesic_distance, random_rotation
-from perception.solver import solve
 from perception.symmetry import Symmetry
 
 F64 = torch.float64

@@ -7,16 +7,16 @@ import math
 import pytest
 import torch
 
-from perception.flow import sample_prior
-from perception.likelihood import (
+from perception.methods.flow import sample_prior
+from perception.methods.likelihood import (
     LOG_HAAR,
     exact_divergence,
     hutchinson_divergence,
     log_prior,
     solve_with_log_likelihood,
 )
+from perception.methods.rfm import ConditionedField
 from perception.networks import RFMPoseModel
-from perception.rfm import ConditionedField
 from perception.so3 import Exp
 
 F64 = torch.float64

@@ -12,7 +12,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from perception.data import ShardStream, Split, load_objects, merge_groups
-from perception.flow import pair_targets
+from perception.methods.flow import pair_targets
 from perception.symmetry import TIE_TOLERANCE, Symmetry, symmetry_from_size
 from perception.symmetry_ops import symmetric_rotation_error
 

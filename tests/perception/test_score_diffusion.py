@@ -8,7 +8,7 @@ import math
 import pytest
 import torch
 
-from perception.score_diffusion import VESchedule, integrate_pf_ode
+from perception.methods.score_diffusion import VESchedule, integrate_pf_ode
 
 
 def test_grid_runs_from_sigma_max_down_to_zero():

@@ -1,15 +1,13 @@
-"""Generative methods behind the estimator: what is trained, and how candidates are drawn.
+"""What every generative method shares: its options, its candidates and its interface.
 
 A method pairs a training objective with its sampler, over the same networks (point
-encoder, category embedding, velocity field). Training selects one by name
-(``TrainConfig.method``), the checkpoint records it, and the estimator asks it for
-candidates, so a baseline (Euclidean flow matching, score-based diffusion) plugs in by
-adding an entry to :data:`METHODS` without touching the training loop or the estimator.
+encoder, category embedding, velocity field). The methods import this module and nothing
+of the registry (:mod:`perception.methods.registry`), which imports them.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -18,7 +16,7 @@ import torch
 from perception.networks import RFMPoseModel
 from perception.symmetry import Symmetry
 
-__all__ = ["Candidates", "METHODS", "Method", "ObjectiveConfig", "SamplerConfig", "get_method"]
+__all__ = ["Candidates", "LikelihoodMode", "Method", "ObjectiveConfig", "SamplerConfig"]
 
 LikelihoodMode = Literal["hutchinson", "exact", "none"]
 
@@ -95,38 +93,3 @@ class Method(Protocol):
     ) -> Candidates:
         """cond: (B, C) -> M = num_candidates candidates per object."""
         ...
-
-
-# Factories import lazily: the methods import this module for its types.
-def _rfm() -> Method:
-    from perception.rfm import RiemannianFlowMatching
-
-    return RiemannianFlowMatching()
-
-
-def _euclid_fm() -> Method:
-    from perception.euclid_fm import EuclideanFlowMatching
-
-    return EuclideanFlowMatching()
-
-
-def _score_diffusion() -> Method:
-    from perception.score_diffusion import ScoreDiffusion
-
-    return ScoreDiffusion()
-
-
-METHODS: dict[str, Callable[[], Method]] = {
-    "rfm": _rfm,
-    "euclid_fm": _euclid_fm,
-    "score_diffusion": _score_diffusion,
-}
-"""Method name -> factory: 'rfm' (RFMPose), and the baselines 'euclid_fm' (Euclidean flow
-matching) and 'score_diffusion' (a GenPose-style VE-SDE score model)."""
-
-
-def get_method(name: str) -> Method:
-    """The method registered under ``name``; ValueError naming the known ones otherwise."""
-    if name not in METHODS:
-        raise ValueError(f"unknown method {name!r}; known methods: {sorted(METHODS)}")
-    return METHODS[name]()

@@ -30,8 +30,8 @@ from collections.abc import Callable, Sequence
 
 import torch
 
-from perception.likelihood import jacobian_trace, log_gaussian, rademacher
-from perception.methods import Candidates, LikelihoodMode, ObjectiveConfig, SamplerConfig
+from perception.methods.base import Candidates, LikelihoodMode, ObjectiveConfig, SamplerConfig
+from perception.methods.likelihood import jacobian_trace, log_gaussian, rademacher
 from perception.networks import RFMPoseModel
 from perception.so3 import project_to_so3
 from perception.symmetry import Symmetry

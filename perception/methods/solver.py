@@ -4,7 +4,7 @@ A step moves the rotation along the group, ``R <- R Exp(ds v_R)``, so every iter
 exactly on SO(3), and the translation by ``t <- t + ds v_t``. The solver knows nothing of
 the network: it calls ``field(R, t, s) -> (v_R, v_t)`` on the whole batch at once (all
 candidates of all objects), and optionally a divergence evaluator supplied by
-:mod:`perception.likelihood` to accumulate the log-density change along the way.
+:mod:`perception.methods.likelihood` to accumulate the log-density change along the way.
 """
 
 from __future__ import annotations

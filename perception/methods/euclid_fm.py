@@ -18,9 +18,9 @@ from collections.abc import Sequence
 
 import torch
 
-from perception.flow import sample_times
-from perception.likelihood import jacobian_trace, log_gaussian, rademacher
-from perception.methods import Candidates, ObjectiveConfig, SamplerConfig
+from perception.methods.base import Candidates, ObjectiveConfig, SamplerConfig
+from perception.methods.flow import sample_times
+from perception.methods.likelihood import jacobian_trace, log_gaussian, rademacher
 from perception.networks import RFMPoseModel
 from perception.so3 import project_to_so3
 from perception.symmetry import Symmetry

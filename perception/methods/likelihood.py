@@ -30,8 +30,8 @@ from typing import Literal, Protocol, runtime_checkable
 
 import torch
 
+from perception.methods.solver import Solution, SolverMethod, VelocityField, solve
 from perception.so3 import hat
-from perception.solver import Solution, SolverMethod, VelocityField, solve
 
 __all__ = [
     "DivergenceMethod",

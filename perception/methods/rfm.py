@@ -1,4 +1,7 @@
-"""RFMPose's method: Riemannian flow matching on SO(3) x R^3 (see :mod:`perception.flow`)."""
+"""RFMPose's method: Riemannian flow matching on SO(3) x R^3.
+
+Its probability path and loss are in :mod:`perception.methods.flow`.
+"""
 
 from __future__ import annotations
 
@@ -6,11 +9,11 @@ from collections.abc import Sequence
 
 import torch
 
-from perception.flow import cfm_loss, pair_targets, sample_path, sample_prior, sample_times
-from perception.likelihood import solve_with_log_likelihood
-from perception.methods import Candidates, ObjectiveConfig, SamplerConfig
+from perception.methods.base import Candidates, ObjectiveConfig, SamplerConfig
+from perception.methods.flow import cfm_loss, pair_targets, sample_path, sample_prior, sample_times
+from perception.methods.likelihood import solve_with_log_likelihood
+from perception.methods.solver import solve
 from perception.networks import RFMPoseModel, VelocityNet
-from perception.solver import solve
 from perception.symmetry import Symmetry
 
 __all__ = ["ConditionedField", "RiemannianFlowMatching"]
