@@ -140,6 +140,9 @@ class TrainBoundaryConfig:
     """Training crops, half-resolution pixels square."""
     lr: float = 2e-3
     width: int = 16
+    pos_weight: float = 10.0
+    """Boundary pixels weigh this much more in the loss, at most (or the ratio of the other
+    pixels to them, if lower): they are ~8% of the objects' pixels."""
     validation: float = 0.1
     """Share of the frames held back to report the boundary's precision and recall."""
     seed: int = 0
@@ -360,7 +363,7 @@ def train(cfg: TrainBoundaryConfig, frames: BoundaryFrames) -> dict:
     data = _prepare(frames, order[held:])
     positive = sum(int((t & m).sum()) for _, t, m in data)
     counted = sum(int(m.sum()) for _, _, m in data)
-    pos_weight = torch.tensor(min(10.0, (counted - positive) / max(positive, 1)))
+    pos_weight = torch.tensor(min(cfg.pos_weight, (counted - positive) / max(positive, 1)))
     net = BoundaryNet(width=cfg.width)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.steps)
