@@ -151,16 +151,36 @@ def _frame_perception(cfg: BenchConfig) -> dict:
     """Medians of each stage of the predicted perception of a rendered 5-object frame
     (segmentation, categories, poses; 'perceive' is their sum with the deprojection), over
     ``cfg.scenes`` clutter scenes, the first untimed; and the instances found per frame."""
+    import torch
+
+    from perception.segmentation import GROUPINGS, SegmentationConfig, segment
+
     pipeline = Pipeline(PipelineConfig(checkpoint=cfg.checkpoint))
     times: dict[str, list[float]] = {s: [] for s in FRAME_STAGES}
+    by_grouping: dict[str, list[float]] = {g: [] for g in GROUPINGS}
     found = []
     for k in range(cfg.scenes):
         seed = 20_000 + k
         scene = pipeline.new_scene(seed, kind="clutter", num_objects=5)
-        perceived = pipeline.perceive(
-            scene, pipeline.camera_pose(seed, 0), np.random.default_rng(seed)
-        )
+        rng = np.random.default_rng(seed)
+        rgbd = pipeline.observe(scene, pipeline.camera_pose(seed, 0), rng)
+        generator = torch.Generator().manual_seed(int(rng.integers(2**31)))
+        perceived = pipeline.perceive_frame(scene, rgbd, generator)
+        # Every grouping on the same frame, the first scene warming each up (the boundary
+        # network's weights load on first use).
+        for grouping in GROUPINGS:
+            tick = time.perf_counter()
+            segment(
+                rgbd.rgb,
+                rgbd.depth,
+                rgbd.intrinsics.K,
+                T_world_cam=rgbd.T_world_cam,
+                ignore=perceived.found.ignore,
+                config=SegmentationConfig(grouping=grouping),
+            )
+            by_grouping[grouping].append(1e3 * (time.perf_counter() - tick))
         if k == 0:
+            by_grouping = {g: [] for g in GROUPINGS}
             continue
         for stage in FRAME_STAGES:
             times[stage].append(perceived.timing_ms[stage])
@@ -168,6 +188,7 @@ def _frame_perception(cfg: BenchConfig) -> dict:
     return {
         "perception": "predicted",
         **{f"{s}_ms": statistics.median(v) for s, v in times.items()},
+        "segment_by_grouping_ms": {g: statistics.median(v) for g, v in by_grouping.items()},
         "frames": len(found),
         "objects_placed": 5,
         "instances_found_median": statistics.median(found),
@@ -220,6 +241,10 @@ def run(cfg: BenchConfig) -> int:
         ),
         f"| frame of 5 objects: perception (segment + categories + poses) "
         f"| {frame['perceive_ms']:.1f} |",
+        *(
+            f"| frame of 5 objects: segment, grouping '{grouping}' (same frames) | {ms:.1f} |"
+            for grouping, ms in frame["segment_by_grouping_ms"].items()
+        ),
         f"| pick: estimate of one object (rendered scene) | {pipeline['estimate_ms']:.1f} |",
         f"| pick: perception of the frame (segment + category + pose) "
         f"| {pipeline['perceive_ms']:.1f} |",

@@ -30,6 +30,10 @@ def test_bench_reports_every_row_with_what_it_timed(tmp_path):
     assert frame["frames"] == 2 and frame["instances_found_median"] >= 4
     stages = ("segment", "classify", "estimate")
     assert frame["perceive_ms"] >= max(frame[f"{s}_ms"] for s in stages)
+    from perception.segmentation import GROUPINGS
+
+    assert list(frame["segment_by_grouping_ms"]) == list(GROUPINGS)
+    assert all(ms > 0.0 for ms in frame["segment_by_grouping_ms"].values())
     # The planner's stages: one median per stage, over the plans that found a grasp.
     from flowgrasp.bench import PLAN_STAGES
 
@@ -47,5 +51,5 @@ def test_bench_reports_every_row_with_what_it_timed(tmp_path):
     iterative = result["scene_iterative"]  # plans every object
     assert iterative["objects_planned_median"] == iterative["objects_plannable_median"]
     rows = [line for line in out.with_suffix(".md").read_text().splitlines() if line[:2] == "| "]
-    assert len(rows) == 1 + 4 + 1 + 3 + 4 + 2 + len(PLAN_STAGES) + 4
+    assert len(rows) == 1 + 4 + 1 + 3 + 4 + len(GROUPINGS) + 2 + len(PLAN_STAGES) + 4
     assert sum("@iterative" in row for row in rows) == 4
