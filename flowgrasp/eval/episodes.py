@@ -106,6 +106,8 @@ def pipeline_fingerprint(pipeline: PipelineConfig, checkpoint_sha256: str | None
         head = fingerprint.category_head_sha256(
             pipeline.checkpoint if learned else DEFAULT_CHECKPOINT
         )
+    if pipeline.perception == "predicted" and pipeline.segmenter == "boundary":
+        options["boundary_sha256"] = fingerprint.boundary_sha256()
     return {
         **options,
         "checkpoint_sha256": checkpoint_sha256 if learned else None,

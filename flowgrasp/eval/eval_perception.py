@@ -126,6 +126,8 @@ def run_fingerprint(cfg: EvalPerceptionConfig) -> dict:
         "num_candidates": cfg.num_candidates,
         "checkpoint_sha256": fingerprint.checkpoint_sha256(cfg.checkpoint),
         "category_head_sha256": fingerprint.category_head_sha256(cfg.checkpoint),
+        # Every frame is segmented by every grouping, the boundary network's among them.
+        "boundary_sha256": fingerprint.boundary_sha256(),
         "depth_noise": True,
         "sensor": sensor_fingerprint(PipelineConfig().sensor),
         "min_pixels": MIN_PIXELS,
@@ -305,6 +307,15 @@ def _touching(records: list[dict]) -> dict:
             "rate": 100 * merged / max(total, 1),
             "ci95": wilson(merged, total),
         }
+        if key != "merged" and total:
+            # Against the predicted column's own segmenter on the same pairs, frames resampled.
+            trials = [r["pairs"]["pairs"] for r in records]
+            out[key]["minus_predicted"] = paired_rate_difference(
+                [r["pairs"][key] for r in records],
+                trials,
+                [r["pairs"]["merged"] for r in records],
+                trials,
+            )
     return {"touching_pairs": out}
 
 
@@ -448,6 +459,14 @@ def perception_table(report: dict) -> str:
                     f"{entry['count']} of {pairs['pairs']}: {_pct(entry['rate'], entry['ci95'])}",
                 )
             )
+            d = entry.get("minus_predicted")
+            if d is not None:
+                rows.append(
+                    (
+                        f"touching pairs merged, {who} minus predicted (paired 95%)",
+                        f"{d['diff']:+.1f} [{d['ci95'][0]:+.1f}, {d['ci95'][1]:+.1f}]",
+                    )
+                )
     rows += [
         ("category accuracy (matched objects)", _pct(cat["accuracy"], cat["accuracy_ci95"])),
         ("called unknown (matched objects)", f"{cat['unknown_rate']:.1f}%"),

@@ -52,6 +52,14 @@ def category_head_sha256(checkpoint: str | Path) -> str | None:
     return sha256_of_files(*paths)
 
 
+def boundary_sha256() -> str:
+    """Content hash of the shipped boundary network (weights and settings), which decides
+    the 'boundary' grouping's masks."""
+    from perception.boundary import SHIPPED_BOUNDARY
+
+    return sha256_of_files(SHIPPED_BOUNDARY, SHIPPED_BOUNDARY.with_suffix(".json"))
+
+
 def digest(fingerprint: dict) -> str:
     """Short hex digest of a fingerprint (keys sorted, so the order of settings is moot)."""
     text = json.dumps(fingerprint, sort_keys=True, separators=(",", ":"))

@@ -104,6 +104,16 @@ def test_the_sensor_model_is_in_the_fingerprint_only_with_depth_noise():
     assert "sensor" not in exact and exact["depth_noise"] is False
 
 
+def test_the_boundary_network_is_in_the_fingerprint_only_where_it_segments():
+    from flowgrasp.eval.fingerprint import boundary_sha256
+
+    by_boundary = pipeline_fingerprint(PipelineConfig(segmenter="boundary"), None)
+    assert by_boundary["boundary_sha256"] == boundary_sha256()
+    assert "boundary_sha256" not in pipeline_fingerprint(PipelineConfig(), None)
+    oracle = PipelineConfig(perception="oracle", segmenter="boundary")
+    assert "boundary_sha256" not in pipeline_fingerprint(oracle, None)
+
+
 def test_a_model_retrained_into_the_same_folder_is_refused(tmp_path):
     ckpt = _copy_checkpoint(tmp_path / "model")
     cfg = replace(BASE, checkpoint=ckpt, json=tmp_path / "retrained.json")

@@ -63,6 +63,9 @@ def test_on_the_realistic_camera_the_creases_hold_where_colour_links_break(tmp_p
     records = out.with_suffix(".records.jsonl").read_text().splitlines()
     stamp = json.loads(records[0])["fingerprint"]
     assert stamp["camera"] == "realistic" and stamp["segmenter"] == "creases"
+    from flowgrasp.eval.fingerprint import boundary_sha256
+
+    assert stamp["boundary_sha256"] == boundary_sha256()  # every frame runs the network
 
 
 def test_records_are_saved_per_frame_and_resumed(report):
@@ -88,8 +91,14 @@ def test_touching_frames_count_the_pairs_each_segmenter_merges(tmp_path):
     assert pairs["pairs"] >= 2 and rep["objects_visible"] >= 6
     for key in ("merged", "merged_colour", "merged_creases", "merged_boundary"):
         assert 0 <= pairs[key]["count"] <= pairs["pairs"]
-    # The predicted column segments by creases: its merges are theirs.
+    # The predicted column segments by creases: its merges are theirs, the difference none.
     assert pairs["merged"]["count"] == pairs["merged_creases"]["count"]
+    same = pairs["merged_creases"]["minus_predicted"]
+    assert same["diff"] == 0.0 and same["ci95"] == [0.0, 0.0]
+    other = pairs["merged_colour"]["minus_predicted"]
+    rate = pairs["merged_colour"]["rate"] - pairs["merged"]["rate"]
+    assert other["diff"] == pytest.approx(rate) and other["ci95"][0] <= rate <= other["ci95"][1]
+    assert "segmenter boundary minus predicted (paired 95%)" in perception_table(rep)
     assert "touching pairs merged, segmenter creases" in perception_table(rep)
 
 
