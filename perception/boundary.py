@@ -153,6 +153,8 @@ class TrainBoundaryConfig:
             raise ValueError("steps, batch >= 1, crop >= 16 and frames >= 2 are required")
         if not 0.0 < self.validation < 1.0:
             raise ValueError(f"validation must be in (0, 1), got {self.validation}")
+        if Path(self.out).is_dir():
+            raise ValueError(f"--out {self.out} is a directory; name the weights file")
 
 
 class BoundaryFrames:
@@ -194,13 +196,20 @@ class BoundaryFrames:
 
     @classmethod
     def read(cls, path: Path) -> BoundaryFrames:
-        with np.load(path) as data:
-            n = int(data["count"])
-            return cls(
-                [data[f"color_{k}"] for k in range(n)],
-                [data[f"xyz_{k}"] for k in range(n)],
-                [data[f"truth_{k}"] for k in range(n)],
-            )
+        """The frames ``write`` wrote; ValueError naming the file if it holds none."""
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                n = int(data["count"])
+                return cls(
+                    [data[f"color_{k}"] for k in range(n)],
+                    [data[f"xyz_{k}"] for k in range(n)],
+                    [data[f"truth_{k}"] for k in range(n)],
+                )
+        except (OSError, ValueError, KeyError, EOFError) as err:
+            raise ValueError(
+                f"{path} is not a file of boundary frames (flowgrasp train-boundary writes "
+                f"them when --frames-path names no file): {err}"
+            ) from err
 
 
 def deproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:

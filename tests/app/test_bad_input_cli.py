@@ -1014,6 +1014,33 @@ TRAIN_CATEGORY = _prefixed(
     ],
 )
 
+TRAIN_BOUNDARY = _prefixed(
+    "train-boundary",
+    [
+        Cell(
+            "no-steps",
+            "--steps 0",
+            ONE_LINE,
+            "steps, batch >= 1, crop >= 16 and frames >= 2 are required",
+            _c("train-boundary --steps 0"),
+        ),
+        Cell(
+            "frames-not-frames",
+            "a --frames-path that holds something else (refused before training)",
+            ONE_LINE,
+            "is not a file of boundary frames",
+            _c("train-boundary --frames-path {tmp}/f.npz", {"f.npz": "not frames"}),
+        ),
+        Cell(
+            "out-directory",
+            "an --out that is a directory",
+            ONE_LINE,
+            "is a directory; name the weights file",
+            _c("train-boundary --out {tmp}"),
+        ),
+    ],
+)
+
 PERCEPTION = _prefixed(
     "perception",
     [
@@ -1175,6 +1202,7 @@ MATRIX = [
     ("flowgrasp export-capture", "test_cli", EXPORT_CAPTURE),
     ("flowgrasp eval-perception", "test_cli", EVAL_PERCEPTION),
     ("flowgrasp train-category", "test_cli", TRAIN_CATEGORY),
+    ("flowgrasp train-boundary", "test_cli", TRAIN_BOUNDARY),
     ("--perception (pick, eval-grasp)", "test_cli", PERCEPTION),
     ("--object-set FILE (pick, eval-grasp, eval-pose, view, datagen)", "test_cli", OBJECT_SET),
     ("the installed flowgrasp executable", "test_executable", EXECUTABLE),
