@@ -32,22 +32,34 @@ def make_T(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     return T
 
 
-def rot_x(angle: float) -> np.ndarray:
-    """(3, 3) rotation by ``angle`` rad about x (y turns towards z)."""
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+def rot_x(angle) -> np.ndarray:
+    """(..., 3, 3) rotations by ``angle`` (..., rad; a float gives (3, 3)) about x (y turns
+    towards z)."""
+    R, c, s = _about(angle, 0)
+    R[..., 1, 1], R[..., 1, 2], R[..., 2, 1], R[..., 2, 2] = c, -s, s, c
+    return R
 
 
-def rot_y(angle: float) -> np.ndarray:
-    """(3, 3) rotation by ``angle`` rad about y (z turns towards x)."""
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+def rot_y(angle) -> np.ndarray:
+    """(..., 3, 3) rotations by ``angle`` (..., rad) about y (z turns towards x)."""
+    R, c, s = _about(angle, 1)
+    R[..., 0, 0], R[..., 0, 2], R[..., 2, 0], R[..., 2, 2] = c, s, -s, c
+    return R
 
 
-def rot_z(angle: float) -> np.ndarray:
-    """(3, 3) rotation by ``angle`` rad about z (x turns towards y)."""
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+def rot_z(angle) -> np.ndarray:
+    """(..., 3, 3) rotations by ``angle`` (..., rad) about z (x turns towards y)."""
+    R, c, s = _about(angle, 2)
+    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1] = c, -s, s, c
+    return R
+
+
+def _about(angle, axis: int):
+    """Zeroed (..., 3, 3) float64 with 1 on ``axis``'s diagonal, and cos, sin of ``angle``."""
+    angle = np.asarray(angle, dtype=np.float64)
+    R = np.zeros(angle.shape + (3, 3))
+    R[..., axis, axis] = 1.0
+    return R, np.cos(angle), np.sin(angle)
 
 
 def invert(T_a_b: np.ndarray) -> np.ndarray:

@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from geometry.rigid import rot_x, rot_z
+
 __all__ = [
     "GRASP_OFFSET",
     "JOINT_LOWER",
@@ -36,21 +38,16 @@ __all__ = [
 _HALF_PI = 0.5 * np.pi
 
 
-def _rot_x(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
 # Fixed parts of the seven joints' transforms, straight from the URDF (xyz, rpy = (r, 0, 0)).
 _R = np.stack(
     [
         np.eye(3),
-        _rot_x(-_HALF_PI),
-        _rot_x(_HALF_PI),
-        _rot_x(_HALF_PI),
-        _rot_x(-_HALF_PI),
-        _rot_x(_HALF_PI),
-        _rot_x(_HALF_PI),
+        rot_x(-_HALF_PI),
+        rot_x(_HALF_PI),
+        rot_x(_HALF_PI),
+        rot_x(-_HALF_PI),
+        rot_x(_HALF_PI),
+        rot_x(_HALF_PI),
     ]
 )
 _P = np.array(
@@ -88,25 +85,12 @@ _A, _B, _H = 0.0825, 0.384, 0.316
 """The elbow offset, the forearm and the upper arm, metres."""
 
 
-def _rot_z(q: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotations about z by q (...)."""
-    q = np.asarray(q, dtype=float)
-    c, s = np.cos(q), np.sin(q)
-    R = np.zeros(q.shape + (3, 3))
-    R[..., 0, 0] = c
-    R[..., 0, 1] = -s
-    R[..., 1, 0] = s
-    R[..., 1, 1] = c
-    R[..., 2, 2] = 1.0
-    return R
-
-
 def fk(q: np.ndarray) -> np.ndarray:
     """``T_base_grasptarget`` (..., 4, 4) for joints q (..., 7), radians."""
     q = np.asarray(q, dtype=float)
     R = np.broadcast_to(np.eye(3), q.shape[:-1] + (3, 3)).copy()
     p = np.zeros(q.shape[:-1] + (3,))
-    turns = _rot_z(q)
+    turns = rot_z(q)
     for i in range(7):
         p = p + np.einsum("...ij,j->...i", R, _P[i])
         R = R @ _R[i] @ turns[..., i, :, :]
@@ -150,7 +134,7 @@ def ik_branches(T_base_goal: np.ndarray, q7: np.ndarray) -> np.ndarray:
     q7 = np.broadcast_to(q7, batch)
     R7, O7 = T7[..., :3, :3], T7[..., :3, 3]
     # 1. frame 6 (after joint 6 turned) and the wrist point O6 = O7 - R6 p7.
-    R6 = R7 @ np.swapaxes(_rot_z(q7), -1, -2) @ _R[6].T
+    R6 = R7 @ np.swapaxes(rot_z(q7), -1, -2) @ _R[6].T
     O6 = O7 - np.einsum("...ij,j->...i", R6, _P[6])
     v = O6 - _SHOULDER
     # 2. q4: |O6 - O2|^2 = 2a^2 + h^2 + b^2 + 2(hb - a^2) cos q4 - 2a(b + h) sin q4.
@@ -165,14 +149,14 @@ def ik_branches(T_base_goal: np.ndarray, q7: np.ndarray) -> np.ndarray:
         c4, s4 = np.cos(q4), np.sin(q4)
         # The same vector in frame 3, then brought to frame 5 (before joint 5 turned).
         d = np.stack([_A - _A * c4 - _B * s4, np.zeros_like(q4), _H - _A * s4 + _B * c4], -1)
-        u = np.einsum("...ji,...j->...i", _rot_z(q4), d @ _R[3])  # RotZ(q4)^T A4^T d
+        u = np.einsum("...ji,...j->...i", rot_z(q4), d @ _R[3])  # RotZ(q4)^T A4^T d
         u5 = u @ _R[4]  # A5^T u
         # 3. RotZ(q5) A6 RotZ(q6) w = u5: the z rows give s6 w_x + c6 w_y = u5_z.
         for q6 in _angle_roots(w[..., 1], w[..., 0], u5[..., 2]):
-            m = np.einsum("ij,...j->...i", _R[5], np.einsum("...ij,...j->...i", _rot_z(q6), w))
+            m = np.einsum("ij,...j->...i", _R[5], np.einsum("...ij,...j->...i", rot_z(q6), w))
             q5 = np.arctan2(u5[..., 1], u5[..., 0]) - np.arctan2(m[..., 1], m[..., 0])
             # 4. R3 = R6 (A4 RotZ(q4) A5 RotZ(q5) A6 RotZ(q6))^T = RotZ(q1) RotY(q2) RotZ(q3).
-            R36 = _R[3] @ _rot_z(q4) @ _R[4] @ _rot_z(q5) @ _R[5] @ _rot_z(q6)
+            R36 = _R[3] @ rot_z(q4) @ _R[4] @ rot_z(q5) @ _R[5] @ rot_z(q6)
             R3 = R6 @ np.swapaxes(R36, -1, -2)
             c2 = np.clip(R3[..., 2, 2], -1.0, 1.0)
             for sign in (1.0, -1.0):

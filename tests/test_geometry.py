@@ -146,3 +146,19 @@ def test_geometry_imports_no_project_package() -> None:
     )
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert run.returncode == 0, run.stderr
+
+
+def test_rotations_batch_over_angles_as_one_at_a_time():
+    from geometry.rigid import rot_x, rot_y, rot_z
+
+    angles = np.random.default_rng(0).uniform(-np.pi, np.pi, (4, 3))
+    for rot in (rot_x, rot_y, rot_z):
+        batch = rot(angles)
+        assert batch.shape == (4, 3, 3, 3) and rot(0.3).shape == (3, 3)
+        for idx in np.ndindex(4, 3):
+            np.testing.assert_array_equal(batch[idx], rot(float(angles[idx])))
+        R = rot(angles)
+        np.testing.assert_allclose(
+            R @ np.swapaxes(R, -1, -2), np.broadcast_to(np.eye(3), R.shape), atol=1e-12
+        )
+        np.testing.assert_allclose(np.linalg.det(R), 1.0)
