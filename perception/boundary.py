@@ -33,6 +33,8 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
+from geometry.pinhole import points_image
+from perception.regions import grow_labels
 from perception.shipped import ASSETS
 
 __all__ = [
@@ -177,7 +179,7 @@ class BoundaryFrames:
         window = _window(truth > 0)
         if window is None:
             return
-        xyz = deproject(depth, K)
+        xyz = points_image(depth, K)
         c, x, t = (a[window][::STRIDE, ::STRIDE] for a in (color, xyz, truth))
         self.color.append(np.ascontiguousarray(c))
         self.xyz.append(np.ascontiguousarray(x, dtype=np.float32))
@@ -210,15 +212,6 @@ class BoundaryFrames:
                 f"{path} is not a file of boundary frames (flowgrasp train-boundary writes "
                 f"them when --frames-path names no file): {err}"
             ) from err
-
-
-def deproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(H, W, 3) float32 camera-frame points, metres (0 where depth is 0)."""
-    h, w = depth.shape
-    u = ((np.arange(w) - K[0, 2]) / K[0, 0]).astype(np.float32)[None, :]
-    v = ((np.arange(h) - K[1, 2]) / K[1, 1]).astype(np.float32)[:, None]
-    d = depth.astype(np.float32)
-    return np.stack(np.broadcast_arrays(u * d, v * d, d), axis=-1)
 
 
 def _window(region: np.ndarray) -> tuple[slice, slice] | None:
@@ -283,24 +276,13 @@ def grow_into(
 ) -> np.ndarray:
     """Grow the labels into the ``band`` pixels ((H, W) bool) through 8-neighbours closer
     than ``distance`` in 3D (metres), nearest first, up to ``passes`` pixels deep."""
-    h, w = labels.shape
-    out = labels.copy()
-    offsets = [(dv, du) for dv in (-1, 0, 1) for du in (-1, 0, 1) if dv or du]
-    for _ in range(passes):
-        near = cv2.dilate((out > 0).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-        v, u = np.nonzero(band & near & (out == 0))
-        if len(v) == 0:
-            break
-        best = np.zeros(len(v), np.int32)
-        best_d = np.full(len(v), np.inf, np.float32)
-        for dv, du in offsets:
-            vv, uu = np.clip(v + dv, 0, h - 1), np.clip(u + du, 0, w - 1)
-            other = out[vv, uu]
-            d = np.linalg.norm(xyz[v, u] - xyz[vv, uu], axis=1)
-            take = (other > 0) & (d < distance) & (d < best_d)
-            best[take], best_d[take] = other[take], d[take]
-        out[v, u] = best
-    return out
+
+    def cost(v, u, vv, uu):
+        d = np.linalg.norm(xyz[v, u] - xyz[vv, uu], axis=1).astype(np.float64)
+        d[d >= distance] = np.inf
+        return d
+
+    return grow_labels(labels, band, cost, passes)
 
 
 def _prepare(frames: BoundaryFrames, indices) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:

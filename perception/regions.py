@@ -116,24 +116,37 @@ def fill_dropout(
     (within ``colour_jump`` plus both pixels' ``tolerance``), ``passes`` pixels deep:
     dropout takes both sides of a silhouette, and only colour tells the object's side from
     the table's."""
+
+    def cost(v, u, vv, uu):
+        # The jump beyond what noise explains: the neighbour nearest in colour wins.
+        diff = l1(chroma[v, u], chroma[vv, uu]) - tolerance[v, u] - tolerance[vv, uu]
+        diff[diff >= colour_jump] = np.inf
+        return diff
+
+    return grow_labels(labels, holes, cost, passes)
+
+
+def grow_labels(labels: np.ndarray, where: np.ndarray, cost, passes: int) -> np.ndarray:
+    """Grow the labels ((H, W) int, 0 = none) into the unlabelled ``where`` pixels ((H, W)
+    bool), one pixel deeper a pass for ``passes`` passes: each such pixel next to a label
+    takes its 8-neighbour's of the lowest ``cost(v, u, vv, uu)`` ((N,) float, inf: not
+    through this neighbour) for pixels (v, u) and neighbours (vv, uu), (N,) each."""
     h, w = labels.shape
     out = labels.copy()
     offsets = [(dv, du) for dv in (-1, 0, 1) for du in (-1, 0, 1) if dv or du]
     for _ in range(passes):
         near = cv2.dilate((out > 0).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-        v, u = np.nonzero(holes & near & (out == 0))
+        v, u = np.nonzero(where & near & (out == 0))
         if len(v) == 0:
             break
         best = np.zeros(len(v), np.int32)
-        best_diff = np.full(len(v), np.inf, np.float32)
+        best_cost = np.full(len(v), np.inf)
         for dv, du in offsets:
             vv, uu = np.clip(v + dv, 0, h - 1), np.clip(u + du, 0, w - 1)
             other = out[vv, uu]
-            # The jump beyond what noise explains: the neighbour nearest in colour wins.
-            diff = l1(chroma[v, u], chroma[vv, uu]) - tolerance[v, u] - tolerance[vv, uu]
-            diff[diff >= colour_jump] = np.inf
-            take = (other > 0) & (diff < best_diff)
-            best[take], best_diff[take] = other[take], diff[take]
+            c = cost(v, u, vv, uu)
+            take = (other > 0) & (c < best_cost)
+            best[take], best_cost[take] = other[take], c[take]
         out[v, u] = best
     return out
 

@@ -21,6 +21,7 @@ from typing import Literal
 
 import numpy as np
 
+from geometry.pinhole import points_image
 from perception.creases import crease_components
 from perception.plane import fit_table_plane, signed_distance, table_region
 from perception.regions import (
@@ -226,7 +227,7 @@ def segment(
     timing: dict[str, float] = {}
     valid = depth > 0
     usable = valid & ~ignore
-    xyz = _deproject(depth, K)
+    xyz = points_image(depth, K)
 
     def empty(reason: str, plane: np.ndarray | None = None) -> Segmentation:
         timing["total"] = 1e3 * (time.perf_counter() - t0)
@@ -415,11 +416,3 @@ def _validate(color, depth, K, T_world_cam, ignore):
             raise ValueError("T_world_cam must be a (4, 4) rigid transform")
         up_cam = R[2]  # world +z in camera coordinates: row 2 of R_world_cam
     return color, depth.astype(np.float32, copy=False), K, up_cam, ignore
-
-
-def _deproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(H, W, 3) float32 camera-frame points, metres (0 where depth is 0)."""
-    h, w = depth.shape
-    u = ((np.arange(w) - K[0, 2]) / K[0, 0]).astype(np.float32)[None, :]
-    v = ((np.arange(h) - K[1, 2]) / K[1, 1]).astype(np.float32)[:, None]
-    return np.stack(np.broadcast_arrays(u * depth, v * depth, depth), axis=-1)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from geometry.pinhole import points_image
 from perception.boundary import (
     BAND,
     SHIPPED_BOUNDARY,
@@ -15,7 +16,6 @@ from perception.boundary import (
     BoundaryModel,
     BoundaryNet,
     TrainBoundaryConfig,
-    deproject,
     features,
     grow_into,
     targets,
@@ -43,7 +43,7 @@ def test_features_hold_colour_normals_relative_depth_and_validity():
     depth = np.full((60, 80), 1.0, np.float32)
     depth[:, 60:] = 0.0
     color = np.full((60, 80, 3), 255, np.uint8)
-    f = features(color, deproject(depth, K))
+    f = features(color, points_image(depth, K))
     assert f.shape == (8, 60, 80) and f.dtype == np.float32
     np.testing.assert_allclose(f[:3, 10, 10], 0.5)
     # A plane facing the camera: normals (0, 0, -1) inside, none where depth is missing.
@@ -101,7 +101,7 @@ def test_training_learns_a_boundary_and_the_weights_load_back(tmp_path):
     assert summary["scores"]["recall"] > 0.5, summary
     model = BoundaryModel.load(tmp_path / "b.safetensors")
     color, depth, truth = _two_box_frame(np.random.default_rng(9))
-    prob = model.probability(color, deproject(depth, K), truth > 0)
+    prob = model.probability(color, points_image(depth, K), truth > 0)
     boundary, _ = targets(truth[::2, ::2])
     near = np.repeat(np.repeat(boundary, 2, 0), 2, 1)
     assert prob[near].mean() > prob[(truth > 0) & ~near].mean() + 0.2
