@@ -1,7 +1,7 @@
 """How faithfully each convex decomposition keeps a mesh's concavities: a table.
 
-``python -m envs.collision_bench [--shapes bottle mug] [--methods coacd]`` (``run(cfg)`` with a
-``CollisionBenchConfig``) builds four solids with a known concavity (a bottle with
+``flowgrasp bench-collision [--shapes bottle mug] [--methods coacd]``
+(``flowgrasp.bench_collision``) builds four solids with a known concavity (a bottle with
 a narrow neck under a wider cap, a mug's handle hole, a bowl's inside, an L-bracket's inner
 corner), decomposes each with every method and setting of ``CONFIGS``, and prints, per run:
 the time, the number of pieces, the volume of the pieces' union that lies outside the solid
@@ -10,7 +10,7 @@ solid's volume and estimated from uniform samples, and the share of probe points
 concavity (outside the solid, inside its convex hull) that no piece covers (``open``; 100%
 = the concavity is kept). The figures go to a JSON file with the markdown table beside it.
 
-Measured with ``python -m envs.collision_bench`` (CoACD 1.0.14, PyBullet 3.2.7's V-HACD,
+Measured with ``flowgrasp bench-collision`` (CoACD 1.0.14, PyBullet 3.2.7's V-HACD,
 wall-clock seconds on 2 CPU cores shared with other jobs, so the times are rough):
 
 | shape | method | settings | time s | pieces | excess % | missed % | open % |
@@ -57,11 +57,8 @@ closed parts, as the generated mugs are); a single-surface mug (their boolean un
 
 from __future__ import annotations
 
-import json
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Literal
+from dataclasses import dataclass
 
 import numpy as np
 import trimesh
@@ -248,47 +245,4 @@ def table(rows: list[dict]) -> str:
 
 
 SHAPES = ("bottle", "mug", "bowl", "l_bracket")
-
-
-@dataclass
-class CollisionBenchConfig:
-    """Options of the collision-shape benchmark."""
-
-    shapes: tuple[str, ...] = SHAPES
-    """Which solids: bottle, mug, bowl, l_bracket."""
-    methods: tuple[Literal["coacd", "vhacd"], ...] = ("vhacd", "coacd")
-    """Which methods' settings of ``CONFIGS`` to run."""
-    seed: int = 0
-    """Seed of the uniform volume samples."""
-    json: Path = field(default_factory=lambda: Path("runs/collision_bench/collision_bench.json"))
-    """Where to write the figures (a .md table beside it)."""
-
-    def __post_init__(self) -> None:
-        unknown = sorted(set(self.shapes) - set(SHAPES))
-        if unknown or not self.shapes:
-            raise ValueError(f"shapes must be some of {SHAPES}, got {self.shapes}")
-        if not self.methods or not set(self.methods) <= {"coacd", "vhacd"}:
-            raise ValueError(f"methods must be some of coacd, vhacd, got {self.methods}")
-
-
-def run(cfg: CollisionBenchConfig) -> list[dict]:
-    """Measure every chosen shape x setting; print and write the table. Returns the rows."""
-    rng = np.random.default_rng(cfg.seed)
-    chosen = [c for c in CONFIGS if c.method in cfg.methods]
-    rows = [measure(s, c, rng) for s in shapes() if s.name in cfg.shapes for c in chosen]
-    cfg.json.parent.mkdir(parents=True, exist_ok=True)
-    cfg.json.write_text(json.dumps(rows, indent=2))
-    cfg.json.with_suffix(".md").write_text(table(rows) + "\n")
-    print(table(rows))
-    return rows
-
-
-def main(argv: list[str] | None = None) -> None:
-    """``python -m envs.collision_bench [--shapes ...] [--methods ...] [--seed N] [--json F]``."""
-    import tyro
-
-    run(tyro.cli(CollisionBenchConfig, args=argv))
-
-
-if __name__ == "__main__":
-    main()
+"""The names of ``shapes()``, in its order."""

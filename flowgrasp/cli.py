@@ -69,7 +69,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
         "Many seeded episodes, workers killed on purpose.",
     ),
     "bench-collision": (
-        "envs.collision_bench",
+        "flowgrasp.bench_collision",
         "CollisionBenchConfig",
         "Convex decompositions against meshes with known concavities.",
     ),

@@ -35,8 +35,8 @@ EVAL_SHARED = {"flowgrasp.eval", "flowgrasp.eval.truth", "flowgrasp.eval.fingerp
 """What the rest of flowgrasp may import of the evaluation wing: the truth the pipeline's
 records, its explicit oracles and the UI's pose errors read, and the checkpoint hash that
 ``make ship`` checks (the wing's own ``__init__`` holds nothing)."""
-MISNAMED_COMMANDS = {"bench-collision": "envs.collision_bench"}
-"""Commands whose module is not yet named as the command is (issue 30, item 1)."""
+MISNAMED_COMMANDS: dict[str, str] = {}
+"""Commands whose module is not named as the command is: none."""
 
 
 def _modules() -> dict[str, Path]:

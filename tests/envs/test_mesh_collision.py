@@ -142,7 +142,7 @@ def test_every_bench_probe_lies_in_a_real_concavity():
 
 
 def test_the_bench_writes_its_table(tmp_path):
-    from envs.collision_bench import CollisionBenchConfig, run
+    from flowgrasp.bench_collision import CollisionBenchConfig, run
 
     out = tmp_path / "bench.json"
     rows = run(CollisionBenchConfig(shapes=("l_bracket",), methods=("coacd",), json=out))
