@@ -60,6 +60,9 @@ BAND = 2
 """A pixel is a boundary pixel (the target) when another object's pixel lies within this
 many half-resolution pixels (a 2 * BAND + 1 square)."""
 CHANNELS = 8
+DILATIONS = (1, 2, 4, 8, 4, 1)
+"""The dilations of the network's 3 x 3 convolutions (receptive field 33 half-resolution
+pixels)."""
 
 
 def features(color: np.ndarray, xyz: np.ndarray) -> np.ndarray:
@@ -111,7 +114,7 @@ def targets(truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class BoundaryNet(nn.Module):
     """(B, 8, H, W) features -> (B, 1, H, W) boundary logits."""
 
-    def __init__(self, width: int = 16, dilations: tuple[int, ...] = (1, 2, 4, 8, 4, 1)):
+    def __init__(self, width: int = 16, dilations: tuple[int, ...] = DILATIONS):
         super().__init__()
         layers: list[nn.Module] = []
         c = CHANNELS
@@ -246,7 +249,7 @@ class BoundaryModel:
         meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
         net = BoundaryNet(
             width=int(meta.get("width", 16)),
-            dilations=tuple(meta.get("dilations", (1, 2, 4, 8, 4, 1))),
+            dilations=tuple(meta.get("dilations", DILATIONS)),
         )
         net.load_state_dict(load_file(str(path)))
         return cls(net, meta)

@@ -331,19 +331,21 @@ def _boundary_components(color, xyz, chroma, tolerance, above, base, tall, K, cf
         xyz, chroma, tolerance, above & ~band, base & ~band, tall, K[0, 0], cfg
     )
     labels = grow_into(labels, band, xyz, cfg.boundary_grow, cfg.boundary_passes)
-    # Groups that meet inside the band were told apart by it: never merged later as pieces
-    # of one object.
-    never: set[tuple[int, int]] = set()
+    return labels, apart, _meeting_in(labels, band) if cfg.boundary_keep_apart else set()
+
+
+def _meeting_in(labels: np.ndarray, band: np.ndarray) -> set[tuple[int, int]]:
+    """Pairs of labels (both orders) that neighbour each other at a ``band`` pixel: groups
+    the predicted boundary told apart."""
+    out: set[tuple[int, int]] = set()
     for (a, b), (ba, bb) in (
         ((labels[:, :-1], labels[:, 1:]), (band[:, :-1], band[:, 1:])),
         ((labels[:-1], labels[1:]), (band[:-1], band[1:])),
     ):
-        if not cfg.boundary_keep_apart:
-            break
         meet = (a > 0) & (b > 0) & (a != b) & (ba | bb)
         for x, y in set(zip(a[meet].tolist(), b[meet].tolist())):
-            never |= {(x, y), (y, x)}
-    return labels, apart, never
+            out |= {(x, y), (y, x)}
+    return out
 
 
 @functools.cache
