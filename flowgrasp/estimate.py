@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -85,9 +85,8 @@ def estimate_capture(cfg: EstimateConfig):
 
     capture = read_capture(cfg.capture)
     estimator = PoseEstimator.from_checkpoint(cfg.checkpoint)
-    mask = capture.mask if cfg.use_mask else None
-    categories = capture.categories if cfg.use_mask else None
-    for i, name in (categories or {}).items():
+    frame = capture if cfg.use_mask else replace(capture, mask=None, categories=None)
+    for i, name in (frame.categories or {}).items():
         if name not in (*estimator.categories, UNKNOWN):
             where = capture.files.get("categories", "the capture's categories")
             raise ValueError(
@@ -97,12 +96,7 @@ def estimate_capture(cfg: EstimateConfig):
             )
     result = estimate_frame(
         estimator,
-        depth=capture.depth,
-        K=capture.intrinsics.K,
-        color=capture.color,
-        mask=mask,
-        categories=categories,
-        T_world_cam=capture.T_world_cam,
+        frame,
         num_candidates=cfg.num_candidates,
         generator=torch.Generator().manual_seed(cfg.seed),
         config=SegmentationConfig(grouping=cfg.segmenter),

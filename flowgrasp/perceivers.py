@@ -150,14 +150,7 @@ class PredictedPerception:
         from perception.frame import find_instances
 
         seg, found, timing = find_instances(
-            self.classifier,
-            depth=frame.depth,
-            K=frame.intrinsics.K,
-            color=frame.color,
-            T_world_cam=frame.T_world_cam,
-            ignore=ignore,
-            config=self.segmentation,
-            generator=generator,
+            self.classifier, frame, ignore=ignore, config=self.segmentation, generator=generator
         )
         instances = [
             FoundInstance(id=i, mask=m, points_cam=p, category=category, confidence=confidence)

@@ -3,16 +3,20 @@
 The composition that `flowgrasp estimate`, the pick pipeline's predicted perception and the
 README's Python quick start share::
 
-    from perception import PoseEstimator, estimate_frame
+    from perception.capture import Capture, Intrinsics
+    from perception.estimator import PoseEstimator
+    from perception.frame import estimate_frame
     estimator = PoseEstimator.from_checkpoint("perception/assets/default.safetensors")
-    result = estimate_frame(estimator, depth=depth_m, K=K, color=rgb)  # mask=... optional
+    frame = Capture(color=rgb, depth=depth_m, intrinsics=Intrinsics(fx, fy, cx, cy, width, height))
+    result = estimate_frame(estimator, frame)  # a frame's mask / categories are used if given
     for obj in result.objects:
         print(obj.category, obj.category_confidence, obj.T_cam_obj, obj.size)
 
-Instances come from a given instance mask, else from ``perception.segmentation``;
-categories from a given mapping, else from the estimator's category head (an instance it
-does not recognise is ``unknown`` and gets no pose). All known objects are estimated in one
-batched solve.
+The frame is a ``perception.capture.Capture`` (colour, depth, intrinsics, optionally its
+pose, an instance mask and categories). Instances come from the frame's instance mask when
+it has one, else from ``perception.segmentation``; categories from its mapping, else from
+the estimator's category head (an instance it does not recognise is ``unknown`` and gets no
+pose). All known objects are estimated in one batched solve.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from perception.capture import deproject
+from perception.capture import Capture, deproject
 from perception.category import UNKNOWN
 from perception.estimator import PoseEstimate, PoseEstimator
 from perception.segmentation import Segmentation, SegmentationConfig, segment
@@ -118,29 +122,27 @@ class FrameResult:
 
 def find_instances(
     estimator: PoseEstimator | None,
+    frame: Capture,
     *,
-    depth: np.ndarray,
-    K: np.ndarray,
-    color: np.ndarray | None = None,
-    mask: np.ndarray | None = None,
-    categories: dict[int, str] | None = None,
-    T_world_cam: np.ndarray | None = None,
     ignore: np.ndarray | None = None,
     config: SegmentationConfig | None = None,
     generator: torch.Generator | None = None,
 ) -> tuple[Segmentation | None, list[tuple[int, np.ndarray, np.ndarray, str, float]], dict]:
     """Instances and their categories, before any pose.
 
-    Returns (the segmentation or None when ``mask`` gave the instances, [(id, (H, W) bool
-    mask, (N, 3) camera-frame points, category, confidence)], timing in ms). ``categories``
-    (id -> name) skips the category head for the ids it names.
+    Returns (the segmentation or None when the frame's mask gave the instances, [(id,
+    (H, W) bool mask, (N, 3) camera-frame points, category, confidence)], timing in ms).
+    The frame's ``categories`` (id -> name) skip the category head for the ids they name;
+    ``ignore`` ((H, W) bool) are pixels no object is found in (the robot's own).
     """
+    depth, K, mask, categories = frame.depth, frame.intrinsics.K, frame.mask, frame.categories
     timing: dict[str, float] = {}
     tick = time.perf_counter()
     seg = None
     if mask is None:
-        rgb = np.zeros((*depth.shape, 3), np.uint8) if color is None else color
-        seg = segment(rgb, depth, K, T_world_cam=T_world_cam, ignore=ignore, config=config)
+        seg = segment(
+            frame.color, depth, K, T_world_cam=frame.T_world_cam, ignore=ignore, config=config
+        )
         # float64 from the depth (the segmentation's own points are float32 rays)
         masks = [(inst.id, inst.mask, deproject(depth, K, inst.mask)) for inst in seg.instances]
     else:
@@ -184,13 +186,8 @@ def find_instances(
 
 def estimate_frame(
     estimator: PoseEstimator,
+    frame: Capture,
     *,
-    depth: np.ndarray,
-    K: np.ndarray,
-    color: np.ndarray | None = None,
-    mask: np.ndarray | None = None,
-    categories: dict[int, str] | None = None,
-    T_world_cam: np.ndarray | None = None,
     num_candidates: int = 50,
     generator: torch.Generator | None = None,
     config: SegmentationConfig | None = None,
@@ -198,38 +195,27 @@ def estimate_frame(
     """Every object of a frame with its category and pose distribution.
 
     Args:
-        estimator: a loaded ``PoseEstimator`` (its category head is needed unless
-            ``categories`` names every instance).
-        depth: (H, W) float metres, 0 = no reading.
-        K: (3, 3) pinhole intrinsics, pixels.
-        color: (H, W, 3) uint8 RGB, optional (helps split touching objects).
-        mask: (H, W) int instance ids, 0 = background, optional (else segmented).
-        categories: instance id -> category, optional (else predicted).
-        T_world_cam: (4, 4) camera pose with world z up, optional (else the table gives up).
+        estimator: a loaded ``PoseEstimator`` (its category head is needed unless the
+            frame's ``categories`` name every instance).
+        frame: the RGB-D frame: colour (helps split touching objects), depth (metres, 0 =
+            no reading), intrinsics; its ``T_world_cam`` (world z up) if known, else the
+            table gives up; its ``mask`` (instance ids) if the instances are given, else
+            they are segmented; its ``categories`` (instance id -> category) if given,
+            else predicted.
         num_candidates: pose samples per object.
         generator: seeds subsampling and sampling (default: seed 0, so the same frame gets
             the same answer on every call).
-        config: the segmentation's settings (without ``mask``); ``SegmentationConfig()``
-            if None.
+        config: the segmentation's settings (without a mask); ``SegmentationConfig()`` if
+            None.
     """
     if generator is None:
         generator = torch.Generator().manual_seed(0)
-    depth = np.asarray(depth, dtype=np.float32)
+    depth = frame.depth
     start = time.perf_counter()
-    seg, found, timing = find_instances(
-        estimator,
-        depth=depth,
-        K=K,
-        color=color,
-        mask=mask,
-        categories=categories,
-        T_world_cam=T_world_cam,
-        config=config,
-        generator=generator,
-    )
+    seg, found, timing = find_instances(estimator, frame, config=config, generator=generator)
     labels = np.zeros(depth.shape, dtype=np.int32)
     objects = []
-    given = categories or {}
+    given = frame.categories or {}
     for i, m, points, category, confidence in found:
         labels[m] = i
         has = len(points) > 0
