@@ -4,7 +4,7 @@ Read from the source (every ``import`` statement but those under ``if TYPE_CHECK
 function-local ones included, since they run too): a package imports only the packages
 below it (geometry < perception < grasping < envs < flowgrasp), the one upward arrow
 being the ``envs/run_pick.py`` entry; perception, grasping and geometry never import
-PyBullet; the only module cycle is the known one, which may shrink but not grow; the
+PyBullet; no module imports itself through others (no cycle); the
 rest of flowgrasp reads of its evaluation wing only the truth and the fingerprints; and
 each command's module is named as the command is.
 """
@@ -19,16 +19,6 @@ ORDER = ("geometry", "perception", "grasping", "envs", "flowgrasp")
 """Bottom to top: a package may import those before it."""
 ENTRY_POINTS = {"envs.run_pick"}
 """Scripts above every package (``python envs/run_pick.py`` runs the pick command)."""
-KNOWN_CYCLES = [
-    # The view package's __init__ re-exports its app, whose parts import the package.
-    {
-        "flowgrasp.view",
-        "flowgrasp.view.app",
-        "flowgrasp.view.gui",
-        "flowgrasp.view.layers",
-        "flowgrasp.view.masks",
-    },
-]
 
 EVAL_WING = "flowgrasp.eval"
 EVAL_SHARED = {"flowgrasp.eval", "flowgrasp.eval.truth", "flowgrasp.eval.fingerprint"}
@@ -50,8 +40,11 @@ def _modules() -> dict[str, Path]:
     return out
 
 
-def _imports(path: Path) -> set[str]:
-    """Every absolute name ``path`` imports at run time (module and module.name)."""
+def _imports(path: Path, modules: frozenset[str] = frozenset()) -> set[str]:
+    """Every absolute name ``path`` imports at run time: ``from m import n`` is an import of
+    the module ``m.n`` when ``m.n`` is one of ``modules`` (a package's submodule: the
+    package's ``__init__`` runs first but is not what is imported), else of ``m`` and
+    ``m.n``."""
     tree = ast.parse(path.read_text())
     typing_only = set()
     for node in ast.walk(tree):
@@ -62,8 +55,10 @@ def _imports(path: Path) -> set[str]:
         if id(node) in typing_only:
             continue
         if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            names.add(node.module)
-            names.update(f"{node.module}.{alias.name}" for alias in node.names)
+            full = {f"{node.module}.{alias.name}" for alias in node.names}
+            names.update(full)
+            if not full <= modules:
+                names.add(node.module)
         elif isinstance(node, ast.Import):
             names.update(alias.name for alias in node.names)
     return names
@@ -71,7 +66,10 @@ def _imports(path: Path) -> set[str]:
 
 def _graph() -> dict[str, set[str]]:
     modules = _modules()
-    return {m: {n for n in _imports(p) if n in modules and n != m} for m, p in modules.items()}
+    known = frozenset(modules)
+    return {
+        m: {n for n in _imports(p, known) if n in modules and n != m} for m, p in modules.items()
+    }
 
 
 def test_packages_import_only_what_lies_below_them():
@@ -95,13 +93,20 @@ def test_perception_grasping_and_geometry_never_import_pybullet():
     assert not found, f"PyBullet imported by {found}"
 
 
-def test_no_new_import_cycle():
-    graph = _graph()
-    cycles = _strongly_connected(graph)
-    for cycle in cycles:
-        assert any(cycle <= known for known in KNOWN_CYCLES), f"a new import cycle: {sorted(cycle)}"
+def test_no_import_cycle():
+    cycles = _strongly_connected(_graph())
+    assert not cycles, "import cycles: " + "; ".join(str(sorted(c)) for c in cycles)
     # The check itself finds a cycle when one is there.
     assert _strongly_connected({"a": {"b"}, "b": {"a"}, "c": {"a"}}) == [{"a", "b"}]
+
+
+def test_a_submodule_imported_from_its_package_is_an_import_of_the_submodule(tmp_path):
+    source = tmp_path / "m.py"
+    source.write_text("from p import sub, name\nfrom p import sub\nimport q.r\n")
+    # 'name' is no module: the package itself is imported for it (its __init__ holds it).
+    assert _imports(source, frozenset({"p", "p.sub"})) == {"p", "p.sub", "p.name", "q.r"}
+    source.write_text("from p import sub\n")
+    assert _imports(source, frozenset({"p", "p.sub"})) == {"p.sub"}
 
 
 def _in_wing(module: str) -> bool:
