@@ -196,8 +196,8 @@ def _frame_perception(cfg: BenchConfig) -> dict:
 
 
 def run(cfg: BenchConfig) -> int:
-    from perception.bench import bench_estimator
     from perception.estimator import PoseEstimator
+    from perception.latency import bench_estimator
 
     estimator = PoseEstimator.from_checkpoint(cfg.checkpoint)
     common = {"num_threads": cfg.threads, "repeats": cfg.repeats}

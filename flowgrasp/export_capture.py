@@ -5,7 +5,7 @@
 The scene, the view and the depth noise are the pick pipeline's for episode ``seed``, first
 view: a clutter of N objects is exactly what ``flowgrasp pick --seed S --objects N`` sees
 first (``--kind single``: ``--objects 1``). The files are written by
-``envs.export_capture.export_frame`` (capture, ground-truth mask, ``gt.json``).
+``envs.scene_capture.export_frame`` (capture, ground-truth mask, ``gt.json``).
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ import numpy as np
 
 from envs.appearance import CameraName
 from envs.categories import get_category
-from envs.export_capture import export_frame
 from envs.scene import OffTableError
+from envs.scene_capture import export_frame
 from envs.sensor import DEFAULT_SENSOR, SensorName, make_depth_model, sensor_fingerprint
 from flowgrasp.options import check_seed
 from flowgrasp.pipeline import Pipeline, PipelineConfig

@@ -192,3 +192,15 @@ def test_the_architecture_document_names_every_package_in_its_layer_order():
     block = text.split("## Packages and who imports whom", 1)[1].split("```")[1]
     shown = [line.split("/")[0] for line in block.splitlines() if line[:1].isalpha()]
     assert shown == list(reversed(ORDER)), shown
+
+
+def test_the_architecture_documents_subcommand_table_is_the_clis():
+    from flowgrasp.cli import SUBCOMMANDS
+
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    table = text.split("| subcommand | module | function |", 1)[1].split("\n\n", 1)[0]
+    shown = {}
+    for line in table.strip().splitlines()[1:]:
+        command, module, function = (c.strip() for c in line.strip().strip("|").split("|"))
+        shown[command.strip("`")] = (module.strip("`"), function.split("`")[1])
+    assert shown == {c: (m, cfg) for c, (m, cfg, _) in SUBCOMMANDS.items()}

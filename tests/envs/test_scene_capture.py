@@ -10,8 +10,8 @@ import pytest
 
 from envs.camera import CameraIntrinsics, ViewpointSampler, render
 from envs.categories import instance_seed, make_instance
-from envs.export_capture import capture_of, export_frame
 from envs.scene import SceneConfig, TabletopScene
+from envs.scene_capture import capture_of, export_frame
 from geometry.rigid import invert
 from perception.capture import read_capture
 
