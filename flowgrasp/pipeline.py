@@ -49,7 +49,7 @@ from grasping.plan_types import GraspPlan, PlanFailure, PlanFailureReason
 from grasping.planners import PLANNERS, make_planner, planner_class
 from grasping.reach import PlannerConfig
 from perception.depth_filter import flying_pixels
-from perception.estimator import PoseEstimate
+from perception.estimator import Classifier, Estimator, PoseEstimate
 from perception.segmentation import Grouping, SegmentationConfig
 from perception.shipped import SHIPPED_CHECKPOINT
 
@@ -364,8 +364,9 @@ class Pipeline:
 
     # -- what is costly to build (on first use) ---------------------------------------------
     @property
-    def estimator(self):
-        """The learned or classical estimator (loaded on first use); None for 'oracle' and
+    def estimator(self) -> Estimator | None:
+        """The learned or classical estimator (loaded on first use), whose one interface
+        (``perception.estimator.Estimator``) the pipeline calls; None for 'oracle' and
         'none'."""
         if self._estimator is None and self.config.estimator not in ("oracle", "none"):
             self._estimator = _load_estimator(self.config.estimator, str(self.config.checkpoint))
@@ -381,9 +382,9 @@ class Pipeline:
         return self._perception
 
     def _classifier(self):
-        # The category head sits on the learned estimator's encoder; a classical or oracle
-        # pose estimator still classifies with the shipped model's head.
-        if self.config.estimator == "rfm":
+        # The category head sits on the learned estimator's encoder; an estimator without
+        # one (classical, oracle, none) still classifies with the shipped model's head.
+        if isinstance(self.estimator, Classifier):
             return self.estimator
         return _load_estimator("rfm", str(DEFAULT_CHECKPOINT))
 
@@ -490,13 +491,14 @@ class Pipeline:
     def _estimate(self, scene, rgbd, objects: list[PerceivedObject], generator) -> None:
         """Pose distributions of the known instances with enough points, in one batch."""
         known = [o for o in objects if o.instance.known and len(o.points_cam) >= MIN_POINTS]
-        if self.config.estimator in ("oracle", "none") or not known:
+        estimator = self.estimator  # any perception.estimator.Estimator; None: no poses
+        if estimator is None or not known:
             return
-        found = self.estimator.estimate_batch(
+        found = estimator.estimate_batch(
             [o.points_cam for o in known],
             [o.category for o in known],
             num_candidates=self.config.num_candidates,
-            **({"generator": generator} if self.config.estimator == "rfm" else {}),
+            generator=generator,
         )
         for o, estimate in zip(known, found):
             o.estimate = estimate
@@ -816,7 +818,7 @@ def _rank(plan: GraspPlan) -> tuple[bool, float]:
 
 
 @functools.lru_cache(maxsize=4)
-def _load_estimator(name: str, checkpoint: str):
+def _load_estimator(name: str, checkpoint: str) -> Estimator:
     if name == "rfm":
         from perception.estimator import PoseEstimator
 

@@ -15,6 +15,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 import torch
@@ -34,7 +35,7 @@ from perception.networks import RFMPoseModel
 from perception.refine import BOXES, refine_box_pose
 from perception.symmetry import Symmetry, symmetry_from_size
 
-__all__ = ["MIN_POINTS", "PoseEstimate", "PoseEstimator"]
+__all__ = ["MIN_POINTS", "Classifier", "Estimator", "PoseEstimate", "PoseEstimator"]
 
 MIN_POINTS = 32
 """Fewer masked points than this carry too little shape to estimate a pose from."""
@@ -147,6 +148,37 @@ def _homogeneous(R: torch.Tensor, t: torch.Tensor) -> np.ndarray:
     T[..., :3, 3] = t.double().numpy()
     T[..., 3, 3] = 1.0
     return T
+
+
+@runtime_checkable
+class Estimator(Protocol):
+    """What a pipeline asks of any pose estimator, learned (``PoseEstimator``, whatever its
+    generative method) or classical (``perception.baselines.IcpEstimator``): the categories
+    it has poses for, and a camera-frame ``PoseEstimate`` per object of a scene."""
+
+    @property
+    def categories(self) -> tuple[str, ...]: ...
+
+    def estimate_batch(
+        self,
+        points_cam: Sequence[np.ndarray],
+        categories: Sequence[str],
+        *,
+        num_candidates: int,
+        generator: torch.Generator | None = None,
+    ) -> list[PoseEstimate]:
+        """B (N_b, 3) camera-frame point clouds, metres, and their B category names -> B
+        estimates, in order; ``generator`` seeds what the estimator draws at random."""
+        ...
+
+
+@runtime_checkable
+class Classifier(Protocol):
+    """An estimator that also names an object's category (its category head)."""
+
+    def classify_batch(
+        self, points_cam: Sequence[np.ndarray], *, generator: torch.Generator | None = None
+    ) -> list: ...
 
 
 class PoseEstimator:

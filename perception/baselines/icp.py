@@ -200,8 +200,12 @@ class IcpEstimator:
         categories: Sequence[str],
         *,
         num_candidates: int = 8,
+        generator: object = None,
     ) -> list[PoseEstimate]:
-        """``estimate`` for each object of a scene, in order (no batching: for API parity)."""
+        """``estimate`` for each object of a scene, in order (no batching: the
+        ``perception.estimator.Estimator`` protocol). ``generator`` is accepted for that
+        protocol and not drawn from: ICP is deterministic (its one subsampling is seeded by
+        ``IcpConfig.seed``)."""
         if len(points_cam) != len(categories):
             raise ValueError(f"got {len(points_cam)} point clouds but {len(categories)} categories")
         return [

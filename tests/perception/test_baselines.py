@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 import trimesh
 from scipy.spatial.transform import Rotation
 
 from perception.baselines import CategoryTemplate, IcpEstimator
 from perception.baselines.hypotheses import initial_rotations
-from perception.estimator import PoseEstimate
+from perception.estimator import Classifier, Estimator, PoseEstimate
 from perception.metrics import rotation_error, symmetric_box_iou
 from perception.symmetry import Symmetry
 
@@ -165,3 +166,18 @@ def test_template_from_points_estimates_outward_normals():
     assert np.mean(agree > 0.9) > 0.8  # and accurate but next to an edge
     np.testing.assert_allclose(tpl.size, BOX_SIZE, atol=0.005)
     assert 0.002 < tpl.spacing < 0.02
+
+
+def test_icp_is_an_estimator_the_pipeline_calls_as_it_calls_the_learned_one(
+    estimator, tiny_estimator
+):
+    # One interface: the pipeline passes its generator to whichever estimator it holds.
+    assert isinstance(estimator, Estimator) and isinstance(tiny_estimator, Estimator)
+    assert isinstance(tiny_estimator, Classifier) and not isinstance(estimator, Classifier)
+    assert not isinstance(object(), Estimator)
+    box = _observe(_box_mesh(), POSES[0], np.random.default_rng(5))
+    seeded = estimator.estimate_batch(
+        [box], ["box"], num_candidates=2, generator=torch.Generator().manual_seed(3)
+    )[0]
+    plain = estimator.estimate_batch([box], ["box"], num_candidates=2)[0]
+    np.testing.assert_array_equal(seeded.samples_T_cam_obj, plain.samples_T_cam_obj)
