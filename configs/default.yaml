@@ -1,4 +1,4 @@
-# The shipped model's recipe (perception.train.TrainConfig; flags override any field).
+# The shipped model's recipe (perception.training.train.TrainConfig; flags override any field).
 # PointNet 3-64-128-256 + 3x512 velocity field, 64 objects x 16 draws a step, AdamW 1e-3 with
 # warm-up, a constant phase and a cosine decay over the last 30%, EMA 0.999, metric-scale
 # input. A step costs ~0.14 s of CPU on one thread (15k steps: ~35 min). Two threads are

@@ -28,7 +28,7 @@ from typing import Literal
 import numpy as np
 
 from geometry.rigid import invert
-from perception.capture import deproject
+from perception.frames.capture import deproject
 
 CameraName = Literal["ideal", "realistic"]
 CAMERAS: tuple[str, ...] = ("ideal", "realistic")

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from envs.arm_geometry import panda_model, points_on_arm
-from perception.capture import deproject
+from perception.frames.capture import deproject
 
 ARM_MARGIN = 0.015
 """A point this close to a link's hull is the link's, metres: the hulls hold the visual

@@ -228,7 +228,7 @@ def deproject(
         depth: (H, W) metric depth, metres.
         mask: optional (H, W) bool.
     """
-    from perception import capture  # the one pinhole deprojection
+    from perception.frames import capture  # the one pinhole deprojection
 
     return capture.deproject(depth, intrinsics.K, mask)
 

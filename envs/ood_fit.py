@@ -1,6 +1,6 @@
 """Fit-only out-of-category shapes: outlier exposure for the category head, never reported.
 
-The category head (``perception.train_category``) learns to spread its probability evenly
+The category head (``perception.category.train``) learns to spread its probability evenly
 over the known categories on these shapes. They are deliberately not the families that
 ``envs.ood_shapes`` defines and ``flowgrasp.eval.eval_category`` reports (torus, blob, toy, cone,
 bracket, pyramid): other generators, other category names (``'unknown:fit-<family>'``), so

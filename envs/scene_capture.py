@@ -18,7 +18,7 @@ import numpy as np
 
 from envs.camera import RGBD
 from geometry.rigid import invert
-from perception.capture import Capture, Intrinsics, write_capture
+from perception.frames.capture import Capture, Intrinsics, write_capture
 
 if TYPE_CHECKING:
     from envs.scene import TabletopScene

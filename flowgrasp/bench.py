@@ -153,7 +153,7 @@ def _frame_perception(cfg: BenchConfig) -> dict:
     ``cfg.scenes`` clutter scenes, the first untimed; and the instances found per frame."""
     import torch
 
-    from perception.segmentation import GROUPINGS, SegmentationConfig, segment
+    from perception.frames.segmentation import GROUPINGS, SegmentationConfig, segment
 
     pipeline = Pipeline(PipelineConfig(checkpoint=cfg.checkpoint))
     times: dict[str, list[float]] = {s: [] for s in FRAME_STAGES}
@@ -197,7 +197,7 @@ def _frame_perception(cfg: BenchConfig) -> dict:
 
 def run(cfg: BenchConfig) -> int:
     from perception.estimator import PoseEstimator
-    from perception.latency import bench_estimator
+    from perception.evaluation.latency import bench_estimator
 
     estimator = PoseEstimator.from_checkpoint(cfg.checkpoint)
     common = {"num_threads": cfg.threads, "repeats": cfg.repeats}

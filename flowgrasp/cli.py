@@ -23,7 +23,11 @@ import yaml
 # subcommand -> (module, config class); every module exposes ``run(cfg)``.
 SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "datagen": ("envs.datagen", "DatagenConfig", "Render a split of training or test data."),
-    "train": ("perception.train", "TrainConfig", "Train the pose estimator (or a baseline)."),
+    "train": (
+        "perception.training.train",
+        "TrainConfig",
+        "Train the pose estimator (or a baseline).",
+    ),
     "train-category": (
         "flowgrasp.train_category",
         "TrainCategoryConfig",

@@ -1,6 +1,6 @@
 """`flowgrasp estimate --capture DIR`: objects, categories and poses of an RGB-D capture file.
 
-No simulator: the capture is read by ``perception.capture.read_capture`` (its formats and
+No simulator: the capture is read by ``perception.frames.capture.read_capture`` (its formats and
 checks are there), segmented unless it holds an instance mask, classified unless it names
 the categories, and every known object's pose distribution is estimated with the shipped
 model (``perception.frame.estimate_frame``). Writes ``{"objects": [...], "timing_ms"}``
@@ -12,27 +12,26 @@ from __future__ import annotations
 
 import json
 import sys
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from flowgrasp.options import (
-    DEFAULT_CANDIDATES,
-    check_candidates,
+    FrameOptions,
     check_output_file,
     check_port,
     check_seed,
 )
-from perception.segmentation import Grouping
-from perception.shipped import SHIPPED_CHECKPOINT
 
 
 @dataclass(frozen=True)
-class EstimateConfig:
-    """Options of `flowgrasp estimate`."""
+class EstimateConfig(FrameOptions):
+    """Options of `flowgrasp estimate`: the estimator's and the segmenter's
+    (``flowgrasp.options.FrameOptions``; the checkpoint's category head beside it) and
+    these."""
 
-    capture: Path
+    capture: Path = field(kw_only=True)
     """Capture directory (color.png, depth.png|npy|exr, meta.json, optional mask.png and
     categories.json) or GenPose++-style files (PREFIX_color.png, ...)."""
     json: Path | None = None
@@ -45,14 +44,6 @@ class EstimateConfig:
     """Take the instances and categories from the capture's mask.png / categories.json
     (an explicit choice; by default the frame is segmented and classified, as a camera's
     frame must be, and the output says which)."""
-    segmenter: Grouping = "creases"
-    """How the frame is segmented: 'creases' (surfaces cut at concave creases, colour a soft
-    cue: what a camera's frames of printed objects need) or 'colour' (links cut at colour
-    jumps: flat-coloured renders); ``perception.segmentation``."""
-    checkpoint: Path = SHIPPED_CHECKPOINT
-    """Estimator checkpoint (its category head beside it)."""
-    num_candidates: int = DEFAULT_CANDIDATES
-    """Pose candidates per object."""
     seed: int = 0
     """Seeds the subsampling and the sampling."""
     view: bool = False
@@ -63,7 +54,7 @@ class EstimateConfig:
     """Address the web UI binds to."""
 
     def __post_init__(self) -> None:
-        check_candidates(self.num_candidates)
+        super().__post_init__()
         check_port(self.port)
         check_seed(self.seed)
         for name in ("json", "overlay"):
@@ -77,11 +68,11 @@ def estimate_capture(cfg: EstimateConfig):
     """(the capture, the ``FrameResult``) of ``cfg.capture``."""
     import torch
 
-    from perception.capture import read_capture
-    from perception.category import UNKNOWN
+    from perception.category.head import UNKNOWN
     from perception.estimator import PoseEstimator
     from perception.frame import estimate_frame
-    from perception.segmentation import SegmentationConfig
+    from perception.frames.capture import read_capture
+    from perception.frames.segmentation import SegmentationConfig
 
     capture = read_capture(cfg.capture)
     estimator = PoseEstimator.from_checkpoint(cfg.checkpoint)
@@ -136,7 +127,7 @@ def result_json(
 
 
 def run(cfg: EstimateConfig) -> int:
-    from perception.overlay import draw_overlay, save_png
+    from perception.frames.overlay import draw_overlay, save_png
 
     capture, result = estimate_capture(cfg)
     payload = result_json(

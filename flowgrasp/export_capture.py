@@ -24,7 +24,7 @@ from envs.scene_capture import export_frame
 from envs.sensor import DEFAULT_SENSOR, SensorName, make_depth_model, sensor_fingerprint
 from flowgrasp.options import check_seed
 from flowgrasp.pipeline import Pipeline, PipelineConfig
-from perception.capture import DEPTH_FORMATS
+from perception.frames.capture import DEPTH_FORMATS
 
 
 @dataclass(frozen=True)

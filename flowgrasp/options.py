@@ -1,7 +1,16 @@
-"""Checks of the options that many commands share, each written once with its message.
+"""The options many commands share, declared once, and their checks, each written once with
+its message.
 
-A command's config calls them in its ``__post_init__``, so a bad value stops the command
-with one line naming the flag and its range, before any work starts.
+The commands' configs inherit the option groups (a flag's name, default and help are
+written here and nowhere else): ``ModelOptions`` (the learned estimator and its candidates:
+every command that estimates), ``FrameOptions`` (+ how a frame is segmented: estimate),
+``SceneOptions`` (+ how a simulated scene is rendered, and ``CacheOptions``: where its
+meshes are kept; eval-perception) and ``PipelineOptions`` (+ perception, pose estimator,
+planner and the execution's stop: pick, eval-grasp and view, whose pipeline
+``flowgrasp.pipeline.PipelineConfig.of`` builds from it). A config's ``__post_init__``
+runs the checks, so a bad value stops the command with one line naming the flag and its
+range, before any work starts. Nothing here loads model or simulation code (the names
+below that mirror the simulation's are spelled out and a test holds them equal).
 """
 
 from __future__ import annotations
@@ -9,11 +18,23 @@ from __future__ import annotations
 import os
 import socket
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Literal, get_args
+
+from perception.shipped import SHIPPED_CHECKPOINT
 
 __all__ = [
+    "CONTACT_FORCE",
+    "CacheOptions",
     "DEFAULT_CANDIDATES",
+    "CameraName",
+    "EstimatorName",
+    "FrameOptions",
+    "ModelOptions",
+    "PipelineOptions",
+    "SceneOptions",
+    "SegmenterName",
     "MAX_OBJECTS",
     "MAX_SEED",
     "PerceptionName",
@@ -36,6 +57,15 @@ MAX_OBJECTS = 8
 load no simulation code)."""
 MAX_SEED = 2**63 - 1
 """The largest seed: seeds reach torch's and numpy's generators and the records as int64."""
+EstimatorName = Literal["rfm", "icp", "oracle", "none"]
+"""The pose estimator of a pipeline: 'rfm' (the learned one), 'icp' (the classical
+baseline), 'oracle' (true poses) or 'none' (no pose estimator)."""
+CameraName = Literal["ideal", "realistic"]
+"""``envs.appearance.CameraName``, spelled out so the options load no simulation code."""
+SegmenterName = Literal["colour", "creases", "boundary"]
+"""``perception.frames.segmentation.Grouping``, spelled out likewise."""
+CONTACT_FORCE = 20.0
+"""``envs.execute.ExecutionConfig.contact_force``, N, spelled out likewise."""
 
 
 def check_seed(seed: object, *, span: int = 1, flag: str = "--seed") -> None:
@@ -129,3 +159,100 @@ def check_output_file(path: str | Path | None, *, flag: str) -> None:
         ) from None
     os.close(fd)
     os.unlink(probe)
+
+
+@dataclass(frozen=True)
+class ModelOptions:
+    """The learned estimator and how many pose candidates it draws."""
+
+    checkpoint: Path = SHIPPED_CHECKPOINT
+    """Checkpoint of the learned ('rfm') estimator: RFMPose or a trained baseline (its method
+    is read from the checkpoint), a run directory or a NAME.safetensors file."""
+    num_candidates: int = DEFAULT_CANDIDATES
+    """Pose candidates per object."""
+
+    def __post_init__(self) -> None:
+        check_candidates(self.num_candidates)
+
+
+@dataclass(frozen=True)
+class FrameOptions(ModelOptions):
+    """+ how a frame's pixels are grouped into objects."""
+
+    segmenter: SegmenterName = "creases"
+    """How a frame is segmented (``perception.frames.segmentation``): 'creases' (surfaces cut
+    at concave creases, colour a soft cue: printed objects, a camera's colour), 'boundary'
+    (the creases away from the boundaries a small network sees between touching objects)
+    or 'colour' (links cut at colour jumps: flat-coloured renders)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.segmenter not in get_args(SegmenterName):
+            raise ValueError(
+                f"unknown segmenter {self.segmenter!r}; expected {get_args(SegmenterName)}"
+            )
+
+
+@dataclass(frozen=True)
+class CacheOptions:
+    """Where the object meshes (and renders made from them) are kept."""
+
+    cache_dir: Path | None = None
+    """Object mesh cache, also holding eval-pose's renders of object sets (default:
+    $FLOWGRASP_CACHE, else ~/.cache/flowgrasp/objects); where they are kept changes no
+    result."""
+
+
+@dataclass(frozen=True)
+class SceneOptions(FrameOptions, CacheOptions):
+    """+ how a simulated scene is rendered, and where its meshes are kept."""
+
+    camera: CameraName = "realistic"
+    """'ideal' (flat colours under one light) or 'realistic' (``envs.appearance``: surface
+    patterns, light and shadows, exposure and white balance, and at least the 'indoor'
+    colour noise)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.camera not in get_args(CameraName):
+            raise ValueError(f"unknown camera {self.camera!r}; expected {get_args(CameraName)}")
+
+
+@dataclass(frozen=True)
+class PipelineOptions(SceneOptions):
+    """+ what a pick perceives and plans with: the pipeline (``flowgrasp.pipeline``)."""
+
+    perception: PerceptionName = "predicted"
+    """Instance masks and categories: 'predicted' (the frame's segmentation and the category
+    head) or 'oracle' (the simulator's, an explicit oracle)."""
+    estimator: EstimatorName = "rfm"
+    """'rfm' (the learned estimator of --checkpoint), 'icp' (classical baseline), 'oracle'
+    (true poses; needs --perception oracle) or 'none' (no pose estimator; needs a planner
+    that plans without one, 'antipodal')."""
+    planner: str = "robust"
+    """Grasp planner: 'robust', 'mean', 'oracle', 'random', 'antipodal' (model-free: the
+    observed points only) or 'robust+antipodal' / 'mean+antipodal' (the model-free planner
+    for what the first has no plan for)."""
+    grasp_kinds: tuple[str, ...] = ()
+    """Only grasps of these template kinds (e.g. handle: a mug by its handle); empty: all."""
+    min_robustness: float = 0.05
+    """Smallest weighted share of the pose samples a candidate must hold under (the robust
+    planner; the mean planner's fused pose is one sample, so it holds or not)."""
+    contact_force: float = CONTACT_FORCE
+    """Net external force on the arm that stops a motion as a collision, N (a Panda's
+    collision reflex: 20 N)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.perception not in get_args(PerceptionName):
+            raise ValueError(
+                f"unknown perception {self.perception!r}; expected 'predicted' or 'oracle'"
+            )
+        if self.estimator not in get_args(EstimatorName):
+            raise ValueError(
+                f"unknown estimator {self.estimator!r}; expected {get_args(EstimatorName)}"
+            )
+        object.__setattr__(self, "grasp_kinds", tuple(self.grasp_kinds))
+        force = self.contact_force
+        if isinstance(force, bool) or not (isinstance(force, (int, float)) and force > 0):
+            raise ValueError(f"contact_force must be a positive force in N, got {force}")

@@ -4,7 +4,7 @@ Two perceptions with one interface, chosen in one place (``make_perception``), s
 pipeline has no oracle branches:
 
 - ``PredictedPerception`` (the default): the table plane and the objects above it from the
-  depth and colour alone (``perception.segmentation``), then each instance's category from
+  depth and colour alone (``perception.frames.segmentation``), then each instance's category from
   the estimator's category head (``PoseEstimator.classify_batch``); an instance below the
   head's confidence or beyond its out-of-distribution threshold is ``unknown``.
 - ``OraclePerception`` (``--perception oracle``): the simulator's instance masks and true
@@ -17,7 +17,7 @@ Both fit the table plane from the depth (planning needs it in either case), and 
 the robot's own pixels: the robot knows its body, and its pixels are those whose depth
 points lie on its model at the joint angles it reports (``envs.arm_pixels``).
 ``PredictedPerception`` sees the frame as a camera gives it (``camera_frame``: a
-``perception.capture.Capture`` of colour, depth, intrinsics and pose, no segmentation
+``perception.frames.capture.Capture`` of colour, depth, intrinsics and pose, no segmentation
 buffer); nothing of the simulator's truth is read at run time.
 """
 
@@ -29,14 +29,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from flowgrasp.options import PerceptionName
-from perception.category import UNKNOWN
-from perception.segmentation import Grouping, SegmentationConfig
+from perception.category.head import UNKNOWN
+from perception.frames.segmentation import Grouping, SegmentationConfig
 
 if TYPE_CHECKING:
     from envs.camera import RGBD
     from envs.scene import TabletopScene
-    from perception.capture import Capture
     from perception.estimator import PoseEstimator
+    from perception.frames.capture import Capture
 
 
 @dataclass
@@ -88,7 +88,7 @@ def robot_pixels(rgbd: RGBD, scene: TabletopScene) -> np.ndarray:
 def camera_frame(rgbd: RGBD) -> Capture:
     """What the camera gives of a rendered frame: colour, depth, intrinsics and its pose
     (the simulator's segmentation is left behind)."""
-    from perception.capture import Capture, Intrinsics
+    from perception.frames.capture import Capture, Intrinsics
 
     c = rgbd.intrinsics
     intrinsics = Intrinsics(fx=c.fx, fy=c.fy, cx=c.cx, cy=c.cy, width=c.width, height=c.height)
@@ -98,7 +98,7 @@ def camera_frame(rgbd: RGBD) -> Capture:
 
 
 def _segment(rgbd: RGBD, ignore: np.ndarray):
-    from perception.segmentation import segment
+    from perception.frames.segmentation import segment
 
     return segment(
         rgbd.rgb, rgbd.depth, rgbd.intrinsics.K, T_world_cam=rgbd.T_world_cam, ignore=ignore
@@ -130,7 +130,7 @@ class PredictedPerception:
             )
         self.classifier = classifier
         self.segmentation = SegmentationConfig(grouping=segmenter)
-        """How the frame is segmented (``perception.segmentation``)."""
+        """How the frame is segmented (``perception.frames.segmentation``)."""
 
     def find(self, rgbd: RGBD, scene: TabletopScene, generator=None) -> Found:
         """The instances of ``rgbd`` seen as a camera gives it; ``scene`` is read for the

@@ -13,32 +13,24 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from envs.appearance import CameraName
 from envs.categories import get_category
 from flowgrasp.options import (
-    DEFAULT_CANDIDATES,
     MAX_OBJECTS,
-    PerceptionName,
+    PipelineOptions,
     check_output_file,
     check_port,
     check_scene_options,
     check_seed,
 )
-from flowgrasp.pipeline import (
-    DEFAULT_CHECKPOINT,
-    Attempt,
-    EstimatorName,
-    Pipeline,
-    PipelineConfig,
-)
+from flowgrasp.pipeline import Attempt, Pipeline, PipelineConfig
 from flowgrasp.view.config import scene_kind
 from grasping.planners import planner_class
-from perception.segmentation import Grouping
 
 
 @dataclass(frozen=True)
-class PickConfig:
-    """Options of `flowgrasp pick`."""
+class PickConfig(PipelineOptions):
+    """Options of `flowgrasp pick` (the pipeline's, ``flowgrasp.options.PipelineOptions``,
+    and these)."""
 
     seed: int = 0
     """Scene seed: fixes the objects, their poses, the camera and every random draw."""
@@ -53,32 +45,6 @@ class PickConfig:
     """An object-set YAML (meshes with their categories, see ``envs.object_sets``): its
     objects (1-8) are placed by the seed instead of generated ones; ``--objects`` and
     ``--category`` then do not apply."""
-    planner: str = "robust"
-    """Grasp planner: 'robust', 'mean', 'oracle', 'random', 'antipodal' (model-free) or
-    'robust+antipodal' / 'mean+antipodal' (the model-free planner for what the first has
-    no plan for)."""
-    perception: PerceptionName = "predicted"
-    """Instance masks and categories: 'predicted' from the camera frame, or 'oracle' (the
-    simulator's, an explicit oracle)."""
-    estimator: EstimatorName = "rfm"
-    """'rfm' (the shipped model), 'icp' (classical baseline), 'oracle' (true poses; needs
-    --perception oracle) or 'none' (no pose estimator; needs --planner antipodal)."""
-    checkpoint: Path = DEFAULT_CHECKPOINT
-    """Checkpoint of the learned ('rfm') estimator: RFMPose or a trained baseline."""
-    num_candidates: int = DEFAULT_CANDIDATES
-    """Pose candidates per object."""
-    grasp_kinds: tuple[str, ...] = ()
-    """Only grasps of these template kinds (e.g. handle: a mug by its handle); empty: all."""
-    contact_force: float = PipelineConfig.contact_force
-    """Net external force on the arm that stops a motion as a collision, N (a Panda's
-    collision reflex: 20 N)."""
-    camera: CameraName = "realistic"
-    """'ideal' (flat colours, one light) or 'realistic' (surface patterns, light and shadows,
-    exposure, white balance and colour noise: ``envs.appearance``)."""
-    segmenter: Grouping = "creases"
-    """How predicted perception segments a frame: 'colour' (links cut at colour jumps, for
-    flat-coloured renders) or 'creases' (surfaces cut at concave creases, colour a soft
-    cue: printed objects, a camera's colour; ``perception.creases``)."""
     view: bool = False
     """Serve the viser web UI while the pick runs."""
     port: int = 8080
@@ -87,10 +53,9 @@ class PickConfig:
     """Address the web UI binds to."""
     json: Path | None = None
     """Also write the attempts as JSON to this file."""
-    cache_dir: Path | None = None
-    """Object mesh cache (default: $FLOWGRASP_CACHE, else ~/.cache/flowgrasp/objects)."""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         check_port(self.port)
         check_seed(self.seed)
         check_scene_options(self.objects, self.num_candidates)
@@ -103,21 +68,7 @@ class PickConfig:
         if self.json is not None and Path(self.json).is_dir():
             raise ValueError(f"json {self.json} is a directory; give a file name")
         check_output_file(self.json, flag="--json")  # written after the pick: checked first
-        self.pipeline_config()  # its own checks (an oracle estimator needs oracle perception)
-
-    def pipeline_config(self) -> PipelineConfig:
-        return PipelineConfig(
-            perception=self.perception,
-            estimator=self.estimator,
-            checkpoint=self.checkpoint,
-            planner=self.planner,
-            num_candidates=self.num_candidates,
-            grasp_kinds=self.grasp_kinds,
-            cache_dir=self.cache_dir,
-            contact_force=self.contact_force,
-            camera=self.camera,
-            segmenter=self.segmenter,
-        )
+        PipelineConfig.of(self)  # its own checks (an oracle estimator needs oracle perception)
 
 
 def _fmt(value: float | None, unit: str, digits: int = 1) -> str:
@@ -159,7 +110,7 @@ def run(cfg: PickConfig) -> int:
             )
         count = len(instances)
     kind = scene_kind(cfg.scene, count)
-    pipeline = Pipeline(cfg.pipeline_config())
+    pipeline = Pipeline(PipelineConfig.of(cfg))
     # Load the estimator and the perception before the scene is built, so that a bad
     # checkpoint or a missing category head fails at once.
     _ = pipeline.estimator, pipeline.perception

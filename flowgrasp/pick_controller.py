@@ -338,9 +338,7 @@ def set_scene(instances: list, *, seed: int, category: str | None, count: int) -
 def make_controller(cfg) -> PickController:
     """The controller `flowgrasp view` serves (see ``flowgrasp.view.run``): the pipeline,
     and the object set's objects when ``cfg.object_set`` names one."""
-    config = PipelineConfig(
-        perception=cfg.perception, num_candidates=cfg.num_candidates, cache_dir=cfg.cache_dir
-    )
+    config = PipelineConfig.of(cfg)
     instances = None
     if cfg.object_set is not None:
         from envs.object_sets import load_object_set

@@ -18,14 +18,12 @@ from __future__ import annotations
 import functools
 import itertools
 import time
-from dataclasses import asdict, dataclass, field
-from pathlib import Path
-from typing import Literal, get_args
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 import torch
 
-from envs.appearance import CameraName, make_camera_model, paint
+from envs.appearance import make_camera_model, paint
 from envs.camera import RGBD, CameraIntrinsics, ViewpointSampler, render
 from envs.categories import CATEGORIES, CATEGORY_NAMES, instance_seed, make_instance
 from envs.colour_sensor import ColourNoise, ColourNoiseName, make_colour_noise
@@ -42,18 +40,16 @@ from envs.placement import MAX_OBJECTS, SceneKind
 from envs.scene import OffTableError, SceneConfig, TabletopScene
 from envs.sensor import DEFAULT_SENSOR, SensorName, make_depth_model
 from flowgrasp.eval import truth
-from flowgrasp.options import DEFAULT_CANDIDATES, PerceptionName, check_candidates
+from flowgrasp.options import PipelineOptions
 from flowgrasp.perceivers import Found, FoundInstance, make_perception
 from grasping.cloud import VoxelIndex
 from grasping.plan_types import GraspPlan, PlanFailure, PlanFailureReason
 from grasping.planners import PLANNERS, make_planner, planner_class
 from grasping.reach import PlannerConfig
-from perception.depth_filter import flying_pixels
 from perception.estimator import Classifier, Estimator, PoseEstimate
-from perception.segmentation import Grouping, SegmentationConfig
+from perception.frames.depth_filter import flying_pixels
 from perception.shipped import SHIPPED_CHECKPOINT
 
-EstimatorName = Literal["rfm", "icp", "oracle", "none"]
 REFUSALS = frozenset(
     o.name
     for o in (
@@ -76,47 +72,17 @@ MIN_POINTS = 32
 
 
 @dataclass(frozen=True)
-class PipelineConfig:
-    """What the pipeline perceives with and plans with."""
+class PipelineConfig(PipelineOptions):
+    """What the pipeline perceives with and plans with: the options pick, eval-grasp and view
+    share (``flowgrasp.options.PipelineOptions``: perception, estimator, checkpoint, planner,
+    candidates, grasp kinds, robustness, camera, segmenter, contact force, mesh cache) and
+    the pipeline's own below."""
 
-    perception: PerceptionName = "predicted"
-    """Where the instance masks and categories come from: 'predicted' (segmentation of the
-    frame and the category head) or 'oracle' (the simulator's masks and categories)."""
-    estimator: EstimatorName = "rfm"
-    """'rfm' (the learned estimator), 'icp' (the classical baseline), 'oracle' (true
-    poses; needs perception 'oracle') or 'none' (no pose estimator is loaded or run; needs
-    a planner that plans without an estimate, 'antipodal')."""
-    checkpoint: Path = DEFAULT_CHECKPOINT
-    """Checkpoint of the learned ('rfm') estimator, RFMPose or a trained baseline (its method
-    is read from the checkpoint): a run directory or a NAME.safetensors file."""
-    planner: str = "robust"
-    """Grasp planner: 'robust', 'mean', 'oracle', 'random', 'antipodal' (model-free: the
-    observed points only, every instance with enough of them, whatever its category) or
-    'robust+antipodal' / 'mean+antipodal' (the first, and the model-free planner for an
-    object it has no plan for or no estimate of)."""
-    num_candidates: int = DEFAULT_CANDIDATES
-    """Pose candidates per object."""
-    grasp_kinds: tuple[str, ...] = ()
-    """Only grasps of these template kinds (``grasping.reach.PlannerConfig.grasp_kinds``;
-    e.g. ('handle',): a mug by its handle); empty: every kind."""
-    min_robustness: float = 0.05
-    """Candidates holding under a smaller weighted share of the pose samples are not
-    considered (``PlannerConfig.min_robustness``): raised, the robust planner declines an
-    object whose distribution does not agree on the grasp, and the pick looks again."""
     depth_noise: bool = True
     """Apply the depth sensor model to the rendered depth."""
     colour_noise: ColourNoiseName = "none"
     """The colour camera's noise (``envs.colour_sensor``): 'none' (the exact render, or
     'indoor' with the realistic camera), 'indoor' or 'dim'."""
-    camera: CameraName = "realistic"
-    """'ideal' (flat colours under one light) or 'realistic' (``envs.appearance``: surface
-    patterns, light and shadows, exposure and white balance, and at least the 'indoor'
-    colour noise)."""
-    segmenter: Grouping = "creases"
-    """How the predicted perception groups a frame's pixels into objects
-    (``SegmentationConfig.grouping``): 'colour' (links cut at colour jumps: flat-coloured
-    renders) or 'creases' (surfaces cut at concave creases, colour a soft cue: printed
-    objects, a camera's colour)."""
     sensor: SensorName = DEFAULT_SENSOR
     """Depth model: 'd435', 'd415' (``envs.sensor.DepthSensor``) or 'simple' (the older
     ``envs.camera.DepthNoise``); see docs/sensor.md."""
@@ -132,41 +98,32 @@ class PipelineConfig:
     stop_on_refusal: bool = True
     """Multi-object rounds: stop when no grasp is found (an outcome in ``REFUSALS``), as the
     VGN / GIGA protocol does; otherwise a refusal counts as a failed grasp."""
-    cache_dir: Path | None = None
-    """Object mesh cache (None: the cache setting, ``envs.object_cache.default_cache_dir``);
-    where the meshes are kept changes no result."""
-    contact_force: float = ExecutionConfig.contact_force
-    """Net external force on the arm that stops a motion as a collision, N
-    (``ExecutionConfig.contact_force``: a Panda's collision reflex, 20 N; 1 N was the
-    earlier, far gentler stop)."""
+
+    @classmethod
+    def of(cls, options: PipelineOptions, **overrides) -> PipelineConfig:
+        """The pipeline a command's options give (every ``PipelineOptions`` field of
+        ``options``; its own checks run: the oracle rule, the planner's name);
+        ``overrides`` replace fields (a column's planner, estimator or perception) or set
+        the pipeline's others."""
+        shared = {f.name: getattr(options, f.name) for f in fields(PipelineOptions)}
+        return cls(**{**shared, **overrides})
 
     def execution_config(self) -> ExecutionConfig:
         """How this pipeline's plans are executed and judged."""
         return ExecutionConfig(contact_force=self.contact_force)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "grasp_kinds", tuple(self.grasp_kinds))
+        super().__post_init__()  # the shared options' own checks
         # Bad kinds or thresholds fail when the config is made.
         PlannerConfig(grasp_kinds=self.grasp_kinds, min_robustness=self.min_robustness)
-        check_candidates(self.num_candidates)
-        if not (isinstance(self.contact_force, (int, float)) and self.contact_force > 0):
-            raise ValueError(
-                f"contact_force must be a positive force in N, got {self.contact_force}"
-            )
         if self.plan_slack < 0:
             raise ValueError(f"plan_slack must be >= 0, got {self.plan_slack}")
         if self.looks < 1 or self.max_failures < 1:
             raise ValueError(
                 f"looks and max_failures must be >= 1, got {self.looks} and {self.max_failures}"
             )
-        if self.perception not in get_args(PerceptionName):
-            raise ValueError(
-                f"unknown perception {self.perception!r}; expected 'predicted' or 'oracle'"
-            )
         make_depth_model(self.sensor)  # an unknown name fails when the config is made
         make_colour_noise(self.colour_noise)
-        make_camera_model(self.camera)
-        SegmentationConfig(grouping=self.segmenter)
         if self.estimator == "oracle" and self.perception != "oracle":
             raise ValueError(
                 "the oracle estimator reads the true poses of the scene's objects, so it "
@@ -284,7 +241,7 @@ class Perceived:
 
     @functools.cached_property
     def flying(self) -> np.ndarray:
-        """(H, W) bool: the frame's flying pixels (``perception.depth_filter``), found once
+        """(H, W) bool: the frame's flying pixels (``perception.frames.depth_filter``), found once
         for every object's plan and path check."""
         return flying_pixels(self.rgbd.depth)
 
@@ -318,7 +275,7 @@ class Perceived:
     def obstacle_mask(self, instance_id: int | None = None) -> np.ndarray:
         """(H, W) bool: valid depth pixels of everything observed but instance
         ``instance_id``, the robot itself and the flying pixels beside depth edges
-        (``perception.depth_filter``): the planner's and the path check's obstacles."""
+        (``perception.frames.depth_filter``): the planner's and the path check's obstacles."""
         mask = (self.rgbd.depth > 0) & ~self.found.ignore & ~self.flying
         if instance_id is not None:
             mask &= self.found.labels != instance_id

@@ -55,9 +55,9 @@ def ship(
         raise ValueError(f"{run_dir}: training stopped at step {done} of {planned}; resume it")
     val = None
     if val_dir is not None:
-        from perception.data import Split, load_objects
         from perception.estimator import PoseEstimator
-        from perception.validation import validate
+        from perception.training.data import Split, load_objects
+        from perception.training.validation import validate
 
         batch = load_objects(
             Split.read(val_dir),

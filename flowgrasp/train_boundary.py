@@ -1,7 +1,7 @@
 """``flowgrasp train-boundary``: render the training frames if need be, then train.
 
 Perception renders nothing, so the composition lives here: the frames the boundary network
-(``perception.boundary``) learns from are rendered by the pick's own pipeline in the
+(``perception.frames.boundary``) learns from are rendered by the pick's own pipeline in the
 realistic camera (patterns, light, white balance, colour and depth noise), of development
 seeds from a stream of their own (:data:`FRAME_SEED0` on: no evaluation, tuning or test
 draws them), a mix of the scene kinds the pick meets plus the touching pairs. The truth
@@ -20,8 +20,8 @@ from tqdm import tqdm
 from envs.heldout import HELDOUT_FIRST_SEED
 from envs.touching import touching_pairs
 from flowgrasp.pipeline import Pipeline, PipelineConfig, scene_instances
-from perception import boundary
-from perception.boundary import BoundaryFrames, TrainBoundaryConfig
+from perception.frames import boundary
+from perception.frames.boundary import BoundaryFrames, TrainBoundaryConfig
 
 __all__ = ["FRAME_SEED0", "KINDS", "TrainBoundaryConfig", "render_frames", "run"]
 

@@ -3,7 +3,7 @@
 Perception renders nothing, so the composition lives here: when ``cfg.outliers`` names a
 file that does not exist yet, ``envs.ood_fit`` renders the views of fit-only
 out-of-category shapes into it (default settings, development seeds only); an existing file
-is used as it is. ``perception.train_category`` then trains, calibrates and writes the head.
+is used as it is. ``perception.category.train`` then trains, calibrates and writes the head.
 """
 
 from __future__ import annotations
@@ -11,10 +11,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from envs.ood_fit import render_outlier_views
-from perception import train_category
+from perception.category import train as train_category
+from perception.category.train import TrainCategoryConfig
 from perception.checkpoint import load_checkpoint
-from perception.data import Split
-from perception.train_category import TrainCategoryConfig
+from perception.training.data import Split
 
 __all__ = ["TrainCategoryConfig", "run"]
 

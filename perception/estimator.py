@@ -4,7 +4,7 @@
 candidates from the generative model, scores each by its log-likelihood, fuses them into
 one pose (symmetry-aware) and predicts the box size. ``estimate_batch`` does the same for
 every object of a scene in one batched solve. With a category head beside the checkpoint
-(``perception.category``), ``classify_batch`` predicts each object's category or "unknown".
+(``perception.category.head``), ``classify_batch`` predicts each object's category or "unknown".
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import torch
 
-from perception.category import (
+from perception.category.head import (
     CategoryHead,
     CategoryPrediction,
     category_head_paths,
@@ -209,7 +209,7 @@ class PoseEstimator:
     def from_checkpoint(cls, path: str | Path, *, category_head: bool = True) -> PoseEstimator:
         """Loads a checkpoint directory or a ``NAME.safetensors`` / ``NAME.json`` pair, and
         (unless ``category_head`` is False) the category head stored beside it when there
-        is one (``perception.category.category_head_paths``); a head fitted on another
+        is one (``perception.category.head.category_head_paths``); a head fitted on another
         encoder is refused with a ValueError."""
         model, meta = load_checkpoint(path)
         head = None

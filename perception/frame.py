@@ -3,7 +3,7 @@
 The composition that `flowgrasp estimate`, the pick pipeline's predicted perception and the
 README's Python quick start share::
 
-    from perception.capture import Capture, Intrinsics
+    from perception.frames.capture import Capture, Intrinsics
     from perception.estimator import PoseEstimator
     from perception.frame import estimate_frame
     estimator = PoseEstimator.from_checkpoint("perception/assets/default.safetensors")
@@ -12,9 +12,9 @@ README's Python quick start share::
     for obj in result.objects:
         print(obj.category, obj.category_confidence, obj.T_cam_obj, obj.size)
 
-The frame is a ``perception.capture.Capture`` (colour, depth, intrinsics, optionally its
+The frame is a ``perception.frames.capture.Capture`` (colour, depth, intrinsics, optionally its
 pose, an instance mask and categories). Instances come from the frame's instance mask when
-it has one, else from ``perception.segmentation``; categories from its mapping, else from
+it has one, else from ``perception.frames.segmentation``; categories from its mapping, else from
 the estimator's category head (an instance it does not recognise is ``unknown`` and gets no
 pose). All known objects are estimated in one batched solve.
 """
@@ -27,10 +27,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from perception.capture import Capture, deproject
-from perception.category import UNKNOWN
+from perception.category.head import UNKNOWN
 from perception.estimator import PoseEstimate, PoseEstimator
-from perception.segmentation import Segmentation, SegmentationConfig, segment
+from perception.frames.capture import Capture, deproject
+from perception.frames.segmentation import Segmentation, SegmentationConfig, segment
 
 MIN_POINTS = 32
 """An instance with fewer valid depth points gets no pose estimate."""

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from perception.metrics import geodesic_angle
+from perception.evaluation.metrics import geodesic_angle
 from perception.so3 import Exp
 
 BOXES = frozenset({"box"})

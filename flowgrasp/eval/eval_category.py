@@ -1,7 +1,7 @@
 """Category-head evaluation: known objects of a split, rendered known and out-of-category ones.
 
 ``python -m flowgrasp.eval.eval_category`` (or ``run(EvalCategoryConfig(...))``) scores the
-head stored beside ``checkpoint`` with ``perception.category_eval.evaluate_categories`` on
+head stored beside ``checkpoint`` with ``perception.category.evaluation.evaluate_categories`` on
 
 - the split's objects (by default the validation split's report half, never fitted on);
 - single-object renders of known categories (``envs.object_views``: one object, random
@@ -29,7 +29,7 @@ from envs.categories import CATEGORY_NAMES, instance_seed, make_instance
 from envs.heldout import HELDOUT_FIRST_SEED, HELDOUT_INSTANCE_OFFSET
 from envs.object_views import render_object_points
 from envs.ood_shapes import OOD_FAMILIES, make_ood_instance
-from perception.category_eval import evaluate_categories
+from perception.category.evaluation import evaluate_categories
 from perception.estimator import PoseEstimator
 from perception.shipped import SHIPPED_CHECKPOINT
 

@@ -36,8 +36,6 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from envs.appearance import CameraName
-from envs.execute import ExecutionConfig
 from envs.heldout import seed_range_name
 from envs.object_sets import draw_indices
 from envs.placement import MAX_OBJECTS, SCENE_KINDS, SceneKind
@@ -52,41 +50,20 @@ from flowgrasp.eval.episodes import (
 from flowgrasp.eval.reports import append_records, read_records
 from flowgrasp.eval.stats import paired_rate_difference, wilson
 from flowgrasp.eval.workers import WorkerPool
-from flowgrasp.options import (
-    DEFAULT_CANDIDATES,
-    PerceptionName,
-    check_candidates,
-    check_output_file,
-    check_seed,
-)
-from flowgrasp.pipeline import (
-    DEFAULT_CHECKPOINT,
-    REFUSALS,
-    Attempt,
-    EstimatorName,
-    Pipeline,
-    PipelineConfig,
-)
-from perception.segmentation import Grouping
+from flowgrasp.options import PipelineOptions, check_output_file, check_seed
+from flowgrasp.pipeline import REFUSALS, Attempt, Pipeline, PipelineConfig
 
 STAGES = ("render", "segment", "classify", "estimate", "plan", "execute")
 
 
 @dataclass(frozen=True)
-class EvalGraspConfig:
-    """Options of `flowgrasp eval-grasp`."""
+class EvalGraspConfig(PipelineOptions):
+    """Options of `flowgrasp eval-grasp`: the pipeline's (``flowgrasp.options.PipelineOptions``;
+    its planner, estimator and perception are the first column's) and these."""
 
     scene: SceneKind = "single"
     """'single' (one object an episode), or rounds of ``objects`` objects: 'clutter' (well
     apart), 'packed' (upright and tight) or 'pile' (dropped in a heap)."""
-    planner: str = "robust"
-    """Grasp planner of the first column: 'robust', 'mean', 'oracle', 'random',
-    'antipodal', 'robust+antipodal' or 'mean+antipodal'."""
-    estimator: EstimatorName = "rfm"
-    """Pose estimator of the first column ('none': no estimator, for 'antipodal')."""
-    perception: PerceptionName = "predicted"
-    """Masks and categories of the first column: 'predicted' (from the frame) or 'oracle'
-    (the simulator's)."""
     compare: tuple[str, ...] = ()
     """Further columns as PLANNER:ESTIMATOR[:PERCEPTION] (perception 'predicted' when left
     out), e.g. robust:rfm:oracle mean:rfm robust:icp antipodal:none (the model-free
@@ -99,26 +76,6 @@ class EvalGraspConfig:
     """'single': the categories the episodes cycle through (default: all)."""
     seed: int = 0
     """Episode k uses scene seed ``seed + k``."""
-    checkpoint: Path = DEFAULT_CHECKPOINT
-    """Checkpoint of the learned ('rfm') estimator: RFMPose or a trained baseline."""
-    num_candidates: int = DEFAULT_CANDIDATES
-    """Pose candidates per object."""
-    grasp_kinds: tuple[str, ...] = ()
-    """Only grasps of these template kinds, in every column but the model-free one (e.g.
-    handle with --categories mug: the task needs the handle); empty: every kind."""
-    min_robustness: float = 0.05
-    """Smallest weighted share of pose samples a candidate must hold under (the robust
-    planner; the mean planner's fused pose is one sample, so it holds or not)."""
-    contact_force: float = ExecutionConfig.contact_force
-    """Net external force on the arm that stops a motion as a collision, N (a Panda's
-    collision reflex: 20 N; 1 N reproduces the earlier stop)."""
-    camera: CameraName = "realistic"
-    """'ideal' (flat colours, one light) or 'realistic' (surface patterns, light and shadows,
-    exposure, white balance and colour noise: ``envs.appearance``)."""
-    segmenter: Grouping = "creases"
-    """How predicted perception segments a frame: 'colour' (links cut at colour jumps, for
-    flat-coloured renders) or 'creases' (surfaces cut at concave creases, colour a soft
-    cue: printed objects, a camera's colour; ``perception.creases``)."""
     workers: int = 2
     """Worker processes (one PyBullet client and one estimator each)."""
     json: Path | None = None
@@ -131,11 +88,10 @@ class EvalGraspConfig:
     the procedural test objects (single: episode k takes object k modulo the set's size;
     clutter: ``objects`` of them drawn by the episode's seed, distinct while the set holds
     that many). The set's content hash is part of every record's fingerprint."""
-    cache_dir: Path | None = None
-    """Object mesh cache (default: $FLOWGRASP_CACHE, else ~/.cache/flowgrasp/objects)."""
 
     def __post_init__(self) -> None:
         # Checked before any worker starts, so bad options fail in a second, not per episode.
+        super().__post_init__()
         from envs.categories import get_category
         from grasping.planners import planner_class
 
@@ -148,7 +104,6 @@ class EvalGraspConfig:
             raise ValueError(
                 f"objects must be 1 to {MAX_OBJECTS} (a round's objects), got {self.objects}"
             )
-        check_candidates(self.num_candidates)
         for spec in self.compare:
             parts = spec.split(":")
             if (
@@ -209,19 +164,7 @@ def _categories(cfg: EvalGraspConfig) -> tuple[str, ...]:
 
 
 def _pipeline_config(cfg: EvalGraspConfig, col: Column) -> PipelineConfig:
-    return PipelineConfig(
-        perception=col[2],
-        estimator=col[1],
-        checkpoint=cfg.checkpoint,
-        planner=col[0],
-        num_candidates=cfg.num_candidates,
-        grasp_kinds=cfg.grasp_kinds,
-        min_robustness=cfg.min_robustness,
-        cache_dir=cfg.cache_dir,
-        contact_force=cfg.contact_force,
-        camera=cfg.camera,
-        segmenter=cfg.segmenter,
-    )
+    return PipelineConfig.of(cfg, planner=col[0], estimator=col[1], perception=col[2])
 
 
 def column_fingerprint(

@@ -6,7 +6,7 @@ frame it runs the predicted perception (segmentation of the frame, the category 
 the oracle perception (the simulator's masks and categories), then the same estimator, and
 records:
 
-- segmentation against the true instance masks (``perception.segmentation_metrics``):
+- segmentation against the true instance masks (``perception.evaluation.segmentation_metrics``):
   per-object mask IoU, precision / recall at IoU >= 0.5, over- and under-segmentation;
 - categories of the predicted instances that match an object: accuracy, the confusion
   matrix (``unknown`` included), the confidence;
@@ -29,7 +29,6 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from envs.appearance import CameraName
 from envs.colour_sensor import ColourNoiseName
 from envs.heldout import seed_range_name
 from envs.placement import MAX_OBJECTS, SCENE_KINDS
@@ -40,15 +39,13 @@ from flowgrasp.eval.reports import append_records, read_records
 from flowgrasp.eval.stats import paired_rate_difference, wilson
 from flowgrasp.eval.truth import pose_error, true_T_cam_obj
 from flowgrasp.options import (
-    DEFAULT_CANDIDATES,
-    check_candidates,
+    SceneOptions,
     check_output_file,
     check_seed,
 )
 from flowgrasp.perceivers import UNKNOWN
-from flowgrasp.pipeline import DEFAULT_CHECKPOINT, Pipeline, PipelineConfig, scene_instances
-from perception.segmentation import Grouping
-from perception.segmentation_metrics import aggregate
+from flowgrasp.pipeline import Pipeline, PipelineConfig, scene_instances
+from perception.evaluation.segmentation_metrics import aggregate
 
 PERCEPTIONS = ("predicted", "oracle")
 THRESHOLDS = {"5deg2cm": (5.0, 2.0), "10deg5cm": (10.0, 5.0)}
@@ -60,8 +57,10 @@ MIN_PIXELS = 50
 
 
 @dataclass(frozen=True)
-class EvalPerceptionConfig:
-    """Options of `flowgrasp eval-perception`."""
+class EvalPerceptionConfig(SceneOptions):
+    """Options of `flowgrasp eval-perception`: the estimator's, segmenter's and scene's
+    (``flowgrasp.options.SceneOptions``; the segmenter is the predicted column's, and every
+    grouping is scored on each frame) and these."""
 
     scene: str = "clutter"
     """'single' (one object a frame), or ``objects`` objects a frame: 'clutter' (apart),
@@ -74,21 +73,10 @@ class EvalPerceptionConfig:
     """Objects of a multi-object scene (2 to 8)."""
     seed: int = 0
     """Frame k is the scene of episode seed ``seed + k`` (published figures: 1,000,000+)."""
-    checkpoint: Path = DEFAULT_CHECKPOINT
-    """Estimator checkpoint (its category head beside it)."""
-    num_candidates: int = DEFAULT_CANDIDATES
-    """Pose candidates per object."""
     colour_noise: ColourNoiseName = "none"
     """The colour camera's noise on every frame (``envs.colour_sensor``): 'none', 'indoor'
     or 'dim', or a constant Gaussian noise of 2, 4 or 8 levels ('sigma2', 'sigma4',
     'sigma8')."""
-    camera: CameraName = "realistic"
-    """'ideal' (flat colours, one light) or 'realistic' (surface patterns, light and shadows,
-    exposure, white balance and colour noise: ``envs.appearance``)."""
-    segmenter: Grouping = "creases"
-    """How predicted perception segments a frame: 'colour' (links cut at colour jumps, for
-    flat-coloured renders) or 'creases' (surfaces cut at concave creases, colour a soft
-    cue: printed objects, a camera's colour; ``perception.creases``)."""
     json: Path | None = None
     """Summary file; default runs/eval_perception/SCENE.json (records and table beside it)."""
     overwrite: bool = False
@@ -97,7 +85,7 @@ class EvalPerceptionConfig:
     def __post_init__(self) -> None:
         if self.frames < 1 or self.num_candidates < 1:
             raise ValueError("--frames and --num-candidates must be at least 1")
-        check_candidates(self.num_candidates)
+        super().__post_init__()
         check_seed(self.seed, span=self.frames)
         if self.scene not in PERCEPTION_SCENES:
             raise ValueError(f"unknown scene {self.scene!r}; expected one of {PERCEPTION_SCENES}")
@@ -136,7 +124,7 @@ def run_fingerprint(cfg: EvalPerceptionConfig) -> dict:
 
 def evaluate_frame(pipelines: dict[str, Pipeline], cfg: EvalPerceptionConfig, seed: int) -> dict:
     """The record of the frame of episode ``seed`` under every perception."""
-    from perception.segmentation_metrics import instance_metrics
+    from perception.evaluation.segmentation_metrics import instance_metrics
 
     first = pipelines[PERCEPTIONS[0]]
     kind = cfg.scene
@@ -222,8 +210,8 @@ def _every_segmenter(rgbd, ignore: np.ndarray, truth_labels: np.ndarray) -> dict
     side by side (the predicted column's own is among them)."""
     import time
 
-    from perception.segmentation import GROUPINGS, SegmentationConfig, segment
-    from perception.segmentation_metrics import instance_metrics
+    from perception.evaluation.segmentation_metrics import instance_metrics
+    from perception.frames.segmentation import GROUPINGS, SegmentationConfig, segment
 
     out = {}
     # The predicted column's own grouping is run again here, so that every grouping's time
@@ -398,6 +386,7 @@ def run(cfg: EvalPerceptionConfig) -> int:
                 colour_noise=cfg.colour_noise,
                 camera=cfg.camera,
                 segmenter=cfg.segmenter,
+                cache_dir=cfg.cache_dir,
             )
         )
         for name in PERCEPTIONS

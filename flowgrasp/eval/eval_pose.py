@@ -42,18 +42,18 @@ from flowgrasp.eval.reports import (
     write_pose_plots,
 )
 from flowgrasp.options import (
-    DEFAULT_CANDIDATES,
-    check_candidates,
+    CacheOptions,
+    ModelOptions,
     check_output_file,
     check_seed,
 )
-from flowgrasp.pipeline import DEFAULT_CHECKPOINT, _load_estimator
-from perception.data import Split
+from flowgrasp.pipeline import _load_estimator
 from perception.estimator import MAX_CANDIDATES, MAX_STEPS
+from perception.evaluation.metrics import ObjectScore, aggregate, score_object
+from perception.evaluation.paired import paired_difference
 from perception.fusion import FusionConfig
-from perception.metrics import ObjectScore, aggregate, score_object
-from perception.paired import paired_difference
 from perception.symmetry import Symmetry
+from perception.training.data import Split
 
 if TYPE_CHECKING:
     from envs.datagen import DatagenConfig
@@ -68,8 +68,10 @@ ICP_CANDIDATES = 8
 
 
 @dataclass(frozen=True)
-class EvalPoseConfig:
-    """Options of `flowgrasp eval-pose`."""
+class EvalPoseConfig(ModelOptions, CacheOptions):
+    """Options of `flowgrasp eval-pose`: the learned estimator's
+    (``flowgrasp.options.ModelOptions``: the first column's checkpoint, and the candidates
+    of every column without its own count) and these."""
 
     set: str = "dev_clean"
     """Test set: 'clean', 'clutter', 'occluded', 'noisy', 'packed', 'pile' (held-out, for
@@ -77,8 +79,6 @@ class EvalPoseConfig:
     twins 'dev_clean', ... (configs/dev_SET.yaml; tune on these) or the path of a split
     directory. A named set on disk made by other object generators or another depth sensor
     model than its config's is rendered again."""
-    checkpoint: Path = DEFAULT_CHECKPOINT
-    """The estimator's checkpoint (the first column)."""
     method: Literal["rfm", "icp"] = "rfm"
     """The first column's estimator: 'rfm' (the checkpoint) or 'icp' (classical baseline)."""
     compare: tuple[str, ...] = ()
@@ -91,8 +91,6 @@ class EvalPoseConfig:
     refine_ablation: bool = False
     """Ablation: add a column of the first estimator whose box poses are not refined
     against the observed points (``perception.refine``)."""
-    num_candidates: int = DEFAULT_CANDIDATES
-    """Pose candidates per object (every column without its own count)."""
     steps: int = 10
     """Sampler steps of the learned columns (each method's own solver)."""
     max_objects: int | None = None
@@ -114,20 +112,17 @@ class EvalPoseConfig:
     on first use; default summary runs/eval_pose/STEM_SET.json."""
     object_set_samples: int | None = None
     """Objects to render from ``--object-set`` (default: as many as ``--set`` holds)."""
-    cache_dir: Path | None = None
-    """Object mesh cache, also holding the object sets' renders (default: $FLOWGRASP_CACHE,
-    else ~/.cache/flowgrasp/objects)."""
 
     def __post_init__(self) -> None:
         # Checked before any column runs, so bad options never cost an evaluation.
+        super().__post_init__()
         check_seed(self.seed)
         if self.max_objects is not None and self.max_objects < 1:
             raise ValueError(f"max_objects must be >= 1 (or left out), got {self.max_objects}")
         if self.batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
         # The estimator's own limits, here too: it would refuse them only once the set is
-        # rendered and the first column has run.
-        check_candidates(self.num_candidates)
+        # rendered and the first column has run (the candidates: ModelOptions).
         if self.steps < 1:
             raise ValueError(f"steps must be >= 1, got {self.steps}")
         if self.steps > MAX_STEPS:

@@ -44,7 +44,7 @@ def checkpoint_sha256(checkpoint: str | Path) -> str:
 def category_head_sha256(checkpoint: str | Path) -> str | None:
     """Content hash of the category head stored beside a checkpoint (weights and config),
     None when it has none."""
-    from perception.category import category_head_paths
+    from perception.category.head import category_head_paths
 
     paths = category_head_paths(checkpoint)
     if not all(path.is_file() for path in paths):
@@ -55,7 +55,7 @@ def category_head_sha256(checkpoint: str | Path) -> str | None:
 def boundary_sha256() -> str:
     """Content hash of the shipped boundary network (weights and settings), which decides
     the 'boundary' grouping's masks."""
-    from perception.boundary import SHIPPED_BOUNDARY
+    from perception.frames.boundary import SHIPPED_BOUNDARY
 
     return sha256_of_files(SHIPPED_BOUNDARY, SHIPPED_BOUNDARY.with_suffix(".json"))
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from perception.metrics import markdown_table
+from perception.evaluation.metrics import markdown_table
 
 PAIRED_METRICS = ("5deg2cm", "10deg5cm", "iou75", "rot_err_deg")
 """Metrics whose column-minus-first differences the report gives with intervals."""

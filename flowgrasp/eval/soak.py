@@ -43,19 +43,20 @@ from flowgrasp.eval.episodes import (
 from flowgrasp.eval.reports import append_records, read_records
 from flowgrasp.eval.workers import WorkerPool
 from flowgrasp.options import (
-    DEFAULT_CANDIDATES,
+    ModelOptions,
     check_candidates,
     check_output_file,
     check_seed,
 )
-from flowgrasp.pipeline import DEFAULT_CHECKPOINT, PipelineConfig, SceneKind
+from flowgrasp.pipeline import PipelineConfig, SceneKind
 
 COLUMN = "soak"
 
 
 @dataclass(frozen=True)
-class SoakConfig:
-    """Options of `flowgrasp soak`.
+class SoakConfig(ModelOptions):
+    """Options of `flowgrasp soak`: the learned estimator's (``flowgrasp.options.ModelOptions``)
+    and these.
 
     The default mix (3 single-object episodes, then 1 clutter of 2, 3 or 4 objects in
     turn) keeps 1000 episodes well under an hour: measured on a two-core machine busy with
@@ -78,10 +79,6 @@ class SoakConfig:
     """Workers to SIGKILL at seeded random moments (each while it runs an episode)."""
     seed: int = 500_000
     """First episode seed (clear of every published evaluation's seeds)."""
-    checkpoint: Path = DEFAULT_CHECKPOINT
-    """The learned estimator's checkpoint."""
-    num_candidates: int = DEFAULT_CANDIDATES
-    """Pose candidates per object."""
     json: Path = Path("runs/soak/soak.json")
     """Summary file (the records beside it)."""
     overwrite: bool = False

@@ -17,7 +17,7 @@ import numpy as np
 from envs.execute import ExecutionConfig
 from geometry.rigid import invert
 from grasping.planners import oracle_estimate
-from perception.metrics import rotation_error
+from perception.evaluation.metrics import rotation_error
 
 if TYPE_CHECKING:
     from envs.camera import RGBD

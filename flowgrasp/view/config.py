@@ -5,15 +5,8 @@ from __future__ import annotations
 import socket
 from dataclasses import dataclass
 from pathlib import Path
-from typing import get_args
 
-from flowgrasp.options import (
-    DEFAULT_CANDIDATES,
-    PerceptionName,
-    check_port,
-    check_scene_options,
-    check_seed,
-)
+from flowgrasp.options import PipelineOptions, check_port, check_scene_options, check_seed
 
 SCENE_KINDS = ("single", "clutter", "packed", "pile")
 """``envs.placement.SCENE_KINDS``, spelled out so the options load no simulation code."""
@@ -56,9 +49,11 @@ def free_port(host: str, port: int) -> int:
     )
 
 
-@dataclass
-class ViewConfig:
-    """Serve the viser web UI on a ready scene (perception and grasp planning already run)."""
+@dataclass(frozen=True)
+class ViewConfig(PipelineOptions):
+    """Serve the viser web UI on a ready scene (perception and grasp planning already run),
+    with the pipeline's options (``flowgrasp.options.PipelineOptions``; the panel's
+    candidates slider starts at ``num_candidates``) and these."""
 
     host: str = "127.0.0.1"
     """Interface to bind: this computer only by default; 0.0.0.0 opens the UI to the network."""
@@ -73,11 +68,6 @@ class ViewConfig:
     scene: str | None = None
     """Kind of the first scene: 'single', 'clutter', 'packed' (upright and tight) or 'pile'
     (dropped in a heap); None: single for one object, clutter for more."""
-    num_candidates: int = DEFAULT_CANDIDATES
-    """Pose candidates per object (the panel's slider starts here)."""
-    perception: PerceptionName = "predicted"
-    """Where the instance masks and categories come from: 'predicted' (segmentation of the
-    frame and the category head) or 'oracle' (the simulator's masks and categories)."""
     export: Path | None = None
     """If set, also write the ready scene to this standalone HTML file."""
     export_dir: Path = Path("runs/view")
@@ -88,10 +78,9 @@ class ViewConfig:
     """An object-set YAML (``envs.object_sets``): scenes hold ``objects`` of its objects
     (of ``category``, if given), drawn by the seed (all of them when it holds no more),
     instead of generated test objects."""
-    cache_dir: Path | None = None
-    """Object mesh cache (default: $FLOWGRASP_CACHE, else ~/.cache/flowgrasp/objects)."""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         check_port(self.port)
         check_seed(self.seed)
         if self.num_candidates > UI_MAX_CANDIDATES:  # viser's slider would refuse it in its words
@@ -101,10 +90,6 @@ class ViewConfig:
             )
         check_scene_options(self.objects, self.num_candidates)
         scene_kind(self.scene, self.objects)
-        if self.perception not in get_args(PerceptionName):
-            raise ValueError(
-                f"unknown perception {self.perception!r}; expected 'predicted' or 'oracle'"
-            )
         if self.export is not None and Path(self.export).is_dir():
             raise ValueError(f"export {self.export} is a directory; give an .html file name")
         if Path(self.export_dir).is_file():

@@ -30,7 +30,7 @@ def test_bench_reports_every_row_with_what_it_timed(tmp_path):
     assert frame["frames"] == 2 and frame["instances_found_median"] >= 4
     stages = ("segment", "classify", "estimate")
     assert frame["perceive_ms"] >= max(frame[f"{s}_ms"] for s in stages)
-    from perception.segmentation import GROUPINGS
+    from perception.frames.segmentation import GROUPINGS
 
     assert list(frame["segment_by_grouping_ms"]) == list(GROUPINGS)
     assert all(ms > 0.0 for ms in frame["segment_by_grouping_ms"].values())

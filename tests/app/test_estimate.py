@@ -18,8 +18,8 @@ from flowgrasp.estimate import EstimateConfig, estimate_capture, result_json
 from flowgrasp.eval.eval_pose import _handle_visible
 from flowgrasp.export_capture import ExportCaptureConfig
 from flowgrasp.export_capture import run as export
-from perception.capture import deproject, read_capture
-from perception.metrics import rotation_error
+from perception.evaluation.metrics import rotation_error
+from perception.frames.capture import deproject, read_capture
 from perception.symmetry import Symmetry
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -10,7 +10,7 @@ import pytest
 from envs.sensor import sensor_fingerprint
 from flowgrasp.export_capture import ExportCaptureConfig, run
 from flowgrasp.pipeline import Pipeline, PipelineConfig
-from perception.capture import read_capture
+from perception.frames.capture import read_capture
 
 
 def test_run_writes_the_pipelines_first_view(tmp_path):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import subprocess
 import sys
@@ -11,9 +12,13 @@ from pathlib import Path
 import pytest
 
 from flowgrasp.options import (
+    CONTACT_FORCE,
     DEFAULT_CANDIDATES,
     MAX_OBJECTS,
+    CameraName,
     PerceptionName,
+    PipelineOptions,
+    SegmenterName,
     check_candidates,
     check_scene_options,
 )
@@ -43,6 +48,12 @@ def test_the_perception_names_are_declared_once():
 
 def test_every_command_draws_the_shared_default_of_candidates():
     assert _lines(r"num_candidates\s*:\s*int\s*=\s*50\b") == []
+    for cls in _command_configs():
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        assert fields["num_candidates"].default == DEFAULT_CANDIDATES == 50, cls.__name__
+
+
+def _command_configs():
     from flowgrasp.estimate import EstimateConfig
     from flowgrasp.eval.eval_grasp import EvalGraspConfig
     from flowgrasp.eval.eval_perception import EvalPerceptionConfig
@@ -52,7 +63,7 @@ def test_every_command_draws_the_shared_default_of_candidates():
     from flowgrasp.pipeline import PipelineConfig
     from flowgrasp.view.config import ViewConfig
 
-    for cls in (
+    return (
         EstimateConfig,
         EvalGraspConfig,
         EvalPerceptionConfig,
@@ -61,18 +72,58 @@ def test_every_command_draws_the_shared_default_of_candidates():
         PipelineConfig,
         SoakConfig,
         ViewConfig,
-    ):
-        fields = {f.name: f for f in cls.__dataclass_fields__.values()}
-        assert fields["num_candidates"].default == DEFAULT_CANDIDATES == 50, cls.__name__
+    )
 
 
-def test_the_perceptions_and_the_configs_share_one_name():
-    from flowgrasp import perceivers, pick, pipeline
-    from flowgrasp.eval import eval_grasp
-    from flowgrasp.view import config
+def test_no_command_declares_a_shared_option_again():
+    shared = {f.name: f for f in dataclasses.fields(PipelineOptions)}
+    for cls in _command_configs():
+        own = set(cls.__dict__.get("__annotations__", {}))
+        again = sorted(own & set(shared))
+        assert not again, f"{cls.__name__} declares {again} again"
+        for f in dataclasses.fields(cls):
+            if f.name in shared:  # inherited: the one declaration's default
+                assert f.default == shared[f.name].default, (cls.__name__, f.name)
+    # pick, eval-grasp and view take every pipeline option; the others what they use.
+    from flowgrasp.pick import PickConfig
+    from flowgrasp.view.config import ViewConfig
 
-    for module in (perceivers, pipeline, pick, eval_grasp, config):
-        assert module.PerceptionName is PerceptionName, module.__name__
+    assert issubclass(PickConfig, PipelineOptions) and issubclass(ViewConfig, PipelineOptions)
+
+
+def test_the_pipeline_is_built_from_every_shared_option(tmp_path):
+    from flowgrasp.pick import PickConfig
+    from flowgrasp.pipeline import PipelineConfig
+
+    changed = {
+        "checkpoint": tmp_path / "model.safetensors",
+        "num_candidates": 7,
+        "segmenter": "boundary",
+        "camera": "ideal",
+        "cache_dir": tmp_path / "cache",
+        "perception": "oracle",
+        "estimator": "oracle",
+        "planner": "mean",
+        "grasp_kinds": ("top",),
+        "min_robustness": 0.2,
+        "contact_force": 35.0,
+    }
+    assert set(changed) == {f.name for f in dataclasses.fields(PipelineOptions)}
+    pipeline = PipelineConfig.of(PickConfig(**changed))
+    assert {name: getattr(pipeline, name) for name in changed} == changed
+    assert PipelineConfig.of(PickConfig(**changed), planner="robust").planner == "robust"
+    with pytest.raises(ValueError, match="needs the true masks"):
+        PickConfig(estimator="oracle")  # the pipeline's own rule, checked by the command
+
+
+def test_the_names_spelled_out_for_light_options_are_the_simulations():
+    from envs import appearance
+    from envs.execute import ExecutionConfig
+    from perception.frames import segmentation
+
+    assert typing.get_args(CameraName) == typing.get_args(appearance.CameraName)
+    assert typing.get_args(SegmenterName) == typing.get_args(segmentation.Grouping)
+    assert ExecutionConfig().contact_force == CONTACT_FORCE
     assert typing.get_args(PerceptionName) == ("predicted", "oracle")
 
 

@@ -10,7 +10,7 @@ from flowgrasp.eval.truth import pose_error, true_T_cam_obj
 from flowgrasp.pipeline import Pipeline, PipelineConfig
 from grasping.cloud import voxel_thin
 from grasping.plan_types import GraspPlan
-from perception.depth_filter import flying_pixels
+from perception.frames.depth_filter import flying_pixels
 
 
 def test_oracle_estimates_are_camera_frame_and_map_to_the_true_world_pose():
@@ -125,7 +125,7 @@ def test_obstacles_are_the_observed_points_without_the_target_and_the_robot():
         assert not np.any(mask & target.instance.mask)
         assert not np.any(mask & perceived.found.ignore)
         # Every other object's returns are obstacles, but for the flying pixels at its
-        # edges (perception.depth_filter): a few, never most.
+        # edges (perception.frames.depth_filter): a few, never most.
         flying = flying_pixels(perceived.rgbd.depth)
         assert not np.any(mask & flying)
         others = [o for o in perceived.objects if o.id != target.id]

@@ -17,7 +17,7 @@ from envs.object_views import render_object_points
 from envs.ood_shapes import make_ood_instance
 from flowgrasp.eval import fingerprint
 from flowgrasp.pipeline import DEFAULT_CHECKPOINT
-from perception.category import UNKNOWN, category_head_paths, checkpoint_sha256
+from perception.category.head import UNKNOWN, category_head_paths, checkpoint_sha256
 from perception.estimator import PoseEstimator
 
 # Families the shipped head rejects most of the time, 78-84% of the development renders of

@@ -193,7 +193,7 @@ def test_instance_labels_show_category_confidence_and_the_truth():
 
 
 def test_the_view_names_the_perceptions_unknown_category():
-    from perception.category import UNKNOWN
+    from perception.category.head import UNKNOWN
 
     assert UNKNOWN == UNKNOWN_CATEGORY
 

@@ -13,7 +13,7 @@ from envs.categories import instance_seed, make_instance
 from envs.scene import SceneConfig, TabletopScene
 from envs.scene_capture import capture_of, export_frame
 from geometry.rigid import invert
-from perception.capture import read_capture
+from perception.frames.capture import read_capture
 
 SEED = 21
 

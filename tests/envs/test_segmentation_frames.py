@@ -15,9 +15,9 @@ from envs.categories import CATEGORY_NAMES, instance_seed, make_instance
 from envs.scene import TABLE_TOP_Z, SceneConfig, TabletopScene
 from envs.sensor import DEFAULT_SENSOR, make_depth_model
 from geometry.rigid import apply, invert, make_T, rot_z
-from perception.regions import chromaticity
-from perception.segmentation import SegmentationConfig, segment
-from perception.segmentation_metrics import instance_metrics, match_instances
+from perception.evaluation.segmentation_metrics import instance_metrics, match_instances
+from perception.frames.regions import chromaticity
+from perception.frames.segmentation import SegmentationConfig, segment
 
 INTRINSICS = CameraIntrinsics()
 

@@ -20,7 +20,7 @@ from safetensors.torch import load_file, save_file
 
 from perception.checkpoint import load_checkpoint, load_train_state, save_checkpoint
 from perception.estimator import PoseEstimator
-from perception.train import TrainConfig
+from perception.training.train import TrainConfig
 
 
 def _points(num: int = 300, seed: int = 0) -> np.ndarray:
@@ -607,7 +607,7 @@ MATRIX = [
     ("PoseEstimator.estimate (accepted inputs)", "test_estimate_accepts", ACCEPTED),
     ("PoseEstimator.estimate_batch", "test_estimate_batch_refuses", BATCH),
     ("load_checkpoint / PoseEstimator.from_checkpoint", "test_load_checkpoint_refuses", CHECKPOINT),
-    ("TrainConfig (perception.train)", "test_train_config_refuses", TRAIN_CONFIG),
+    ("TrainConfig (perception.training.train)", "test_train_config_refuses", TRAIN_CONFIG),
     ("load_train_state (train --resume)", "test_load_train_state_refuses", TRAIN_STATE),
     (
         "PoseEstimator.estimate_batch, random inputs (hypothesis)",

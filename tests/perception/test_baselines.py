@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 from perception.baselines import CategoryTemplate, IcpEstimator
 from perception.baselines.hypotheses import initial_rotations
 from perception.estimator import Classifier, Estimator, PoseEstimate
-from perception.metrics import rotation_error, symmetric_box_iou
+from perception.evaluation.metrics import rotation_error, symmetric_box_iou
 from perception.symmetry import Symmetry
 
 BOX_SIZE = np.array([0.16, 0.10, 0.06])

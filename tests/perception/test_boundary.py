@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from geometry.pinhole import points_image
-from perception.boundary import (
+from perception.frames.boundary import (
     BAND,
     SHIPPED_BOUNDARY,
     BoundaryFrames,

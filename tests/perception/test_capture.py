@@ -15,7 +15,7 @@ import OpenEXR
 import pytest
 from bad_input_cells import Cell, params
 
-from perception.capture import Capture, CaptureError, Intrinsics, read_capture, write_capture
+from perception.frames.capture import Capture, CaptureError, Intrinsics, read_capture, write_capture
 
 H, W = 48, 64
 
@@ -645,7 +645,7 @@ def test_capture_checks_arrays_built_in_code():
         Capture(c.color, c.depth, c.intrinsics, categories={1: "mug"})
 
 
-MATRIX = [("perception.capture.read_capture", "test_read_capture_refuses", READ)]
+MATRIX = [("perception.frames.capture.read_capture", "test_read_capture_refuses", READ)]
 
 
 def test_shipped_example_reads_and_its_truth_fits_its_mask():

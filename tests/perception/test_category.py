@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from perception.category import (
+from perception.category.evaluation import evaluate_categories, expected_calibration_error
+from perception.category.head import (
     UNKNOWN,
     Calibration,
     CategoryHead,
@@ -20,10 +21,9 @@ from perception.category import (
     load_category_head,
     save_category_head,
 )
-from perception.category_eval import evaluate_categories, expected_calibration_error
+from perception.category.train import TrainCategoryConfig, read_outlier_points, run
 from perception.checkpoint import save_checkpoint
 from perception.estimator import PoseEstimator
-from perception.train_category import TrainCategoryConfig, read_outlier_points, run
 
 CATS = ("can", "box", "mug")
 

@@ -9,8 +9,15 @@ import numpy as np
 import pytest
 import torch
 
-from perception.data import Augment, ShardStream, Split, _subsample, load_objects, merge_categories
 from perception.symmetry import Symmetry
+from perception.training.data import (
+    Augment,
+    ShardStream,
+    Split,
+    _subsample,
+    load_objects,
+    merge_categories,
+)
 
 
 def test_split_manifest(synthetic_splits):

@@ -7,7 +7,7 @@ import pytest
 
 from envs.camera import CameraIntrinsics
 from envs.sensor import DepthSensor
-from perception.depth_filter import flying_pixels
+from perception.frames.depth_filter import flying_pixels
 
 
 def _box_on_wall(near: float = 0.6, far: float = 1.0) -> np.ndarray:

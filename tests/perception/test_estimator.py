@@ -11,8 +11,8 @@ import torch
 
 from perception.checkpoint import save_checkpoint
 from perception.estimator import PoseEstimate, PoseEstimator
+from perception.evaluation.metrics import rotation_error
 from perception.fusion import FusionConfig
-from perception.metrics import rotation_error
 from perception.symmetry import Symmetry
 
 CATEGORIES = ("can", "box", "mug")

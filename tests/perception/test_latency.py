@@ -1,4 +1,4 @@
-"""The estimator's latency benchmark (``perception.latency``) times the work it names
+"""The estimator's latency benchmark (``perception.evaluation.latency``) times the work it names
 (timings themselves are never asserted: the machine is shared). Each row must report what
 its timed call produced."""
 
@@ -9,7 +9,7 @@ import math
 import pytest
 import torch
 
-from perception.latency import bench_estimator
+from perception.evaluation.latency import bench_estimator
 
 SMALL = {"batch_objects": 2, "batch_candidates": 3, "repeats": 1, "warmup": 0, "num_threads": 1}
 

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from perception.metrics import (
+from perception.evaluation.metrics import (
     METRIC_KEYS,
     ObjectScore,
     aggregate,

@@ -11,10 +11,10 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from perception.data import ShardStream, Split, load_objects, merge_groups
 from perception.methods.flow import pair_targets
 from perception.symmetry import TIE_TOLERANCE, Symmetry, symmetry_from_size
 from perception.symmetry_ops import symmetric_rotation_error
+from perception.training.data import ShardStream, Split, load_objects, merge_groups
 
 
 def _closed(symmetry: Symmetry) -> bool:

@@ -8,9 +8,9 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from perception.capture import Capture, Intrinsics
-from perception.capture_io import read_color
-from perception.overlay import AXIS_COLOURS, colour_of, draw_overlay, save_png
+from perception.frames.capture import Capture, Intrinsics
+from perception.frames.capture_io import read_color
+from perception.frames.overlay import AXIS_COLOURS, colour_of, draw_overlay, save_png
 
 H, W = 240, 320
 

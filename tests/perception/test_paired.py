@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from perception.metrics import ObjectScore, aggregate
-from perception.paired import paired_difference
+from perception.evaluation.metrics import ObjectScore, aggregate
+from perception.evaluation.paired import paired_difference
 
 
 def _score(category: str, rot_deg: float, iou: float = 0.9) -> ObjectScore:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from perception.baselines.hypotheses import exp_so3
-from perception.metrics import rotation_error
+from perception.evaluation.metrics import rotation_error
 from perception.refine import refine_box_pose
 from perception.symmetry import Symmetry, symmetry_from_size
 

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from perception.segmentation import SegmentationConfig, segment
-from perception.segmentation_metrics import (
+from perception.evaluation.segmentation_metrics import (
     LabelledFrame,
     aggregate,
     evaluate_frames,
     instance_metrics,
     match_instances,
 )
+from perception.frames.segmentation import SegmentationConfig, segment
 
 H, W = 240, 320
 K = np.array([[290.0, 0.0, 160.0], [0.0, 290.0, 119.0], [0.0, 0.0, 1.0]])
@@ -304,7 +304,7 @@ def test_evaluate_frames_scores_the_segmentation():
 
 
 def test_the_colour_noise_is_measured_on_the_frame():
-    from perception.regions import colour_noise
+    from perception.frames.regions import colour_noise
 
     rng = np.random.default_rng(0)
     grey = np.full((120, 160, 3), 90, np.uint8)

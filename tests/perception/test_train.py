@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from perception.estimator import PoseEstimator
-from perception.train import TrainConfig, _lr_factor, run
+from perception.training.train import TrainConfig, _lr_factor, run
 
 
 def _config(train, val, out_dir, **overrides) -> TrainConfig:

@@ -34,9 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
-from perception import capture_io
-from perception.capture_io import CaptureError
-from perception.capture_layout import (
+from perception.frames import capture_io
+from perception.frames.capture_io import CaptureError
+from perception.frames.capture_layout import (
     capture_files,
     check_categories,
     check_rigid,

@@ -17,7 +17,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 if TYPE_CHECKING:
-    from perception.segmentation import SegmentationConfig
+    from perception.frames.segmentation import SegmentationConfig
 
 
 def chromaticity(color: np.ndarray) -> np.ndarray:

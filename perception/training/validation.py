@@ -12,12 +12,12 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from perception.data import Batch
 from perception.estimator import PoseEstimator
 from perception.fusion import FusionConfig
 from perception.methods.base import LikelihoodMode
 from perception.symmetry import Symmetry
 from perception.symmetry_ops import symmetric_rotation_error
+from perception.training.data import Batch
 
 __all__ = ["validate"]
 

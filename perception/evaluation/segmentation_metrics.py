@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from perception.segmentation import SegmentationConfig, segment
+from perception.frames.segmentation import SegmentationConfig, segment
 
 COVER_FRACTION = 0.2
 """A predicted instance 'takes' a ground-truth object when it holds >= this share of it."""

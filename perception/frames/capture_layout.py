@@ -1,7 +1,7 @@
 """Where a capture's files are and what their numbers mean: file lookup (plain and
 ``PREFIX_`` naming), ``meta.json`` variants, depth units, mask encodings.
 
-The conventions are documented in ``perception.capture`` (the only user of this module).
+The conventions are documented in ``perception.frames.capture`` (the only user of this module).
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from perception import capture_io
-from perception.capture_io import CaptureError
+from perception.frames import capture_io
+from perception.frames.capture_io import CaptureError
 
 _EXTENSIONS = {
     "color": (".png", ".jpg", ".jpeg"),

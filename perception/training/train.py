@@ -27,7 +27,13 @@ from perception.checkpoint import (
     save_checkpoint,
     save_train_state,
 )
-from perception.data import (
+from perception.estimator import PoseEstimator
+from perception.methods.base import ObjectiveConfig
+from perception.methods.registry import get_method
+from perception.networks import ModelConfig, RFMPoseModel
+from perception.so3 import Exp
+from perception.symmetry import Symmetry
+from perception.training.data import (
     Augment,
     Batch,
     ShardStream,
@@ -36,13 +42,7 @@ from perception.data import (
     merge_categories,
     merge_groups,
 )
-from perception.estimator import PoseEstimator
-from perception.methods.base import ObjectiveConfig
-from perception.methods.registry import get_method
-from perception.networks import ModelConfig, RFMPoseModel
-from perception.so3 import Exp
-from perception.symmetry import Symmetry
-from perception.validation import validate
+from perception.training.validation import validate
 
 __all__ = ["TrainConfig", "run"]
 

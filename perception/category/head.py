@@ -9,7 +9,7 @@ term), the Gaussians fitted on the training split. An object is ``UNKNOWN`` when
 calibrated confidence is below ``min_confidence`` or its OOD score above ``max_ood_score``.
 
 Both thresholds, and the temperature, come from in-distribution validation objects only
-(``perception.train_category``): no out-of-category shape is used to fit anything, so
+(``perception.category.train``): no out-of-category shape is used to fit anything, so
 rejection rates measured on any OOD family are not fitted to that family. The kind of score
 was chosen once, before the shipped head was trained, among max-softmax, energy and
 Mahalanobis variants (tied or per-class covariance, on the encoder feature or this layer),

@@ -1,9 +1,9 @@
 """Training of the category head: ``flowgrasp train-category`` (``run(TrainCategoryConfig())``).
 
 The pose model is loaded and never changed: its encoder runs without gradients, and only
-the head (``perception.category.CategoryHead``) learns. Each step draws B objects from the
+the head (``perception.category.head.CategoryHead``) learns. Each step draws B objects from the
 training split's shard stream with fresh random subsamples of their 1024 points (the
-estimator's 512), random dropout and jitter (``perception.data.Augment``), and takes an
+estimator's 512), random dropout and jitter (``perception.training.data.Augment``), and takes an
 AdamW step on the cross-entropy (cosine learning-rate decay). With ``outliers`` (outlier
 exposure), each step also draws ``outlier_batch`` rendered views of fit-only
 out-of-category shapes (``envs.ood_fit``: never the reported families of
@@ -13,7 +13,7 @@ shapes get low confidence. Then:
 
 1. class Gaussians of the head's last hidden layer, from every training object (one fresh
    subsample each, no augmentation), for the OOD score;
-2. on the validation split's fit half (even instance indices, ``perception.category_eval``):
+2. on the validation split's fit half (even instance indices, ``perception.category.evaluation``):
    the temperature (NLL-optimal), and the OOD thresholds, one per class at the
    (1 - ood_false_rejection) quantile of the scores of the in-distribution objects whose
    nearest class Gaussian it is (a broad class scores its own members higher). No
@@ -43,19 +43,19 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from perception.category import (
+from perception.category.evaluation import evaluate_categories, read_objects
+from perception.category.head import (
     Calibration,
     CategoryHead,
     HeadConfig,
     fit_temperature,
     save_category_head,
 )
-from perception.category_eval import evaluate_categories, read_objects
 from perception.checkpoint import load_checkpoint
-from perception.data import Augment, ShardStream, Split, _subsample, load_objects
 from perception.estimator import PoseEstimator
 from perception.networks import RFMPoseModel
 from perception.shipped import SHIPPED_CHECKPOINT
+from perception.training.data import Augment, ShardStream, Split, _subsample, load_objects
 
 __all__ = ["TrainCategoryConfig", "read_outlier_points", "run"]
 

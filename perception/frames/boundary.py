@@ -2,7 +2,7 @@
 another's begins, though depth and colour run on.
 
 Two objects of one colour in contact are the segmentation's hardest case: the crease
-grouping (``perception.creases``) cuts them where their surfaces meet at a concave crease,
+grouping (``perception.frames.creases``) cuts them where their surfaces meet at a concave crease,
 but the depth noise of a real sensor hides a shallow crease, and a cylinder against a box,
 a bowl's rim against a box's top, often meet with none. A person still sees two objects:
 the print changes, the shading turns, a silhouette carries on. This small network learns
@@ -34,7 +34,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from geometry.pinhole import points_image
-from perception.regions import grow_labels
+from perception.frames.regions import grow_labels
 from perception.shipped import ASSETS
 
 __all__ = [

@@ -1,6 +1,6 @@
 """Decoding and encoding of the single files a capture is made of (PNG/JPEG, EXR, NPY, JSON).
 
-Only ``perception.capture`` uses these; every failure to read is a ``CaptureError`` that
+Only ``perception.frames.capture`` uses these; every failure to read is a ``CaptureError`` that
 names the file. EXR goes through the OpenEXR package (the ASWF's official bindings), since
 OpenCV's wheels from 5.0 on are built without OpenEXR and 4.x ones read it only when an
 environment variable was set before the first EXR call.

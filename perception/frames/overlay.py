@@ -16,8 +16,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from perception.capture import Capture
-from perception.capture_io import write_png
+from perception.frames.capture import Capture
+from perception.frames.capture_io import write_png
 
 PALETTE = (
     (230, 25, 75),

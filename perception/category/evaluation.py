@@ -24,9 +24,9 @@ from typing import Literal
 import numpy as np
 import torch
 
-from perception.category import UNKNOWN, CategoryPrediction
-from perception.data import MIN_VISIBLE, Split
+from perception.category.head import UNKNOWN, CategoryPrediction
 from perception.estimator import PoseEstimator
+from perception.training.data import MIN_VISIBLE, Split
 
 __all__ = ["SplitObjects", "evaluate_categories", "expected_calibration_error", "read_objects"]
 

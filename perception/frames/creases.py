@@ -31,10 +31,10 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from perception.regions import l1
+from perception.frames.regions import l1
 
 if TYPE_CHECKING:
-    from perception.segmentation import SegmentationConfig
+    from perception.frames.segmentation import SegmentationConfig
 
 
 def crease_components(

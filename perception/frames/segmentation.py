@@ -22,9 +22,9 @@ from typing import Literal
 import numpy as np
 
 from geometry.pinhole import points_image
-from perception.creases import crease_components
-from perception.plane import fit_table_plane, signed_distance, table_region
-from perception.regions import (
+from perception.frames.creases import crease_components
+from perception.frames.plane import fit_table_plane, signed_distance, table_region
+from perception.frames.regions import (
     chroma_tolerance,
     chromaticity,
     colour_noise,
@@ -86,7 +86,7 @@ class SegmentationConfig:
     (surface patches joined unless a concave crease separates them, colour a soft cue:
     ``creases.crease_components``), or 'boundary' (the creases' grouping of the pixels
     away from the boundaries a network predicts between touching objects, grown back into
-    them: ``perception.boundary``)."""
+    them: ``perception.frames.boundary``)."""
     boundary_model: str = ""
     """'boundary': the network's weights; '' for the shipped one
     (``boundary.SHIPPED_BOUNDARY``)."""
@@ -322,7 +322,7 @@ def segment(
 def _boundary_components(color, xyz, chroma, tolerance, above, base, tall, K, cfg):
     """'boundary' grouping: labels, the pairs a crease keeps apart (``crease_components``)
     and the pairs a predicted boundary separates (never merged)."""
-    from perception.boundary import grow_into
+    from perception.frames.boundary import grow_into
 
     model = _boundary_model(cfg.boundary_model)
     candidate = above | base | tall
@@ -351,7 +351,7 @@ def _meeting_in(labels: np.ndarray, band: np.ndarray) -> set[tuple[int, int]]:
 @functools.cache
 def _boundary_model(path: str):
     """The boundary network of ``path`` ('' = the shipped one), loaded once."""
-    from perception.boundary import SHIPPED_BOUNDARY, BoundaryModel
+    from perception.frames.boundary import SHIPPED_BOUNDARY, BoundaryModel
 
     return BoundaryModel.load(path or SHIPPED_BOUNDARY)
 

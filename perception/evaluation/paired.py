@@ -14,7 +14,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from perception.metrics import ObjectScore, per_object
+from perception.evaluation.metrics import ObjectScore, per_object
 
 __all__ = ["paired_difference"]
 
