@@ -204,3 +204,30 @@ def test_the_architecture_documents_subcommand_table_is_the_clis():
         command, module, function = (c.strip() for c in line.strip().strip("|").split("|"))
         shown[command.strip("`")] = (module.strip("`"), function.split("`")[1])
     assert shown == {c: (m, cfg) for c, (m, cfg, _) in SUBCOMMANDS.items()}
+
+
+def test_the_architecture_document_names_what_each_package_imports_of_the_others():
+    import re
+
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    block = text.split("## Packages and who imports whom", 1)[1].split("```")[1]
+    named: dict[str, set[str]] = {}
+    package = None
+    for line in block.splitlines():
+        if line[:1].isalpha():
+            package = line.split("/")[0]
+            named[package] = set()
+        if package is not None and "imports:" in block and package != "flowgrasp":
+            named[package] |= set(
+                re.findall(r"\b(?:geometry|perception|grasping|envs)\.\w+(?:\.\w+)*", line)
+            )
+    graph = _graph()
+    for package in ("envs", "grasping", "perception", "geometry"):
+        actual = {
+            target
+            for module, targets in graph.items()
+            if module.split(".")[0] == package
+            for target in targets
+            if target.split(".")[0] not in (package, "flowgrasp")
+        }
+        assert named[package] == actual, (package, sorted(named[package]), sorted(actual))
