@@ -32,6 +32,7 @@ import sys
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
+from typing import get_args
 
 import numpy as np
 from tqdm import tqdm
@@ -50,7 +51,13 @@ from flowgrasp.eval.episodes import (
 from flowgrasp.eval.reports import append_records, read_records
 from flowgrasp.eval.stats import paired_rate_difference, wilson
 from flowgrasp.eval.workers import WorkerPool
-from flowgrasp.options import PipelineOptions, check_output_file, check_seed
+from flowgrasp.options import (
+    EstimatorName,
+    PipelineOptions,
+    SegmenterName,
+    check_output_file,
+    check_seed,
+)
 from flowgrasp.pipeline import REFUSALS, Attempt, Pipeline, PipelineConfig
 
 STAGES = ("render", "segment", "classify", "estimate", "plan", "execute")
@@ -65,9 +72,10 @@ class EvalGraspConfig(PipelineOptions):
     """'single' (one object an episode), or rounds of ``objects`` objects: 'clutter' (well
     apart), 'packed' (upright and tight) or 'pile' (dropped in a heap)."""
     compare: tuple[str, ...] = ()
-    """Further columns as PLANNER:ESTIMATOR[:PERCEPTION] (perception 'predicted' when left
-    out), e.g. robust:rfm:oracle mean:rfm robust:icp antipodal:none (the model-free
-    baseline, no pose estimator)."""
+    """Further columns as PLANNER:ESTIMATOR[:PERCEPTION[:SEGMENTER]] (perception 'predicted'
+    and the run's --segmenter when left out), e.g. robust:rfm:oracle mean:rfm robust:icp
+    antipodal:none (the model-free baseline, no pose estimator) robust:rfm:predicted:boundary
+    (another segmenter on the same seeds)."""
     episodes: int = 50
     """Episodes per column."""
     objects: int = 5
@@ -104,16 +112,24 @@ class EvalGraspConfig(PipelineOptions):
             raise ValueError(
                 f"objects must be 1 to {MAX_OBJECTS} (a round's objects), got {self.objects}"
             )
+        segmenters = get_args(SegmenterName)
         for spec in self.compare:
             parts = spec.split(":")
             if (
-                len(parts) not in (2, 3)
-                or parts[1] not in ("rfm", "icp", "oracle", "none")
-                or parts[2:] not in ([], ["predicted"], ["oracle"])
+                len(parts) not in (2, 3, 4)
+                or parts[1] not in get_args(EstimatorName)
+                or parts[2:3] not in ([], ["predicted"], ["oracle"])
+                or parts[3:] not in ([], *([s] for s in segmenters))
             ):
                 raise ValueError(
-                    "--compare entries are PLANNER:ESTIMATOR[:PERCEPTION] (estimator "
-                    f"rfm|icp|oracle|none, perception predicted|oracle), got {spec!r}"
+                    "--compare entries are PLANNER:ESTIMATOR[:PERCEPTION[:SEGMENTER]] (estimator "
+                    f"rfm|icp|oracle|none, perception predicted|oracle, segmenter "
+                    f"{'|'.join(segmenters)}), got {spec!r}"
+                )
+            if parts[3:] and parts[2] != "predicted":
+                raise ValueError(
+                    f"--compare {spec!r}: a segmenter applies to predicted perception only "
+                    "(the oracle's masks are the simulator's)"
                 )
         for name in [self.planner] + [spec.partition(":")[0] for spec in self.compare]:
             planner_class(name)  # an unknown name fails here
@@ -134,22 +150,27 @@ class EvalGraspConfig(PipelineOptions):
         check_output_file(self.json, flag="--json")
 
 
-Column = tuple[str, str, str]
-"""(planner, estimator, perception)."""
+Column = tuple[str, str, str, str | None]
+"""(planner, estimator, perception, segmenter): the segmenter None for the run's
+(``--segmenter``), else a predicted column's own."""
 
 
 def _columns(cfg: EvalGraspConfig) -> list[Column]:
-    cols = [(cfg.planner, cfg.estimator, cfg.perception)]
+    cols: list[Column] = [(cfg.planner, cfg.estimator, cfg.perception, None)]
     for spec in cfg.compare:
-        planner, estimator, *perception = spec.split(":")
-        cols.append((planner, estimator, perception[0] if perception else "predicted"))
+        planner, estimator, *rest = spec.split(":")
+        perception = rest[0] if rest else "predicted"
+        segmenter = rest[1] if len(rest) > 1 and rest[1] != cfg.segmenter else None
+        cols.append((planner, estimator, perception, segmenter))
     if len(set(cols)) != len(cols):
         raise ValueError(f"columns must be distinct, got {[_name(c) for c in cols]}")
     return cols
 
 
 def _name(col: Column) -> str:
-    return ":".join(col)
+    """PLANNER:ESTIMATOR:PERCEPTION, and :SEGMENTER for a column with its own segmenter
+    (the run's columns keep the names of the records made before segmenter columns)."""
+    return ":".join(part for part in col if part is not None)
 
 
 def _category_of_episode(cfg: EvalGraspConfig, k: int) -> str | None:
@@ -164,7 +185,14 @@ def _categories(cfg: EvalGraspConfig) -> tuple[str, ...]:
 
 
 def _pipeline_config(cfg: EvalGraspConfig, col: Column) -> PipelineConfig:
-    return PipelineConfig.of(cfg, planner=col[0], estimator=col[1], perception=col[2])
+    planner, estimator, perception, segmenter = col
+    return PipelineConfig.of(
+        cfg,
+        planner=planner,
+        estimator=estimator,
+        perception=perception,
+        segmenter=segmenter or cfg.segmenter,
+    )
 
 
 def column_fingerprint(
@@ -431,6 +459,7 @@ def run(cfg: EvalGraspConfig) -> int:
         reports[_name(col)] = summarise(
             per_column[col], scene=cfg.scene, planner=col[0], estimator=col[1], perception=col[2]
         )
+        reports[_name(col)]["segmenter"] = col[3] or cfg.segmenter
         if instances is not None:
             reports[_name(col)]["object_set"] = {
                 "file": str(cfg.object_set),

@@ -1048,8 +1048,22 @@ PERCEPTION = _prefixed(
             "compare-perception",
             "an eval-grasp column with an unknown perception",
             ONE_LINE,
-            "PLANNER:ESTIMATOR[:PERCEPTION]",
+            "PLANNER:ESTIMATOR[:PERCEPTION[:SEGMENTER]]",
             _c("eval-grasp --compare robust:rfm:magic"),
+        ),
+        Cell(
+            "compare-segmenter",
+            "an eval-grasp column with an unknown segmenter",
+            ONE_LINE,
+            "segmenter colour|creases|boundary), got 'robust:rfm:predicted:magic'",
+            _c("eval-grasp --compare robust:rfm:predicted:magic"),
+        ),
+        Cell(
+            "compare-segmenter-oracle",
+            "an eval-grasp column that segments the oracle's masks",
+            ONE_LINE,
+            "a segmenter applies to predicted perception only",
+            _c("eval-grasp --compare robust:rfm:oracle:boundary"),
         ),
         Cell(
             "oracle-estimator-predicted-masks",

@@ -304,3 +304,31 @@ def test_killed_evaluation_resumes_to_the_same_result(tmp_path):
     for report in (a, b):  # wall times differ between runs; everything else must not
         report.pop("timing_ms")
     assert a == b
+
+
+def test_a_column_may_segment_with_its_own_segmenter():
+    from flowgrasp.eval.eval_grasp import _columns, _name, _pipeline_config
+
+    cfg = EvalGraspConfig(
+        compare=(
+            "robust:rfm:predicted:boundary",
+            "robust:rfm:oracle",
+            "mean:rfm:predicted:creases",  # the run's own segmenter: the plain column
+        )
+    )
+    cols = _columns(cfg)
+    assert [_name(c) for c in cols] == [
+        "robust:rfm:predicted",
+        "robust:rfm:predicted:boundary",
+        "robust:rfm:oracle",
+        "mean:rfm:predicted",
+    ]
+    assert [_pipeline_config(cfg, c).segmenter for c in cols] == [
+        "creases",
+        "boundary",
+        "creases",
+        "creases",
+    ]
+    # Same pipeline twice is refused, however it is spelled.
+    with pytest.raises(ValueError, match="columns must be distinct"):
+        EvalGraspConfig(compare=("robust:rfm:predicted:creases",))
