@@ -154,7 +154,7 @@ def scene_points_world(
     return np.concatenate(points)
 
 
-def _lowest_point(scene: TabletopScene, body: int) -> float:
+def lowest_point(scene: TabletopScene, body: int) -> float:
     """Height of object ``body``'s lowest collision vertex above the table, metres.
 
     From the pose and the instance's own geometry: ``getAABB`` of these compound bodies
@@ -248,7 +248,7 @@ def execute_plan(
     T_start = scene.T_world_obj(target) if target is not None else None
 
     def result(outcome: Outcome, reason: str, body: int | None, steps: int, held=None):
-        height = _lowest_point(scene, body) if body is not None else 0.0
+        height = lowest_point(scene, body) if body is not None else 0.0
         touching = panda.fingers_touching(body) if body is not None else (False, False)
         return ExecutionResult(outcome, reason, height, panda.finger_width(), touching, steps, held)
 
@@ -293,17 +293,17 @@ def execute_plan(
     held = [
         b
         for b in _between_fingers(scene, target)
-        if 0.0 < width < MAX_WIDTH and _lowest_point(scene, b) >= cfg.success_height
+        if 0.0 < width < MAX_WIDTH and lowest_point(scene, b) >= cfg.success_height
     ]
     if held:
         body = held[0]
-        height = _lowest_point(scene, body)
+        height = lowest_point(scene, body)
         reason = f"held the {_name(scene, body)} {height * 1e2:.1f} cm above the table"
         if target is not None and body != target:
             reason += f", not the target {_name(scene, target)}"
         return result(Outcome.SUCCESS, reason, body, steps, held=body)
     dropped = between[0]
-    height = _lowest_point(scene, dropped)
+    height = lowest_point(scene, dropped)
     if dropped == target and tipped() and height < 0.02:
         reason = "dropped during the lift or the shake and fell over"
     else:

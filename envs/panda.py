@@ -22,6 +22,8 @@ PANDA_URDF = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
 ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
 FINGER_JOINTS = (9, 10)
 GRASPTARGET_LINK = 11
+HAND_JOINT = 8
+"""``panda_hand_joint``: the fixed joint between the flange and the hand (the wrist sensor)."""
 MAX_WIDTH = 0.08
 """Full gripper opening, metres."""
 ARM_FORCES = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
@@ -49,6 +51,7 @@ class Panda:
         self.client = client
         self.on_step: Callable[[], None] | None = None
         """Called after every simulation step the arm takes (a viewer streams from it)."""
+        self._wrist_sensor = False
         position, quat_xyzw = pos_quat_xyzw_from_T(
             np.eye(4) if T_world_base is None else T_world_base
         )
@@ -178,9 +181,12 @@ class Panda:
                 return True
         return False
 
-    def open_gripper(self, *, max_steps: int = 240) -> float:
-        """Open the fingers fully, stepping the simulation; returns the final width (m)."""
-        return self._move_fingers(MAX_WIDTH, self._finger_force, max_steps)
+    def open_gripper(self, *, width: float = MAX_WIDTH, max_steps: int = 240) -> float:
+        """Open the fingers to ``width`` metres (fully by default), stepping the simulation;
+        returns the final width (m)."""
+        return self._move_fingers(
+            float(np.clip(width, 0.0, MAX_WIDTH)), self._finger_force, max_steps
+        )
 
     def close_gripper(self, force: float = 20.0, *, max_steps: int = 240) -> float:
         """Close the fingers with ``force`` newtons per finger until they stop (on an object
@@ -188,6 +194,19 @@ class Panda:
         keeps acting afterwards, so a held object stays squeezed while the arm moves."""
         self._finger_force = float(force)
         return self._move_fingers(0.0, self._finger_force, max_steps)
+
+    def wrist_force(self) -> np.ndarray:
+        """(3,) force the hand bears at its wrist flange (``panda_hand_joint``'s reaction
+        force, N, in that joint's frame): a wrist force sensor, as a real arm estimates it
+        from its joint torques. Its change tells when a held object meets a support. The
+        sensor is switched on at the first call; it reads after the next step."""
+        if not self._wrist_sensor:
+            p.enableJointForceTorqueSensor(
+                self.body_id, HAND_JOINT, True, physicsClientId=self.client
+            )
+            self._wrist_sensor = True
+        state = p.getJointState(self.body_id, HAND_JOINT, physicsClientId=self.client)
+        return np.asarray(state[2][:3], dtype=float)
 
     def step(self, num_steps: int = 1) -> None:
         """Advance the simulation ``num_steps`` steps of 1/240 s (calling ``on_step`` after
