@@ -67,7 +67,7 @@ from grasping.kinematics import PandaKinematics, single_threaded
 from grasping.plan_types import GraspPlan, PlanFailure, PlanFailureReason
 from grasping.reach import PlannerConfig, beyond_reach, solve_ranked
 from grasping.scoring import GraspCandidates, swept_collisions
-from grasping.support import Plane, meets_plane
+from grasping.support import Plane, TableExtent, meets_plane
 from grasping.templates import MAX_WIDTH
 
 KINDS = ("antipodal", "antipodal_half", "antipodal_extent")
@@ -111,6 +111,7 @@ class AntipodalPlanner:
         object_points_world: np.ndarray | None = None,
         table_plane_world: Plane | None = None,
         viewpoint_world: np.ndarray | None = None,
+        table_extent: TableExtent | None = None,
     ) -> GraspPlan | PlanFailure:
         """Plan a grasp of one object from its observed points.
 
@@ -127,6 +128,7 @@ class AntipodalPlanner:
             viewpoint_world: (3,) the camera position, world frame: normals turn towards it
                 and approaches from the unseen side are dropped. None: normals turn away
                 from the centroid and every side is allowed.
+            table_extent: where the support plane holds (None: everywhere).
         """
         with single_threaded():
             return self._plan(
@@ -136,6 +138,7 @@ class AntipodalPlanner:
                 object_points_world=object_points_world,
                 table_plane_world=table_plane_world,
                 viewpoint_world=viewpoint_world,
+                table_extent=table_extent,
             )
 
     def _plan(
@@ -147,6 +150,7 @@ class AntipodalPlanner:
         object_points_world: np.ndarray | None,
         table_plane_world: Plane | None,
         viewpoint_world: np.ndarray | None,
+        table_extent: TableExtent | None = None,
     ) -> GraspPlan | PlanFailure:
         cfg, ap = self.config, self.antipodal
         start = time.perf_counter()
@@ -193,6 +197,7 @@ class AntipodalPlanner:
             opening=opening,
             approach_distance=cfg.approach_distance,
             plane_world=plane,
+            extent=table_extent,
         )
         scene = voxel_thin(np.asarray(scene_points_world, dtype=float).reshape(-1, 3), cfg.voxel)
         clear = ~on_table

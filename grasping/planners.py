@@ -50,7 +50,7 @@ from grasping.scoring import (
     score_candidates,
 )
 from grasping.shapes import ShapePrior
-from grasping.support import Plane, as_placed_refusal, support_plane
+from grasping.support import Plane, TableExtent, as_placed_refusal, support_plane
 from grasping.templates import MAX_WIDTH, make_templates
 from perception.estimator import PoseEstimate
 from perception.symmetry import Symmetry
@@ -138,6 +138,7 @@ class GraspPlanner:
         object_points_world: np.ndarray | None = None,
         table_plane_world: Plane | None = None,
         viewpoint_world: np.ndarray | None = None,
+        table_extent: TableExtent | None = None,
     ) -> GraspPlan | PlanFailure:
         """Plan a grasp of one object.
 
@@ -158,6 +159,9 @@ class GraspPlanner:
             viewpoint_world: (3,) the camera position, world frame, metres. Unused here
                 (the shape prior needs no surface normals); the model-free planner
                 (``grasping.antipodal``) orients its normals towards it.
+            table_extent: where the support plane holds (the table's edges); the hand
+                may go below the plane beyond them (an object overhanging the edge).
+                None: the plane holds everywhere.
         """
         if estimate_world is not None and estimate_world.frame != "world":
             raise ValueError(
@@ -172,6 +176,7 @@ class GraspPlanner:
                 rng,
                 object_points_world=object_points_world,
                 table_plane_world=table_plane_world,
+                table_extent=table_extent,
             )
 
     def _plan(
@@ -183,6 +188,7 @@ class GraspPlanner:
         *,
         object_points_world: np.ndarray | None,
         table_plane_world: Plane | None,
+        table_extent: TableExtent | None = None,
     ) -> GraspPlan | PlanFailure:
         cfg = self.config
         timing: dict[str, float] = {}
@@ -224,7 +230,9 @@ class GraspPlanner:
                 f"no grasp fits a {category} of size {_cm(size)} cm: {why}",
             )
         plane = support_plane(table_plane_world, estimate_world)
-        refusal = as_placed_refusal(templates, fused, plane, cfg.approach_distance)
+        refusal = as_placed_refusal(
+            templates, fused, plane, cfg.approach_distance, extent=table_extent
+        )
         timing["prior"] = 1e3 * (time.perf_counter() - start)
         if refusal:
             timing["score"] = 1e3 * (time.perf_counter() - start)
@@ -248,6 +256,7 @@ class GraspPlanner:
             approach_distance=cfg.approach_distance,
             contact_tolerance=cfg.contact_tolerance,
             table_plane_world=plane,
+            table_extent=table_extent,
             timing=timing,
             sweep=False,
             score=not lazy,

@@ -28,7 +28,7 @@ from geometry.rigid import invert
 from grasping.contact import check_closure
 from grasping.gripper import swept_boxes
 from grasping.shapes import ShapePrior
-from grasping.support import Plane, meets_plane
+from grasping.support import Plane, TableExtent, meets_plane
 from grasping.templates import GraspTemplates
 
 WeightScheme = Literal["rank", "softmax", "uniform"]
@@ -239,6 +239,7 @@ def score_candidates(
     contact_tolerance: float = 0.015,
     max_upward: float = 0.35,
     table_plane_world: Plane | None = None,
+    table_extent: TableExtent | None = None,
     timing: dict[str, float] | None = None,
     sweep: bool = True,
     score: bool = True,
@@ -258,6 +259,7 @@ def score_candidates(
             unit approach vector) come from under the object and are dropped unscored.
         table_plane_world: the support plane; candidates whose hand reaches below it
             (``meets_plane``) are dropped unscored. None: only the points count.
+        table_extent: where that plane holds (None: everywhere).
         timing: where given, filled with the milliseconds of 'robustness' (the templates
             through every sample) and 'sweep' (the hand's path against the points).
         sweep: False leaves every candidate's ``collisions`` at -1 (not checked), for a
@@ -273,6 +275,7 @@ def score_candidates(
             opening=templates.opening[t_idx],
             approach_distance=approach_distance,
             plane_world=table_plane_world,
+            extent=table_extent,
         )
     T_world_grasp, t_idx, s_idx = T_world_grasp[keep], t_idx[keep], s_idx[keep]
     tick = time.perf_counter()

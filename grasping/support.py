@@ -9,6 +9,8 @@ the estimate (category, size, fused pose) and the observed plane decide it.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from grasping.gripper import swept_boxes
@@ -17,6 +19,39 @@ from perception.estimator import PoseEstimate
 
 Plane = tuple[np.ndarray, float]
 """A plane (normal n (3,), d) with n . x + d = 0 on it and n pointing up, world frame, metres."""
+
+
+@dataclass(frozen=True)
+class TableExtent:
+    """Where the support plane holds: a rectangle of the world's xy, metres (the table top's
+    edges, known to the robot as its own mounting is). Beyond it the hand may go below the
+    plane: it is what a grasp of an object overhanging the edge needs."""
+
+    x: tuple[float, float]
+    y: tuple[float, float]
+
+    def __post_init__(self) -> None:
+        for name in ("x", "y"):
+            low, high = (float(v) for v in getattr(self, name))
+            if not (np.isfinite(low) and np.isfinite(high) and low < high):
+                raise ValueError(f"a table extent's {name} range must be finite, low < high")
+            object.__setattr__(self, name, (low, high))
+
+    def inside(self, xy: np.ndarray) -> np.ndarray:
+        """(...,) True where the points ``xy`` (..., 2) lie over the table."""
+        xy = np.asarray(xy, dtype=float)
+        return (
+            (xy[..., 0] >= self.x[0])
+            & (xy[..., 0] <= self.x[1])
+            & (xy[..., 1] >= self.y[0])
+            & (xy[..., 1] <= self.y[1])
+        )
+
+
+_BOX_EDGES = np.array(
+    [(i, i | 1 << k) for i in range(8) for k in range(3) if not i >> k & 1], dtype=int
+)
+"""The 12 edges of a box as pairs of corner indices (corner i picks max on axis k iff bit k)."""
 
 TABLE_TOLERANCE = 0.002
 """How far the open hand may reach below the support plane before it counts as meeting
@@ -30,6 +65,7 @@ def meets_plane(
     approach_distance: float,
     plane_world: Plane,
     tolerance: float = TABLE_TOLERANCE,
+    extent: TableExtent | None = None,
 ) -> np.ndarray:
     """(C,) True where the hand's swept volume (hand and open fingers, pre-grasp to grasp)
     reaches more than ``tolerance`` below ``plane_world``: a grasp the table blocks.
@@ -38,6 +74,11 @@ def meets_plane(
         T_world_grasp: (C, 4, 4); opening: (C,) metres.
         approach_distance: pre-grasp distance back along the approach, metres.
         plane_world: the support plane (n need not be unit).
+        extent: where the plane holds (None: everywhere). With it, a box meets the table
+            only where its part below the plane lies over the table: some vertex of that
+            part (a corner below, or where an edge crosses the plane's tolerance) is inside
+            the rectangle. (A part below that only clips a table corner between its
+            vertices is missed; the hand's boxes are far smaller than the table.)
     """
     num = len(T_world_grasp)
     if num == 0:
@@ -50,9 +91,22 @@ def meets_plane(
     pick = np.array([[i >> k & 1 for k in range(3)] for i in range(8)])
     corners = np.where(pick[None, None] == 1, boxes[:, :, 1, None], boxes[:, :, 0, None])
     corners = corners.reshape(num, -1, 3)
-    heights = np.einsum("cij,ckj->cki", T_world_grasp[:, :3, :3], corners) @ normal
-    heights += (T_world_grasp[:, :3, 3] @ normal)[:, None] + offset
-    return heights.min(axis=1) < -tolerance
+    world = np.einsum("cij,ckj->cki", T_world_grasp[:, :3, :3], corners)
+    world += T_world_grasp[:, None, :3, 3]
+    heights = world @ normal + offset
+    if extent is None:
+        return heights.min(axis=1) < -tolerance
+    # Per box: the corners below, and where its edges cross the tolerance's level.
+    world = world.reshape(num, -1, 8, 3)
+    h = heights.reshape(num, -1, 8) + tolerance
+    below = (h < 0) & extent.inside(world[..., :2])
+    a, b = _BOX_EDGES[:, 0], _BOX_EDGES[:, 1]
+    ha, hb = h[..., a], h[..., b]
+    crosses = (ha < 0) != (hb < 0)
+    s = np.where(crosses, ha / np.where(crosses, ha - hb, 1.0), 0.0)
+    cross = world[..., a, :] + s[..., None] * (world[..., b, :] - world[..., a, :])
+    crossing = crosses & extent.inside(cross[..., :2])
+    return below.any(axis=(1, 2)) | crossing.any(axis=(1, 2))
 
 
 def support_plane(plane: Plane | None, estimate: PoseEstimate) -> Plane:
@@ -67,15 +121,21 @@ def support_plane(plane: Plane | None, estimate: PoseEstimate) -> Plane:
 
 
 def as_placed_refusal(
-    templates: GraspTemplates, T_world_obj: np.ndarray, plane: Plane, approach_distance: float
+    templates: GraspTemplates,
+    T_world_obj: np.ndarray,
+    plane: Plane,
+    approach_distance: float,
+    extent: TableExtent | None = None,
 ) -> str:
     """Why no template can grasp the object as it lies at ``T_world_obj`` (4, 4): each one
-    that fits the opening meets the support plane ('' if some template stays clear)."""
+    that fits the opening meets the support plane (within ``extent``, where given) ('' if
+    some template stays clear)."""
     on_table = meets_plane(
         T_world_grasp=T_world_obj @ templates.T_obj_grasp,
         opening=templates.opening,
         approach_distance=approach_distance,
         plane_world=plane,
+        extent=extent,
     )
     if not on_table.all():
         return ""

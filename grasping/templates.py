@@ -219,17 +219,34 @@ def _body_height(shape: ShapePrior) -> float:
     return float(z[np.flatnonzero(widest <= widest.min() + 5e-4)[0]])
 
 
+BOX_OFFSET_STEP = 0.02
+"""Spacing of a box face's off-centre grasps along the face, metres."""
+BOX_OFFSET_PRIOR = 0.8
+"""Prior of an off-centre box grasp (the face's centre one has 1): taken where the centre
+is blocked, e.g. by the table under an object overhanging its edge."""
+
+
 def _box(raw: _Raw, size: np.ndarray) -> None:
+    """Per face (approach along -a) and closing axis c: the grasp at the face's centre and,
+    along the face's third axis b, off-centre ones every ``BOX_OFFSET_STEP`` as far as the
+    fingers stay on the face."""
     axes = "xyz"
     for a in range(3):
         for c in range(3):
             if c == a:
                 continue
+            b = 3 - a - c
             depth = min(TOP_DEPTH, 0.5 * size[a])
             approach, closing = -np.eye(3)[a], np.eye(3)[c]
             origin = (0.5 * size[a] - depth) * np.eye(3)[a]
             R = grasp_rotation(approach=approach, closing=closing)
-            raw.add(make_T(R, origin), size[c], depth, 1.0, f"box_{axes[a]}_across_{axes[c]}")
+            name = f"box_{axes[a]}_across_{axes[c]}"
+            raw.add(make_T(R, origin), size[c], depth, 1.0, name)
+            reach = 0.5 * size[b] - FINGER_HALF_WIDTH - 0.005
+            for offset in np.arange(BOX_OFFSET_STEP, reach + 1e-9, BOX_OFFSET_STEP):
+                for sign in (1.0, -1.0):
+                    shifted = origin + sign * offset * np.eye(3)[b]
+                    raw.add(make_T(R, shifted), size[c], depth, BOX_OFFSET_PRIOR, name)
 
 
 def _raw_templates(shape: ShapePrior, step: float) -> _Raw:
