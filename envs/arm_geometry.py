@@ -31,6 +31,7 @@ from envs.panda import ARM_JOINTS, PANDA_URDF, Panda
 from envs.transforms import T_from_pos_quat_xyzw
 from geometry.rigid import invert
 from grasping.kinematics import single_threaded
+from grasping.support import TableExtent
 
 BASE_LINK = -1
 """PyBullet's index of the base link, ``panda_link0``."""
@@ -232,6 +233,7 @@ class ObservedObstacles:
         table_plane_world: tuple[np.ndarray, float] | None,
         margin: float,
         arm_frames: np.ndarray,
+        table_extent: TableExtent | None = None,
     ) -> None:
         """
         Args:
@@ -244,6 +246,9 @@ class ObservedObstacles:
             arm_frames: (L, 4, 4) shape frames of the arm where it stands (from
                 ``PandaModel.shape_frames``): observed points within ``SELF_FILTER`` of it
                 are the arm itself and are dropped.
+            table_extent: where the table plane holds (its edges); beyond them the arm
+                may go below it (a grasp of an object overhanging the edge). None:
+                everywhere.
         """
         points = np.asarray(points_world, dtype=float)
         if points.size == 0:
@@ -260,6 +265,7 @@ class ObservedObstacles:
                 self.tree = _tree(self.points)
         self.margin = float(margin)
         self._reach = self.margin + SHAPE_MARGIN
+        self.extent = table_extent
         self.plane: tuple[np.ndarray, float] | None = None
         """(unit normal (3,), d): n . x + d is the height above the plane."""
         if table_plane_world is not None:
@@ -285,8 +291,14 @@ class ObservedObstacles:
             R, t = frames[:first, i, :3, :3], frames[:first, i, :3, 3]
             if self.plane is not None:
                 normal, d = self.plane
-                lowest = (hull.vertices @ (normal @ R).T).min(axis=0) + t @ normal + d
-                hits = np.flatnonzero(lowest < self._reach)
+                if self.extent is None:
+                    lowest = (hull.vertices @ (normal @ R).T).min(axis=0) + t @ normal + d
+                    hits = np.flatnonzero(lowest < self._reach)
+                else:
+                    # Only the hull's vertices over the table count (the hulls are small).
+                    world = np.einsum("wij,vj->wvi", R, hull.vertices) + t[:, None]
+                    low = (world @ normal + d < self._reach) & self.extent.inside(world[..., :2])
+                    hits = np.flatnonzero(low.any(axis=1))
                 if len(hits):
                     first, what = int(hits[0]), f"{hull.name} comes within {mm} of the table plane"
                     R, t = R[:first], t[:first]

@@ -36,6 +36,7 @@ from envs.scene import TABLE_TOP_Z, TabletopScene
 
 if TYPE_CHECKING:
     from grasping.planners import GraspPlan, PlanFailure
+    from grasping.support import TableExtent
 
 
 class Outcome(IntEnum):
@@ -204,6 +205,7 @@ def execute_plan(
     table_plane_world: tuple[np.ndarray, float] | None = None,
     target_body: int | None = None,
     config: ExecutionConfig | None = None,
+    table_extent: TableExtent | None = None,
 ) -> ExecutionResult:
     """Run a grasp plan in ``scene`` and judge what the physics made of it.
 
@@ -221,6 +223,8 @@ def execute_plan(
             it was knocked over and to word the reasons. None: the object nearest to the
             grasp point. Any object held counts as a success (``held_body`` says which).
         config: execution and success settings.
+        table_extent: where the table plane holds (its edges, as the planner took them);
+            beyond them the arm may go below it. None: everywhere.
     """
     cfg = config or ExecutionConfig()
     panda = scene.panda
@@ -233,6 +237,7 @@ def execute_plan(
         table_plane_world=table_plane_world,
         margin=cfg.path_margin,
         arm_frames=here,
+        table_extent=table_extent,
     )
     path, approach, blocked = checked_paths(
         scene.panda, plan, obstacles, opening=opening, step=cfg.path_resolution

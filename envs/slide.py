@@ -53,6 +53,7 @@ from envs.scene import TabletopScene
 from geometry.rigid import make_T, rot_z
 from grasping import panda_ik
 from grasping.slide import SlidePlan
+from grasping.support import TableExtent
 
 FINGERTIP_DEPTH = 0.011
 """How far the closed fingertips reach past ``panda_grasptarget`` along the approach,
@@ -198,6 +199,7 @@ def execute_slide(
     obstacle_points_world: np.ndarray,
     table_plane_world: tuple[np.ndarray, float] | None = None,
     config: SlideConfig | None = None,
+    table_extent: TableExtent | None = None,
 ) -> SlideResult:
     """Run a slide in ``scene``; the physics decides where the object goes.
 
@@ -209,6 +211,7 @@ def execute_slide(
         table_plane_world: the estimated support plane (n (3,), d), n . x + d = 0; None:
             only the points count.
         config: slide settings.
+        table_extent: where the table plane holds (None: everywhere).
     """
     cfg = config or SlideConfig()
     if not (cfg.press_force > 0 and cfg.slide_speed > 0 and cfg.max_depth > 0):
@@ -227,6 +230,7 @@ def execute_slide(
         table_plane_world=table_plane_world,
         margin=cfg.path_margin,
         arm_frames=here,
+        table_extent=table_extent,
     )
 
     def blocked(path: np.ndarray) -> str:

@@ -9,6 +9,7 @@ import pytest
 from envs.arm_geometry import BASE_LINK, SELF_FILTER, SHAPE_MARGIN, ObservedObstacles, panda_model
 from envs.panda import HOME_Q, Panda
 from geometry.rigid import make_T, rot_z
+from grasping.support import TableExtent
 
 AABB_MARGIN = 0.004
 """PyBullet grows every link's AABB by this much (the base's, unrotated, shows it)."""
@@ -182,3 +183,33 @@ def test_table_plane_blocks_links_near_it_but_not_the_base(panda: Panda) -> None
         ObservedObstacles(
             np.zeros((0, 3)), table_plane_world=(np.zeros(3), 0.0), margin=0.005, arm_frames=home[0]
         )
+
+
+def test_beyond_the_tables_extent_links_may_go_below_its_plane(panda: Panda) -> None:
+    """The same links below the plane block the path where the table is under them, and
+    not where its extent ends before them (an arm reaching past the table's edge)."""
+    model = panda_model()
+    q = np.array([0.0, 0.6, 0.0, -1.6, 0.0, 2.2, 0.8])
+    frames = model.panda_frames(panda, q[None], finger_width=0.04)
+    low = np.concatenate(
+        [
+            _world(T, h.vertices)
+            for h, T in zip(model.hulls, frames[0])
+            if h.link != BASE_LINK and _world(T, h.vertices)[:, 2].min() < 0.3
+        ]
+    )
+    plane = (np.array([0.0, 0.0, 1.0]), -float(low[:, 2].min()) - 0.05)
+    x, y = low[:, 0], low[:, 1]
+    under = TableExtent(x=(x.min() - 0.1, x.max() + 0.1), y=(y.min() - 0.1, y.max() + 0.1))
+    short = TableExtent(x=(x.min() - 0.5, x.min() - 0.01), y=under.y)
+    for extent, blocked in ((None, True), (under, True), (short, False)):
+        obstacles = ObservedObstacles(
+            np.zeros((0, 3)),
+            table_plane_world=plane,
+            margin=0.005,
+            arm_frames=frames[0],
+            table_extent=extent,
+        )
+        first, what = obstacles.first_collision(frames)
+        assert (first == 0) == blocked, extent
+        assert ("table plane" in what) == blocked
