@@ -29,8 +29,10 @@ and friction 0.4, the heaviest and most slippery the box category draws, dragged
   (``LOST_CONTACT`` after 12-17 cm); at the default 15 N it follows.
 - It follows with a slip: contacts chatter (about one step in eight reads no force while
   the box bounces on the table's penetration recovery), and the box lags the fingertips
-  by 1-3 cm over 42 cm (3-7 %) at 0.05 m/s, by 4-9 cm at 0.1 m/s. The planner asks for
-  more than it needs, and the frame perceived after the slide says where the box is.
+  by 1-3 cm over 42 cm (3-7 %) at 0.05 m/s with its short side along the drag, 4.7 cm
+  (11 %) with its long side along it, pressed 3 cm behind its centre; by 4-9 cm at
+  0.1 m/s. So a slide is planned from the perceived pose, and where it falls short the
+  next frame shows it and a second, shorter stroke finishes it (the test's takes two).
 - The position-controlled arm is stiff: 2 mm of commanded depth past contact presses
   13 N, 3 mm 73 N, 5 mm 193 N; so the depth is regulated on the sensed force.
 - A 42 cm slide takes about 2,300 steps, 1.5-2 s of wall time here.

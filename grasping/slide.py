@@ -11,10 +11,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-OVERHANG = 0.04
+OVERHANG = 0.06
 """How far a flat object must reach past the table's edge for a grasp across its thin side,
-metres: the fingertip pads are about 2 cm deep, and the lower finger's tip must clear the
-edge by as much again (the edge and the object's pose after the slide are estimated)."""
+metres. Measured with the planners (``tests/grasping/test_overhang_grasp.py``): a 20 x 12 x
+3 cm box is planned from 6 cm on, taken along the edge by an off-centre face grasp whose
+6.4 cm wide hand body, below the table's plane, must clear the edge; from outside the
+table, towards it, the side edges lie beyond the arm's reach."""
 
 
 @dataclass(frozen=True)
