@@ -54,14 +54,9 @@ from envs.panda import FINGER_JOINTS
 from envs.scene import TabletopScene
 from geometry.rigid import make_T, rot_z
 from grasping import panda_ik
-from grasping.slide import SlidePlan
+from grasping.slide import DOWN, FINGERTIP_DEPTH, SlidePlan
 from grasping.support import TableExtent
 
-FINGERTIP_DEPTH = 0.011
-"""How far the closed fingertips reach past ``panda_grasptarget`` along the approach,
-metres (measured on the Panda's finger meshes)."""
-_DOWN = np.diag([1.0, -1.0, -1.0])
-"""Grasp frame with its approach (z) straight down."""
 _Q7_STEP = 0.15
 """Largest turn of the seventh joint between two 1 cm waypoints of the drag, rad."""
 
@@ -141,7 +136,7 @@ def _line_joints(
     height and the hand at ``yaw``, each solved near the previous one with the seventh joint
     moving at most ``_Q7_STEP`` (so the arm never jumps branch mid-drag); None where a
     waypoint is out of reach so."""
-    R = _DOWN @ rot_z(yaw)
+    R = DOWN @ rot_z(yaw)
     s = np.linspace(0.0, plan.distance, num)
     tips = plan.contact_world + s[:, None] * plan.direction_world
     targets = tips + np.array([0.0, 0.0, FINGERTIP_DEPTH - depth])
@@ -163,7 +158,7 @@ def _joints(plan: SlidePlan, cfg: SlideConfig, num: int):
     heading = float(np.arctan2(plan.direction_world[1], plan.direction_world[0]))
     best, best_motion = None, np.inf
     for yaw in heading + np.array([0.0, np.pi / 2, np.pi, -np.pi / 2]):
-        R = _DOWN @ rot_z(yaw)
+        R = DOWN @ rot_z(yaw)
         start = plan.contact_world + np.array([0.0, 0.0, FINGERTIP_DEPTH + cfg.approach_height])
         above, ok = panda_ik.solve(make_T(R, start)[None], READY_Q)
         if not ok[0]:
