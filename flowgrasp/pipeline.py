@@ -42,10 +42,12 @@ from envs.sensor import DEFAULT_SENSOR, SensorName, make_depth_model
 from flowgrasp.eval import truth
 from flowgrasp.options import PipelineOptions
 from flowgrasp.perceivers import Found, FoundInstance, make_perception
+from flowgrasp.pre_grasp import PreGrasp, slide_then_grasp
 from grasping.cloud import VoxelIndex
 from grasping.plan_types import GraspPlan, PlanFailure, PlanFailureReason
 from grasping.planners import PLANNERS, make_planner, planner_class
 from grasping.reach import PlannerConfig
+from grasping.support import TableExtent
 from perception.estimator import Classifier, Estimator, PoseEstimate
 from perception.frames.depth_filter import flying_pixels
 from perception.shipped import SHIPPED_CHECKPOINT
@@ -98,6 +100,10 @@ class PipelineConfig(PipelineOptions):
     stop_on_refusal: bool = True
     """Multi-object rounds: stop when no grasp is found (an outcome in ``REFUSALS``), as the
     VGN / GIGA protocol does; otherwise a refusal counts as a failed grasp."""
+    pre_grasp: PreGrasp = "none"
+    """What a pick does with an object the planner refuses as it lies: 'none' (the
+    refusal stands) or 'slide' (``flowgrasp.pre_grasp``: press it towards a table edge,
+    perceive again and plan the grasp with the table's edges known)."""
 
     @classmethod
     def of(cls, options: PipelineOptions, **overrides) -> PipelineConfig:
@@ -116,6 +122,8 @@ class PipelineConfig(PipelineOptions):
         super().__post_init__()  # the shared options' own checks
         # Bad kinds or thresholds fail when the config is made.
         PlannerConfig(grasp_kinds=self.grasp_kinds, min_robustness=self.min_robustness)
+        if self.pre_grasp not in get_args(PreGrasp):
+            raise ValueError(f"unknown pre_grasp {self.pre_grasp!r}; expected 'none' or 'slide'")
         if self.plan_slack < 0:
             raise ValueError(f"plan_slack must be >= 0, got {self.plan_slack}")
         if self.looks < 1 or self.max_failures < 1:
@@ -177,6 +185,8 @@ class Attempt:
     tipped: list[str] = field(default_factory=list)
     """Categories of the other objects this pick knocked over (their up axis tilted past
     ``ExecutionConfig.tipped_angle``; they stay in the scene as they now lie)."""
+    slides: int = 0
+    """Slide strokes this pick took before its grasp (``PipelineConfig.pre_grasp``)."""
 
     @property
     def success(self) -> bool:
@@ -468,7 +478,12 @@ class Pipeline:
         return len(o.points_cam) >= MIN_POINTS
 
     def plan(
-        self, scene: TabletopScene, perceived: Perceived, instance_id: int, rng: np.random.Generator
+        self,
+        scene: TabletopScene,
+        perceived: Perceived,
+        instance_id: int,
+        rng: np.random.Generator,
+        table_extent: TableExtent | None = None,
     ) -> GraspPlan | PlanFailure:
         """Plan a grasp of instance ``instance_id`` from what was perceived: its estimate,
         its own observed points (the shape prior's profile is fitted to them), the observed
@@ -499,6 +514,7 @@ class Pipeline:
             object_points_world=object_points_world,
             table_plane_world=None if plane is None else (plane[:3], float(plane[3])),
             viewpoint_world=T_world_cam[:3, 3],
+            **({} if table_extent is None else {"table_extent": table_extent}),
         )
 
     def execute(
@@ -507,6 +523,7 @@ class Pipeline:
         perceived: Perceived,
         plan: GraspPlan | PlanFailure,
         instance_id: int,
+        table_extent: TableExtent | None = None,
     ) -> ExecutionResult:
         """Run ``plan`` (or report its failure) on instance ``instance_id``: the path is
         checked against the observed points only; the physics judges the outcome."""
@@ -521,6 +538,7 @@ class Pipeline:
             table_plane_world=None if plane is None else (plane[:3], float(plane[3])),
             target_body=perceived.object(instance_id).body_id,
             config=self.config.execution_config(),
+            table_extent=table_extent,
         )
 
     def clear_after(self, scene: TabletopScene, result: ExecutionResult) -> list[str]:
@@ -642,6 +660,21 @@ class Pipeline:
                     break
             if result.outcome != Outcome.PATH_IN_COLLISION:
                 break
+        slides = 0
+        if (
+            refusal is None
+            and self.config.pre_grasp == "slide"
+            and result.outcome == Outcome.NOT_GRASPABLE_AS_PLACED
+        ):
+            result, slides = slide_then_grasp(
+                self,
+                scene,
+                perceived,
+                target,
+                plan,
+                rng=rng,
+                camera_pose=self.camera_pose(seed, index, look),
+            )
         if refusal is not None:
             record = Attempt(seed, index, "", *refusal, looks=look + 1)
             truth.describe_refusal(record, scene, perceived)
@@ -653,6 +686,7 @@ class Pipeline:
         record = _pick_record(perceived.object(target), plan, result, seed=seed, index=index)
         truth.describe_target(record, scene, perceived.object(target))
         record.looks = look + 1
+        record.slides = slides
         record.timing_ms.update(perceived.timing_ms, plan=plan_ms, execute=execute_ms)
         if observer is not None:
             observer.finished(scene, record)

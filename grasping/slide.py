@@ -88,8 +88,11 @@ class SlidePlannerConfig:
     clearance: float = 0.02
     """Observed points of other objects within this of the object's swept footprint block
     the slide, metres."""
-    min_height: float = 0.005
-    """Points lower than this above the table plane are the table, metres."""
+    min_height: float = 0.01
+    """Points lower than this above the table plane are the table, metres (its depth noise
+    reaches 7 mm)."""
+    min_points: int = 30
+    """Fewer observed points than this in the way are stray pixels, not an object."""
 
 
 @dataclass(frozen=True)
@@ -99,6 +102,8 @@ class SlideRefusal:
     detail: str
 
 
+_OWN_EDGE = 0.02
+"""Points this close ahead of the object's leading edge are taken for its own, metres."""
 _READY_Q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
 """The arm raised above the table (IK solves near it), rad."""
 _EDGES = (("+y", 1, 1.0), ("-y", 1, -1.0), ("+x", 0, 1.0), ("-x", 0, -1.0))
@@ -158,7 +163,7 @@ def plan_slide(
         lateral = np.array([-n[1], n[0], 0.0])
         edge = side * (table_extent.x if axis == 0 else table_extent.y)[side > 0]
         along = corners @ n  # (M, 8)
-        lead, trail, centre = along.max(axis=1), along.min(axis=1), T[:, :3, 3] @ n
+        lead, centre = along.max(axis=1), T[:, :3, 3] @ n
         need = float(np.max(edge + cfg.overhang - lead))
         room = float(np.min(edge - cfg.centre_margin - centre))
         if need <= 0:
@@ -181,10 +186,12 @@ def plan_slide(
             continue
         lat = corners @ lateral
         lo, hi = lat.min() - cfg.clearance, lat.max() + cfg.clearance
-        start, end = trail.min() - cfg.clearance, lead.max() + distance + cfg.clearance
+        # Ahead of the object only: what lies beside or under it now is never met (and
+        # its own unsegmented edge pixels are there).
+        start, end = lead.max() + _OWN_EDGE, lead.max() + distance + cfg.clearance
         pa, pl = points @ n, points @ lateral
         blocked = int(np.sum((pl >= lo) & (pl <= hi) & (pa >= start) & (pa <= end)))
-        if blocked:
+        if blocked >= cfg.min_points:
             why.append(f"{name}: {blocked} observed points of other objects in the way")
             continue
         plan = SlidePlan(contact, n, distance)

@@ -61,6 +61,7 @@ LATER_OPTIONS = {
     "colour_noise": "none",
     "camera": "ideal",
     "segmenter": "colour",
+    "pre_grasp": "none",
 }
 """Pipeline options newer than the first records, with the value they had before."""
 

@@ -88,7 +88,8 @@ def test_a_slide_through_another_object_is_not_chosen() -> None:
     estimate = _estimate(0.15)
     # A can standing on the way to the +y edge: only its observed points are known.
     theta = np.linspace(0, 2 * np.pi, 24, endpoint=False)
-    can = np.stack([0.45 + 0.03 * np.cos(theta), 0.45 + 0.03 * np.sin(theta), 0.05 + 0 * theta], 1)
+    ring = np.stack([0.45 + 0.03 * np.cos(theta), 0.45 + 0.03 * np.sin(theta)], 1)
+    can = np.concatenate([np.c_[ring, np.full(24, z)] for z in (0.03, 0.06, 0.09)])
     plan = _plan(estimate, can)
     assert isinstance(plan, SlidePlan), plan
     assert plan.direction_world[1] < -0.99, "the far -y edge instead"
@@ -96,8 +97,10 @@ def test_a_slide_through_another_object_is_not_chosen() -> None:
     both = np.concatenate([can, can * np.array([1.0, -1.0, 1.0])])
     refusal = _plan(estimate, both)
     assert isinstance(refusal, SlideRefusal)
-    assert "+y: 24 observed points of other objects in the way" in refusal.detail
-    assert "-y: 24 observed points" in refusal.detail
+    assert "+y: 72 observed points of other objects in the way" in refusal.detail
+    assert "-y: 72 observed points" in refusal.detail
+    # A few stray points (unsegmented edge pixels, noise) are no object.
+    assert isinstance(_plan(estimate, can[:20]), SlidePlan)
     # The table itself (points on its plane) is no obstacle.
     table = np.stack([np.full(50, 0.45), np.linspace(0.0, 0.6, 50), np.zeros(50)], 1)
     assert isinstance(_plan(estimate, table), SlidePlan)
