@@ -54,7 +54,7 @@ from envs.panda import FINGER_JOINTS
 from envs.scene import TabletopScene
 from geometry.rigid import make_T, rot_z
 from grasping import panda_ik
-from grasping.slide import DOWN, FINGERTIP_DEPTH, SlidePlan
+from grasping.slide import DOWN, FINGERTIP_DEPTH, HAND_YAWS, SlidePlan
 from grasping.support import TableExtent
 
 _Q7_STEP = 0.15
@@ -153,11 +153,11 @@ def _line_joints(
 
 def _joints(plan: SlidePlan, cfg: SlideConfig, num: int):
     """The joints above the contact, along the line at the nominal and the deepest depth,
-    and above the end, for the hand yaw that moves the arm least (None if none reaches it
-    all). The closed fingers are symmetric under a half turn: two yaws, each either way."""
+    and above the end, for the hand yaw (of ``HAND_YAWS``) that moves the arm least (None
+    if none reaches it all)."""
     heading = float(np.arctan2(plan.direction_world[1], plan.direction_world[0]))
     best, best_motion = None, np.inf
-    for yaw in heading + np.array([0.0, np.pi / 2, np.pi, -np.pi / 2]):
+    for yaw in heading + HAND_YAWS:
         R = DOWN @ rot_z(yaw)
         start = plan.contact_world + np.array([0.0, 0.0, FINGERTIP_DEPTH + cfg.approach_height])
         above, ok = panda_ik.solve(make_T(R, start)[None], READY_Q)

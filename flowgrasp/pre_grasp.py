@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
+from envs.camera import look_at
 from envs.execute import ExecutionResult, result_of_failure
 from envs.panda import HOME_Q
 from envs.scene import TABLE_X, TABLE_Y, TabletopScene
@@ -55,7 +56,8 @@ def slide_then_grasp(
     camera_pose: np.ndarray,
 ) -> tuple[ExecutionResult, int]:
     """Slide instance ``target`` of ``perceived`` (refused as it lies with ``refused``) and
-    grasp it from the frame perceived after; returns the result and the strokes taken.
+    grasp it from the frame perceived after (the camera at ``camera_pose``'s position (4,
+    4), turned to where the object should be); returns the result and the strokes taken.
 
     The result's reason starts with what the slides did; a slide that cannot be planned
     leaves the refusal, its reason extended by why."""
@@ -94,7 +96,9 @@ def slide_then_grasp(
         scene.panda.open_gripper()
         scene.panda.reset_joints(HOME_Q)
         scene.settle(check=False)
-        perceived = pipeline.perceive(scene, camera_pose, rng)
+        # The camera turns to where the object should now be (the edge may lie outside
+        # the view the pick began with).
+        perceived = pipeline.perceive(scene, look_at(camera_pose[:3, 3], expected), rng)
         if not perceived.objects:
             notes.append("nothing seen after the slide")
             break

@@ -147,7 +147,7 @@ def plan_slide(
         raise ValueError("plan_slide needs a finite fused pose and a positive (3,) size")
     signs = np.array([[i >> k & 1 for k in range(3)] for i in range(8)]) - 0.5
     corners = np.einsum("mij,kj->mki", T[:, :3, :3], signs * size) + T[:, None, :3, 3]
-    top = float(corners[..., 2].max(axis=1).max())
+    top = float(corners[0, :, 2].max())  # the fused pose's: the press finds the real one
     normal, offset = (
         (np.array([0.0, 0.0, 1.0]), 0.0)
         if table_plane_world is None
@@ -195,8 +195,7 @@ def plan_slide(
             why.append(f"{name}: {blocked} observed points of other objects in the way")
             continue
         plan = SlidePlan(contact, n, distance)
-        ends = np.stack([plan.contact_world, plan.end_world])
-        if not _reachable(ends):
+        if not _reachable(plan):
             why.append(f"{name}: the hand cannot press there straight down")
             continue
         if best is None or distance < best.distance:
@@ -204,12 +203,19 @@ def plan_slide(
     return best if best is not None else SlideRefusal("no slide: " + "; ".join(why))
 
 
-def _reachable(tips_world: np.ndarray) -> bool:
-    """Whether the hand straight down, at one of two yaws, reaches every fingertip point of
-    ``tips_world`` (P, 3)."""
-    for yaw in (0.0, 0.5 * np.pi):
+HAND_YAWS = 0.25 * np.pi * np.arange(8)
+"""Yaws of the hand straight down that a slide may press with (the closed fingertips press
+alike at any), rad, about the drag's heading."""
+
+
+def _reachable(plan: SlidePlan) -> bool:
+    """Whether the hand straight down, at one of ``HAND_YAWS``, reaches six points along the
+    drag, the ends included (the executor solves every centimetre)."""
+    tips = plan.contact_world + np.linspace(0.0, plan.distance, 6)[:, None] * plan.direction_world
+    heading = float(np.arctan2(plan.direction_world[1], plan.direction_world[0]))
+    for yaw in heading + HAND_YAWS:
         R = DOWN @ rot_z(yaw)
-        goals = np.stack([make_T(R, tip + [0.0, 0.0, FINGERTIP_DEPTH]) for tip in tips_world])
+        goals = np.stack([make_T(R, tip + [0.0, 0.0, FINGERTIP_DEPTH]) for tip in tips])
         if panda_ik.solve(goals, _READY_Q)[1].all():
             return True
     return False
