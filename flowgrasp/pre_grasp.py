@@ -6,6 +6,18 @@ and plan the grasp again, the table's edges now known to the planner; at most
 
 The table's extent is the workcell's (the robot knows the table it stands on as it knows
 its own base); everything about the object comes from the frames perceived.
+
+Measured (single boxes, development seeds 1-60, predicted perception, robust planner; the
+same seeds with 'none' and 'slide'): 34 / 60 picked either way. Of the 19 refused as they
+lie, 15 get no slide (14 because no edge can be reached 6 cm past with the centre 2 cm
+inside: the box is too short along the drag or its samples spread), 3 are slid (0.39-0.47
+m, every one still on the table) and then find no reachable grasp (``IK_FAILED``), 1 loses
+contact mid-drag. What stops the grasp after the slide is the workcell: the side edges lie
+0.6 m from the base; from outside the table, towards it, the flange would be beyond the
+arm's 0.855 m; along the edge, every inverse-kinematics branch of a side grasp within 12 cm
+past it (closing vertical or tilted up to 30 deg) puts the forearm (link 5) below the
+table's plane over the table. With the edge at 0.45 m, grasps 3-7 cm past it approached
+at 45 deg from outside have every branch clear.
 """
 
 from __future__ import annotations
