@@ -17,7 +17,8 @@ contact mid-drag. What stops the grasp after the slide is the workcell: the side
 arm's 0.855 m; along the edge, every inverse-kinematics branch of a side grasp within 12 cm
 past it (closing vertical or tilted up to 30 deg) puts the forearm (link 5) below the
 table's plane over the table. With the edge at 0.45 m, grasps 3-7 cm past it approached
-at 45 deg from outside have every branch clear.
+at 45 deg from outside have every branch clear of its plane (their paths and physics
+not yet tried).
 """
 
 from __future__ import annotations
