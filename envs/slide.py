@@ -61,6 +61,11 @@ _Q7_STEP = 0.15
 """Largest turn of the seventh joint between two 1 cm waypoints of the drag, rad."""
 
 
+DRAG_CHECK_LIFT = 0.015
+"""The drag is checked against the observed points with the fingertips this high above
+the planned top, metres."""
+
+
 class SlideOutcome(IntEnum):
     """What became of one slide."""
 
@@ -242,7 +247,9 @@ def execute_slide(
     for name, part in (
         ("path above the contact", path),
         ("descent", interpolate(q_above, nominal[0], step)),
-        ("drag", nominal),
+        # The fingertips touch the object's top on purpose: the drag is checked with
+        # them raised off it (its own unsegmented edge pixels lie there).
+        ("drag", nominal + (nominal - deep) * DRAG_CHECK_LIFT / cfg.max_depth),
         ("lift off", interpolate(nominal[-1], q_off, step)),
     ):
         why = blocked(part)
