@@ -194,8 +194,9 @@ class Attempt:
 
     @property
     def refused(self) -> bool:
-        """Whether nothing moved (no grasp found, unreachable, unknown, ...)."""
-        return self.outcome in REFUSALS
+        """Whether nothing moved (no grasp found, unreachable, unknown, ...): a pick that
+        slid the object and then found no grasp moved it, and counts as tried."""
+        return self.outcome in REFUSALS and self.slides == 0
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -42,6 +42,8 @@ def test_a_refused_flat_box_is_slid_towards_the_edge_and_planned_again(tmp_path)
         # Refused as it lay (no extent), then planned from the new frame with the edges.
         assert planned[0] is None and planned[-1] is not None, (planned, record.reason)
         assert planned[-1].y == TABLE_Y
+        # Whatever came after, the object was moved: the pick is no refusal.
+        assert not record.refused
         if record.outcome != "SUCCESS":
             after = scene.T_world_obj(body)
             assert after[1, 3] - before[1, 3] > 0.3, "towards the nearer (+y) edge"
