@@ -19,6 +19,7 @@ import functools
 import itertools
 import time
 from dataclasses import asdict, dataclass, field, fields
+from typing import get_args
 
 import numpy as np
 import torch
