@@ -127,13 +127,19 @@ FORCE_WINDOW = 4
 
 
 def contact_watch(
-    scene: TabletopScene, *, allow_fingers: bool, min_force: float, target_body: int | None
+    scene: TabletopScene,
+    *,
+    allow_fingers: bool,
+    min_force: float,
+    target_body: int | None,
+    held_body: int | None = None,
 ) -> Watch:
     """A ``Watch`` that reports when the arm's external force exceeds ``min_force``.
 
     The force is the vector sum of the normal forces of the arm's counted contacts with the
     table and the objects (what a real arm's collision reflex estimates from its joint
-    torques). Contacts of the base link with the table (it stands there) and, with
+    torques). Contacts of the base link with the table (it stands there), of any link with
+    ``held_body`` (the object in the hand, which the hand's palm may touch) and, with
     ``allow_fingers``, of the fingers with anything, do not count; points merely within
     PyBullet's contact margin carry no force. The report names the link that bears most.
     """
@@ -151,7 +157,7 @@ def contact_watch(
         heaviest = (0.0, None, None)  # (force, link, body) of the contact bearing most
         for contact in p.getContactPoints(bodyA=panda.body_id, physicsClientId=client):
             body, link, force = contact[2], contact[3], contact[9]
-            if body == panda.body_id or force <= 0.0:
+            if body == panda.body_id or body == held_body or force <= 0.0:
                 continue
             if (link == BASE_LINK and body == scene.table_id) or (
                 allow_fingers and link in FINGER_JOINTS

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from envs.arm_geometry import ObservedObstacles, panda_model
 from envs.execute import ExecutionConfig, lowest_point
 from envs.motion import contact_watch, follow, interpolate
 from envs.scene import TabletopScene
@@ -30,7 +31,14 @@ from grasping.place import PlacePlan, PlaceTarget
 from perception.evaluation.metrics import rotation_error
 from perception.symmetry import Symmetry
 
-__all__ = ["PlaceExecConfig", "PlaceResult", "PlaceVerdict", "execute_place", "judge_place"]
+__all__ = [
+    "PlaceExecConfig",
+    "PlaceResult",
+    "PlaceVerdict",
+    "choose_place",
+    "execute_place",
+    "judge_place",
+]
 
 
 @dataclass(frozen=True)
@@ -76,6 +84,49 @@ class PlaceVerdict:
     on_table: bool
 
 
+def _dense(q_way: np.ndarray, step: float) -> np.ndarray:
+    """(W', 7) the joint path through the waypoints ``q_way`` (W, 7), no joint moving more
+    than ``step`` between two configurations."""
+    pieces = [interpolate(a, b, step)[:-1] for a, b in zip(q_way[:-1], q_way[1:])]
+    return np.concatenate(pieces + [q_way[-1:]])
+
+
+def choose_place(
+    scene: TabletopScene,
+    plans: list[PlacePlan],
+    *,
+    obstacle_points_world: np.ndarray,
+    table_plane_world: tuple[np.ndarray, float] | None,
+    execution: ExecutionConfig | None = None,
+) -> tuple[PlacePlan | None, str]:
+    """The first of ``plans`` whose path above the target and descent keep the arm clear
+    of the observed points and the table plane (``ObservedObstacles``, the margin of the
+    grasp paths), and why the first refused one was refused; (None, why) when every one is.
+    What the robot knows only: the points it saw, the plane it fitted, its own joints."""
+    exe = execution or ExecutionConfig()
+    panda, model = scene.panda, panda_model()
+    width = panda.finger_width()
+    here = model.panda_frames(panda, panda.joint_positions()[None], finger_width=width)[0]
+    obstacles = ObservedObstacles(
+        obstacle_points_world,
+        table_plane_world=table_plane_world,
+        margin=exe.path_margin,
+        arm_frames=here,
+    )
+    first = ""
+    for plan in plans:
+        path = interpolate(panda.joint_positions(), plan.q_preplace, exe.path_resolution)
+        descent = _dense(plan.q_descent, exe.path_resolution)
+        for name, q in (("the way above the target", path), ("the descent", descent)):
+            _, hit = obstacles.first_collision(model.panda_frames(panda, q, finger_width=width))
+            if hit:
+                first = first or f"{name}: {hit}"
+                break
+        else:
+            return plan, ""
+    return None, f"every way down ({len(plans)}) is blocked; the first: {first}"
+
+
 def execute_place(
     scene: TabletopScene,
     plan: PlacePlan,
@@ -91,7 +142,11 @@ def execute_place(
     exe = execution or ExecutionConfig()
     panda = scene.panda
     watch = functools.partial(
-        contact_watch, scene, min_force=exe.contact_force, target_body=held_body
+        contact_watch,
+        scene,
+        min_force=exe.contact_force,
+        target_body=held_body,
+        held_body=held_body,
     )
     path = interpolate(panda.joint_positions(), plan.q_preplace, exe.path_resolution)
     duration = float(np.abs(np.diff(path, axis=0)).sum(axis=0).max()) / exe.joint_speed
@@ -116,13 +171,7 @@ def execute_place(
                 return f"contact ({change:.1f} N at the wrist)"
         return arm()
 
-    descent = np.concatenate(
-        [
-            interpolate(a, b, exe.path_resolution)[:-1]
-            for a, b in zip(plan.q_descent[:-1], plan.q_descent[1:])
-        ]
-        + [plan.q_descent[-1:]]
-    )
+    descent = _dense(plan.q_descent, exe.path_resolution)
     more, hit = follow(panda, descent, cfg.descent_time, watch=guard)
     steps += more
     if hit and not landed["contact"]:

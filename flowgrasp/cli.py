@@ -56,6 +56,11 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     ),
     "bench": ("flowgrasp.bench", "BenchConfig", "Latency of the estimator and the planner."),
     "pick": ("flowgrasp.pick", "PickConfig", "One seeded pick: observe, estimate, plan, execute."),
+    "place": (
+        "flowgrasp.place",
+        "PlaceTaskConfig",
+        "Pick one object and set it down upright at a target.",
+    ),
     "estimate": (
         "flowgrasp.estimate",
         "EstimateConfig",

@@ -628,11 +628,13 @@ class Pipeline:
         index: int,
         rng: np.random.Generator,
         observer=None,
+        keep_held: bool = False,
     ) -> Attempt:
         """Observe, find and estimate every object, plan the most robust pick, execute it.
         When no object can be planned for, or every plan's path is refused before moving,
         look again from another viewpoint (up to ``config.looks`` views) before the attempt
-        is given up as a refusal."""
+        is given up as a refusal. ``keep_held``: a pick that holds its object ends with the
+        arm at the lift still holding it (a place follows), not cleared away."""
         last = self.config.looks - 1
         up_before = truth.up_axes(scene)
         for look in range(self.config.looks):
@@ -692,7 +694,10 @@ class Pipeline:
         record.timing_ms.update(perceived.timing_ms, plan=plan_ms, execute=execute_ms)
         if observer is not None:
             observer.finished(scene, record)
-        record.knocked_off = self.clear_after(scene, result)
+        if keep_held and result.outcome == Outcome.SUCCESS:
+            record.knocked_off = self._remove_off_table(scene)
+        else:
+            record.knocked_off = self.clear_after(scene, result)
         record.tipped = truth.tipped_others(scene, up_before, perceived.object(target).body_id)
         return record
 

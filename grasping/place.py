@@ -9,7 +9,8 @@ the task asks for one, the yaw of the object's canonical x axis (a mug's handle,
 long side); a yaw the object's symmetry makes equivalent (a box turned half a turn), or any
 yaw when none is asked for, is as good, so the planner tries several and keeps the first
 the arm reaches (one batched IK solve, ``PandaKinematics.solve_grasps``: pre-place above the
-target, the straight descent, the retreat back up).
+target, the straight descent, the retreat back up), and returns the reachable ones for the
+executor to check against what it observed.
 
 The estimate's samples say how sure the placement is: under sample ``s`` the object is in
 the hand at ``inv(T_world_grasp) @ T_s`` and would land at ``T_target @ inv(T_fused) @ T_s``;
@@ -79,6 +80,9 @@ class PlaceConfig:
     size estimated too large still reaches the table (the contact stop ends it)."""
     yaws: int = 16
     """Yaws tried when the target leaves the yaw free."""
+    keep: int = 8
+    """Reachable ways down returned, nearest the current joints first (the executor takes
+    the first whose path is clear)."""
 
 
 @dataclass(frozen=True)
@@ -172,9 +176,11 @@ def plan_place(
     rng: np.random.Generator,
     table_z: float,
     config: PlaceConfig | None = None,
-) -> PlacePlan | PlanFailure:
-    """The hand's way down to set the object of ``estimate_world`` (a 'world' estimate),
-    held by ``grasp``, at ``target`` on the table top at height ``table_z``.
+) -> list[PlacePlan] | PlanFailure:
+    """The hand's ways down to set the object of ``estimate_world`` (a 'world' estimate),
+    held by ``grasp``, at ``target`` on the table top at height ``table_z``: up to
+    ``config.keep`` reachable ones (equivalent target orientations), nearest the current
+    joints first.
 
     ``q_current``: (7,) joints now (the lift); ``rng`` seeds the IK's seed perturbations.
     A ``PlanFailure`` (IK_FAILED) when no equivalent target pose is reachable.
@@ -209,15 +215,18 @@ def plan_place(
         )
     ok = np.flatnonzero(ik.ok)
     cost = np.linalg.norm(ik.q_pregrasp[ok] - np.asarray(q_current), axis=1)
-    k = int(ok[np.argmin(cost)])
-    return PlacePlan(
-        T_world_target=goals[k],
-        T_grasp_obj=T_grasp_obj,
-        T_world_place=T_low[k],
-        q_preplace=ik.q_pregrasp[k],
-        q_descent=ik.q_approach[k],
-        q_retreat=ik.q_lift[k],
-        release_opening=float(grasp.opening),
-        confidence=_confidence(estimate_world, goals[k], target),
-        timing_ms={**timing, "total": 1e3 * (time.perf_counter() - tick)},
-    )
+    timing["total"] = 1e3 * (time.perf_counter() - tick)
+    return [
+        PlacePlan(
+            T_world_target=goals[k],
+            T_grasp_obj=T_grasp_obj,
+            T_world_place=T_low[k],
+            q_preplace=ik.q_pregrasp[k],
+            q_descent=ik.q_approach[k],
+            q_retreat=ik.q_lift[k],
+            release_opening=float(grasp.opening),
+            confidence=_confidence(estimate_world, goals[k], target),
+            timing_ms=timing,
+        )
+        for k in ok[np.argsort(cost, kind="stable")][: cfg.keep]
+    ]

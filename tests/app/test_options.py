@@ -61,6 +61,7 @@ def _command_configs():
     from flowgrasp.eval.soak import SoakConfig
     from flowgrasp.pick import PickConfig
     from flowgrasp.pipeline import PipelineConfig
+    from flowgrasp.place import PlaceTaskConfig
     from flowgrasp.view.config import ViewConfig
 
     return (
@@ -70,6 +71,7 @@ def _command_configs():
         EvalPoseConfig,
         PickConfig,
         PipelineConfig,
+        PlaceTaskConfig,
         SoakConfig,
         ViewConfig,
     )

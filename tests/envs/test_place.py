@@ -11,7 +11,7 @@ import pytest
 from execute_helpers import TABLE_PLANE, oracle_plan, single_scene
 
 from envs.execute import Outcome, execute_plan
-from envs.place import execute_place, judge_place
+from envs.place import choose_place, execute_place, judge_place
 from envs.scene import TABLE_TOP_Z
 from envs.transforms import pos_quat_xyzw_from_T
 from geometry.rigid import invert, make_T, rot_x, rot_z
@@ -57,7 +57,7 @@ def test_a_held_object_is_set_down_where_the_target_asks(
     scene, obj, estimate, grasp, rng = _pick(category, seed, cache_dir, kinematics)
     x, y = scene.T_world_obj(obj.body_id)[:2, 3]
     target = PlaceTarget(xy=(x - 0.05, y + (0.15 if y < 0 else -0.15)), yaw=yaw)
-    plan = plan_place(
+    plans = plan_place(
         estimate,
         grasp,
         target,
@@ -66,8 +66,12 @@ def test_a_held_object_is_set_down_where_the_target_asks(
         rng=rng,
         table_z=TABLE_TOP_Z,
     )
-    assert isinstance(plan, PlacePlan), plan
-    assert plan.confidence == 1.0  # one sample, the truth: it lands where it aims
+    assert isinstance(plans, list) and plans, plans
+    assert all(isinstance(p, PlacePlan) and p.confidence == 1.0 for p in plans)  # the truth
+    plan, blocked = choose_place(
+        scene, plans, obstacle_points_world=np.zeros((0, 3)), table_plane_world=TABLE_PLANE
+    )
+    assert plan is not None, blocked
     result = execute_place(scene, plan, held_body=obj.body_id)
     assert result.placed and result.contact, result.reason  # stopped by the wrist sensor
     verdict = judge_place(scene, obj.body_id, target, obj.symmetry)
@@ -129,3 +133,25 @@ def test_a_place_target_refuses_what_is_no_place():
         PlaceTarget(xy=(0.5, 0.0), yaw=float("inf"))
     with pytest.raises(ValueError, match="tolerances must be positive"):
         PlaceTarget(xy=(0.5, 0.0), tolerance_m=0.0)
+
+
+def test_a_way_down_through_the_table_is_refused_before_anything_moves(cache_dir, kinematics):
+    scene, obj, estimate, grasp, rng = _pick("can", 3, cache_dir, kinematics)
+    x, y = scene.T_world_obj(obj.body_id)[:2, 3]
+    plans = plan_place(
+        estimate,
+        grasp,
+        PlaceTarget(xy=(x - 0.05, y + 0.15)),
+        kinematics=kinematics,
+        q_current=scene.panda.joint_positions(),
+        rng=rng,
+        table_z=TABLE_TOP_Z,
+    )
+    # The table believed 20 cm higher: every way down meets it.
+    high = (TABLE_PLANE[0], TABLE_PLANE[1] - 0.2)
+    before = scene.panda.joint_positions()
+    plan, blocked = choose_place(
+        scene, plans, obstacle_points_world=np.zeros((0, 3)), table_plane_world=high
+    )
+    assert plan is None and "is blocked" in blocked, blocked
+    np.testing.assert_array_equal(scene.panda.joint_positions(), before)

@@ -1,0 +1,221 @@
+"""`flowgrasp place`: pick one object and set it down upright at a target on the table.
+
+The pick is the pipeline's (``Pipeline.attempt``: perceive, estimate, plan, execute). Once
+it holds its object, the place is planned from what the robot knows, never the simulator's
+truth: the in-hand pose from the same pose estimate the grasp was planned with, the table's
+height from the perceived table plane (``grasping.place.plan_place``); the arm sets the
+object down in a guarded descent (``envs.place.execute_place``). The simulator's truth
+judges the result afterwards (``envs.place.judge_place``), as the evaluations do.
+
+The target: ``--x`` / ``--y`` on the table (default: drawn from the seed, away from where
+the object stood) and ``--yaw-deg``, the yaw of the object's canonical x axis (a mug's
+handle, a box's long side); by default drawn from the seed for mugs and boxes, left free
+for the others. Exits 0 whenever it ran (the outcome is reported, not an exit code).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from flowgrasp.options import PipelineOptions, check_output_file, check_seed
+from flowgrasp.pipeline import Attempt, Perceived, Pipeline, PipelineConfig
+
+__all__ = ["PlaceTaskConfig", "place_target", "run"]
+
+YAW_CATEGORIES = ("mug", "box")
+"""Categories whose yaw the default target fixes (a handle, a long side)."""
+TARGET_X = (0.35, 0.65)
+TARGET_Y = (-0.35, 0.35)
+"""Where default targets are drawn (world metres: the arm's comfortable reach)."""
+MIN_MOVE = 0.12
+"""A default target lies at least this far from where the object stood, metres."""
+
+
+@dataclass(frozen=True)
+class PlaceTaskConfig(PipelineOptions):
+    """Options of `flowgrasp place` (the pipeline's, ``flowgrasp.options.PipelineOptions``,
+    and these)."""
+
+    seed: int = 0
+    """Scene seed: the object, its pose, the camera and the default target."""
+    category: str | None = None
+    """Category of the object (default: any, drawn from the seed)."""
+    x: float | None = None
+    """Target position on the table, world x, metres (with --y; default: from the seed)."""
+    y: float | None = None
+    """Target position on the table, world y, metres."""
+    yaw_deg: float | None = None
+    """Yaw of the object's canonical x axis at the target, degrees (default: drawn from the
+    seed for mugs and boxes, any yaw for the others)."""
+    any_yaw: bool = False
+    """Leave the yaw free whatever the category (upright at the position is enough)."""
+    json: Path | None = None
+    """Also write the pick and the place as JSON to this file."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_seed(self.seed)
+        if (self.x is None) != (self.y is None):
+            raise ValueError("give the target as --x and --y together (or neither)")
+        for name in ("x", "y", "yaw_deg"):
+            value = getattr(self, name)
+            if value is not None and not math.isfinite(float(value)):
+                raise ValueError(f"--{name.replace('_', '-')} must be a finite number, got {value}")
+        if self.yaw_deg is not None and self.any_yaw:
+            raise ValueError("--yaw-deg fixes the yaw and --any-yaw frees it: give one")
+        if self.category is not None:
+            from envs.categories import get_category
+
+            get_category(self.category)
+        check_output_file(self.json, flag="--json")
+        PipelineConfig.of(self)  # the pipeline's own checks
+
+
+def place_target(cfg: PlaceTaskConfig, category: str, xy_start: np.ndarray):
+    """The ``grasping.place.PlaceTarget`` of ``cfg`` for an object of ``category`` that
+    stood at ``xy_start`` ((2,) metres; the robot's estimate of it)."""
+    from grasping.place import PlaceTarget
+
+    rng = np.random.default_rng([cfg.seed, 17])
+    if cfg.x is None:
+        for _ in range(100):
+            xy = np.array([rng.uniform(*TARGET_X), rng.uniform(*TARGET_Y)])
+            if np.linalg.norm(xy - xy_start) >= MIN_MOVE:
+                break
+    else:
+        xy = np.array([cfg.x, cfg.y])
+    yaw = None
+    if cfg.yaw_deg is not None:
+        yaw = math.radians(cfg.yaw_deg)
+    elif not cfg.any_yaw and category in YAW_CATEGORIES:
+        yaw = float(rng.uniform(-math.pi, math.pi))
+    return PlaceTarget(xy=(float(xy[0]), float(xy[1])), yaw=yaw)
+
+
+class _Last:
+    """Keeps what the pick's last plan was made from (the pipeline's observer hooks)."""
+
+    def __init__(self) -> None:
+        self.frame: Perceived | None = None
+        self.target: int | None = None
+        self.plan = None
+
+    def perceived(self, scene, perceived) -> None:
+        self.frame = perceived
+
+    def planned(self, scene, perceived, target, plan) -> None:
+        self.frame, self.target, self.plan = perceived, target, plan
+
+    def finished(self, scene, record) -> None:
+        pass
+
+
+def place_after_pick(pipeline: Pipeline, scene, last: _Last, cfg: PlaceTaskConfig, rng):
+    """Plan and run the place of the object the pick holds; returns (target, the plan,
+    the execution's result), or (target, why there is no plan: a ``PlanFailure`` or the
+    path check's reason, None)."""
+    from envs.place import choose_place, execute_place
+    from flowgrasp.eval import truth
+    from grasping.place import plan_place
+    from grasping.plan_types import PlanFailure
+
+    perceived, target_id, grasp = last.frame, last.target, last.plan
+    obj = perceived.object(target_id)
+    if pipeline.config.planner == "oracle":  # the explicit oracle plans from the truth
+        estimate_world = truth.true_world_estimate(scene, obj.body_id)
+    else:
+        estimate_world = obj.estimate.transformed(perceived.T_world_cam)
+    target = place_target(cfg, estimate_world.category, estimate_world.T_world_obj[:2, 3])
+    plane = perceived.found.plane_world
+    if plane is None:
+        table_z = float(estimate_world.T_world_obj[2, 3] - 0.5 * estimate_world.size[2])
+    else:  # the perceived table's height under the target
+        n, d = plane[:3], float(plane[3])
+        table_z = -(d + n[0] * target.xy[0] + n[1] * target.xy[1]) / n[2]
+    plans = plan_place(
+        estimate_world,
+        grasp,
+        target,
+        kinematics=pipeline.planner.kinematics,
+        q_current=scene.panda.joint_positions(),
+        rng=rng,
+        table_z=table_z,
+    )
+    if isinstance(plans, PlanFailure):
+        return target, plans, None
+    plane_world = None if plane is None else (plane[:3], float(plane[3]))
+    execution = pipeline.config.execution_config()
+    plan, blocked = choose_place(
+        scene,
+        plans,
+        obstacle_points_world=perceived.obstacle_points(target_id),
+        table_plane_world=plane_world,
+        execution=execution,
+    )
+    if plan is None:
+        return target, blocked, None
+    return target, plan, execute_place(scene, plan, held_body=obj.body_id, execution=execution)
+
+
+def run(cfg: PlaceTaskConfig) -> int:
+    from envs.place import judge_place
+    from flowgrasp.pick import format_attempt
+
+    pipeline = Pipeline(PipelineConfig.of(cfg))
+    _ = pipeline.estimator, pipeline.perception
+    scene = pipeline.new_scene(cfg.seed, kind="single", num_objects=1, category=cfg.category)
+    print(
+        f"flowgrasp place: seed {cfg.seed}, perception {cfg.perception}, estimator "
+        f"{cfg.estimator}, planner {cfg.planner}, {cfg.num_candidates} candidates"
+    )
+    last = _Last()
+    rng = np.random.default_rng([cfg.seed, 13, 0])
+    record: Attempt = pipeline.attempt(
+        scene, seed=cfg.seed, index=0, rng=rng, observer=last, keep_held=True
+    )
+    print(format_attempt(record), flush=True)
+    out = {"seed": cfg.seed, "pick": record.to_dict(), "place": None}
+    if not record.success or last.plan is None:
+        print("place: not tried (the pick did not hold its object)")
+    else:
+        target, plan, result = place_after_pick(pipeline, scene, last, cfg, rng)
+        yaw = "any yaw" if target.yaw is None else f"yaw {math.degrees(target.yaw):.0f} deg"
+        where = f"({target.xy[0]:.3f}, {target.xy[1]:.3f}) m, {yaw}"
+        if result is None:
+            why = plan if isinstance(plan, str) else plan.detail
+            print(f"place at {where}: NO_PLACE_PLAN ({why})")
+            out["place"] = {
+                "target": {"xy": list(target.xy), "yaw": target.yaw},
+                "outcome": "NO_PLACE_PLAN",
+                "reason": why,
+            }
+        else:
+            body = last.frame.object(last.target).body_id
+            verdict = judge_place(scene, body, target, scene.object(body).symmetry)
+            # An arm stopped by a collision set nothing down, wherever the object is.
+            outcome = (
+                "COLLISION" if not result.placed else "PLACED" if verdict.success else "MISPLACED"
+            )
+            print(
+                f"place at {where}: {outcome} | {result.reason} | {verdict.reason} | "
+                f"samples agreeing {plan.confidence:.2f}"
+            )
+            out["place"] = {
+                "target": {"xy": list(target.xy), "yaw": target.yaw},
+                "outcome": outcome,
+                "reason": result.reason,
+                "verdict": verdict.reason,
+                "distance_m": verdict.distance_m,
+                "angle_deg": verdict.angle_deg,
+                "confidence": plan.confidence,
+                "contact": result.contact,
+            }
+    if cfg.json is not None:
+        cfg.json.parent.mkdir(parents=True, exist_ok=True)
+        cfg.json.write_text(json.dumps(out, indent=2))
+    return 0

@@ -1,0 +1,48 @@
+"""`flowgrasp place`: a pick, then the object set down upright at a target, planned from
+what the robot perceived and judged against the truth afterwards."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from flowgrasp.place import PlaceTaskConfig, place_target, run
+
+
+def test_a_seeded_place_sets_the_object_down_where_asked(tmp_path):
+    out = tmp_path / "place.json"
+    assert run(PlaceTaskConfig(seed=9, json=out)) == 0
+    result = json.loads(out.read_text())
+    assert result["pick"]["outcome"] == "SUCCESS", result["pick"]
+    place = result["place"]
+    assert place["outcome"] == "PLACED", place
+    assert place["distance_m"] <= 0.02 and place["angle_deg"] <= 10.0
+    assert place["contact"]  # the guarded descent stopped on the wrist sensor
+
+
+def test_the_default_target_moves_the_object_and_fixes_the_yaw_that_matters():
+    cfg = PlaceTaskConfig(seed=4)
+    start = np.array([0.5, 0.0])
+    mug, can = place_target(cfg, "mug", start), place_target(cfg, "can", start)
+    assert np.linalg.norm(np.array(mug.xy) - start) >= 0.12
+    assert mug.yaw is not None and can.yaw is None
+    assert place_target(PlaceTaskConfig(seed=4, any_yaw=True), "mug", start).yaw is None
+    given = place_target(PlaceTaskConfig(seed=4, x=0.4, y=-0.2, yaw_deg=90.0), "can", start)
+    assert given.xy == (0.4, -0.2) and given.yaw == pytest.approx(math.pi / 2)
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"x": 0.4}, "--x and --y together"),
+        ({"x": 0.4, "y": float("nan")}, "--y must be a finite number"),
+        ({"yaw_deg": 10.0, "any_yaw": True}, "give one"),
+        ({"category": "teapot"}, "teapot"),
+    ],
+)
+def test_a_target_that_is_no_target_is_one_clear_error(options, message):
+    with pytest.raises(ValueError, match=message):
+        PlaceTaskConfig(**options)
