@@ -38,6 +38,11 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
         "TrainBoundaryConfig",
         "Train the network that finds boundaries between touching objects.",
     ),
+    "train-centres": (
+        "flowgrasp.train_centres",
+        "TrainCentresConfig",
+        "Train the network that votes for each object pixel's object centre.",
+    ),
     "eval-pose": ("flowgrasp.eval.eval_pose", "EvalPoseConfig", "Pose metrics on a test set."),
     "eval-perception": (
         "flowgrasp.eval.eval_perception",

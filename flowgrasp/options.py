@@ -62,7 +62,7 @@ EstimatorName = Literal["rfm", "icp", "oracle", "none"]
 baseline), 'oracle' (true poses) or 'none' (no pose estimator)."""
 CameraName = Literal["ideal", "realistic"]
 """``envs.appearance.CameraName``, spelled out so the options load no simulation code."""
-SegmenterName = Literal["colour", "creases", "boundary"]
+SegmenterName = Literal["colour", "creases", "boundary", "votes"]
 """``perception.frames.segmentation.Grouping``, spelled out likewise."""
 CONTACT_FORCE = 20.0
 """``envs.execute.ExecutionConfig.contact_force``, N, spelled out likewise."""
@@ -182,8 +182,10 @@ class FrameOptions(ModelOptions):
     segmenter: SegmenterName = "creases"
     """How a frame is segmented (``perception.frames.segmentation``): 'creases' (surfaces cut
     at concave creases, colour a soft cue: printed objects, a camera's colour), 'boundary'
-    (the creases away from the boundaries a small network sees between touching objects)
-    or 'colour' (links cut at colour jumps: flat-coloured renders)."""
+    (the creases away from the boundaries a small network sees between touching objects),
+    'votes' (the creases' groups split and merged by a small network's votes for each
+    pixel's object centre) or 'colour' (links cut at colour jumps: flat-coloured
+    renders)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -109,6 +109,8 @@ def pipeline_fingerprint(pipeline: PipelineConfig, checkpoint_sha256: str | None
         )
     if pipeline.perception == "predicted" and pipeline.segmenter == "boundary":
         options["boundary_sha256"] = fingerprint.boundary_sha256()
+    if pipeline.perception == "predicted" and pipeline.segmenter == "votes":
+        options["centres_sha256"] = fingerprint.centres_sha256()
     return {
         **options,
         "checkpoint_sha256": checkpoint_sha256 if learned else None,

@@ -114,8 +114,9 @@ def run_fingerprint(cfg: EvalPerceptionConfig) -> dict:
         "num_candidates": cfg.num_candidates,
         "checkpoint_sha256": fingerprint.checkpoint_sha256(cfg.checkpoint),
         "category_head_sha256": fingerprint.category_head_sha256(cfg.checkpoint),
-        # Every frame is segmented by every grouping, the boundary network's among them.
+        # Every frame is segmented by every grouping, the learned ones among them.
         "boundary_sha256": fingerprint.boundary_sha256(),
+        "centres_sha256": fingerprint.centres_sha256(),
         "depth_noise": True,
         "sensor": sensor_fingerprint(PipelineConfig().sensor),
         "min_pixels": MIN_PIXELS,

@@ -60,6 +60,14 @@ def boundary_sha256() -> str:
     return sha256_of_files(SHIPPED_BOUNDARY, SHIPPED_BOUNDARY.with_suffix(".json"))
 
 
+def centres_sha256() -> str:
+    """Content hash of the shipped centre-vote network (weights and settings), which
+    decides the 'votes' grouping's masks."""
+    from perception.frames.centres import SHIPPED_CENTRES
+
+    return sha256_of_files(SHIPPED_CENTRES, SHIPPED_CENTRES.with_suffix(".json"))
+
+
 def digest(fingerprint: dict) -> str:
     """Short hex digest of a fingerprint (keys sorted, so the order of settings is moot)."""
     text = json.dumps(fingerprint, sort_keys=True, separators=(",", ":"))

@@ -34,8 +34,8 @@ from perception.frames.regions import (
     merge_fragments,
 )
 
-Grouping = Literal["colour", "creases", "boundary"]
-GROUPINGS: tuple[str, ...] = ("colour", "creases", "boundary")
+Grouping = Literal["colour", "creases", "boundary", "votes"]
+GROUPINGS: tuple[str, ...] = ("colour", "creases", "boundary", "votes")
 
 
 @dataclass(frozen=True)
@@ -86,7 +86,9 @@ class SegmentationConfig:
     (surface patches joined unless a concave crease separates them, colour a soft cue:
     ``creases.crease_components``), or 'boundary' (the creases' grouping of the pixels
     away from the boundaries a network predicts between touching objects, grown back into
-    them: ``perception.frames.boundary``)."""
+    them: ``perception.frames.boundary``), or 'votes' (the creases' groups, then split where a
+    network's votes for each pixel's object centre gather in two places, and merged where
+    neighbouring groups' votes meet: ``perception.frames.centres``)."""
     boundary_model: str = ""
     """'boundary': the network's weights; '' for the shipped one
     (``boundary.SHIPPED_BOUNDARY``)."""
@@ -97,6 +99,21 @@ class SegmentationConfig:
     """'boundary': ... a neighbour at most this close in 3D, metres ..."""
     boundary_passes: int = 8
     """'boundary': ... up to this many pixels deep (the band is 2 x 4 pixels wide)."""
+    centres_model: str = ""
+    """'votes': the centre-vote network's weights; '' for the shipped one
+    (``centres.SHIPPED_CENTRES``)."""
+    vote_split_distance: float = 0.04
+    """'votes': a group whose votes gather in two places further apart than this, metres,
+    ..."""
+    vote_split_ratio: float = 2.0
+    """... and this many times the votes' median distance to their place ..."""
+    vote_split_share: float = 0.15
+    """... each place with at least this share of the group's pixels ..."""
+    vote_split_valley: float = 0.1
+    """... and fewer than this share of its votes in the middle 40% between the two places
+    (one object's votes smeared along it fill that middle), is split in two."""
+    vote_merge_distance: float = 0.03
+    """'votes': neighbouring groups whose median votes lie this close, metres, merge."""
     boundary_keep_apart: bool = False
     """'boundary': pieces that meet in the band are never merged later, but for fragments
     (``crease_fragment``). Merges fewer touching pairs and splits more objects at their own
@@ -278,7 +295,7 @@ def segment(
         labels, apart, never = _boundary_components(
             color, xyz, chroma, tolerance, above, base, tall, K, cfg
         )
-    elif cfg.grouping == "creases":
+    elif cfg.grouping in ("creases", "votes"):
         labels, apart = crease_components(xyz, chroma, tolerance, above, base, tall, K[0, 0], cfg)
     else:
         labels = label_components(xyz, chroma, tolerance, above, base, tall, K[0, 0], cfg)
@@ -286,7 +303,7 @@ def segment(
         labels, ~valid & ~ignore, chroma, tolerance, cfg.colour_jump, cfg.fill_passes
     )
     t2 = time.perf_counter()
-    geometric = cfg.grouping in ("creases", "boundary")
+    geometric = cfg.grouping in ("creases", "boundary", "votes")
     # Pieces merge into bigger ones in one pass; a piece only a merged one borders (a
     # bottle's cap on its neck, the neck on the body) needs another.
     for _ in range(3 if geometric else 1):
@@ -299,6 +316,8 @@ def segment(
         labels = merged
         if int(labels.max()) == count:
             break
+    if cfg.grouping == "votes":
+        labels = _vote_refine(color, xyz, valid, labels, above | base, cfg)
     timing["components"] = 1e3 * (t2 - t1)
     timing["merge"] = 1e3 * (time.perf_counter() - t2)
     instances = []
@@ -332,6 +351,32 @@ def _boundary_components(color, xyz, chroma, tolerance, above, base, tall, K, cf
     )
     labels = grow_into(labels, band, xyz, cfg.boundary_grow, cfg.boundary_passes)
     return labels, apart, _meeting_in(labels, band) if cfg.boundary_keep_apart else set()
+
+
+def _vote_refine(color, xyz, valid, labels, candidate, cfg):
+    """'votes' grouping: the groups split and merged by the centre votes."""
+    from perception.frames.centres import refine
+
+    votes = _centre_model(cfg.centres_model).votes(color, xyz, candidate | (labels > 0))
+    return refine(
+        labels,
+        votes,
+        valid,
+        split_distance=cfg.vote_split_distance,
+        split_ratio=cfg.vote_split_ratio,
+        split_share=cfg.vote_split_share,
+        split_valley=cfg.vote_split_valley,
+        merge_distance=cfg.vote_merge_distance,
+        min_pixels=cfg.min_pixels,
+    )
+
+
+@functools.cache
+def _centre_model(path: str):
+    """The centre-vote network of ``path`` ('' = the shipped one), loaded once."""
+    from perception.frames.centres import SHIPPED_CENTRES, CentreModel
+
+    return CentreModel.load(path or SHIPPED_CENTRES)
 
 
 def _meeting_in(labels: np.ndarray, band: np.ndarray) -> set[tuple[int, int]]:

@@ -1041,6 +1041,33 @@ TRAIN_BOUNDARY = _prefixed(
     ],
 )
 
+TRAIN_CENTRES = _prefixed(
+    "train-centres",
+    [
+        Cell(
+            "no-steps",
+            "--steps 0",
+            ONE_LINE,
+            "steps, batch >= 1, crop >= 16 and frames >= 2 are required",
+            _c("train-centres --steps 0"),
+        ),
+        Cell(
+            "frames-not-frames",
+            "a --frames-path that holds something else (refused before training)",
+            ONE_LINE,
+            "is not a file of boundary frames",
+            _c("train-centres --frames-path {tmp}/f.npz", {"f.npz": "not frames"}),
+        ),
+        Cell(
+            "out-directory",
+            "an --out that is a directory",
+            ONE_LINE,
+            "is a directory; name the weights file",
+            _c("train-centres --out {tmp}"),
+        ),
+    ],
+)
+
 PERCEPTION = _prefixed(
     "perception",
     [
@@ -1217,6 +1244,7 @@ MATRIX = [
     ("flowgrasp eval-perception", "test_cli", EVAL_PERCEPTION),
     ("flowgrasp train-category", "test_cli", TRAIN_CATEGORY),
     ("flowgrasp train-boundary", "test_cli", TRAIN_BOUNDARY),
+    ("flowgrasp train-centres", "test_cli", TRAIN_CENTRES),
     ("--perception (pick, eval-grasp)", "test_cli", PERCEPTION),
     ("--object-set FILE (pick, eval-grasp, eval-pose, view, datagen)", "test_cli", OBJECT_SET),
     ("the installed flowgrasp executable", "test_executable", EXECUTABLE),

@@ -38,7 +38,7 @@ def test_both_perceptions_are_scored_on_the_same_frames(report):
     assert "predicted minus oracle" in table and "precision / recall" in table
     # Both segmenters on the same frames; the predicted column's own is the crease one.
     by = rep["segmentation_by"]
-    assert set(by) == {"colour", "creases", "boundary"}
+    assert set(by) == {"colour", "creases", "boundary", "votes"}
     assert by["creases"]["precision"] == seg["precision"]
     assert by["creases"]["recall"] == seg["recall"]
     assert "segmenter colour" in table and by["colour"]["median_ms"] > 0
@@ -63,9 +63,10 @@ def test_on_the_realistic_camera_the_creases_hold_where_colour_links_break(tmp_p
     records = out.with_suffix(".records.jsonl").read_text().splitlines()
     stamp = json.loads(records[0])["fingerprint"]
     assert stamp["camera"] == "realistic" and stamp["segmenter"] == "creases"
-    from flowgrasp.eval.fingerprint import boundary_sha256
+    from flowgrasp.eval.fingerprint import boundary_sha256, centres_sha256
 
-    assert stamp["boundary_sha256"] == boundary_sha256()  # every frame runs the network
+    assert stamp["boundary_sha256"] == boundary_sha256()  # every frame runs the networks
+    assert stamp["centres_sha256"] == centres_sha256()
 
 
 def test_records_are_saved_per_frame_and_resumed(report):

@@ -183,7 +183,7 @@ def test_a_mug_keeps_its_handle(scene, index, sensor_name):
     assert _share_with_body(seg.labels, gt, handle) >= 0.8
 
 
-@pytest.mark.parametrize("grouping", ["colour", "creases", "boundary"])
+@pytest.mark.parametrize("grouping", ["colour", "creases", "boundary", "votes"])
 @pytest.mark.parametrize("sigma", [2.0, 4.0, 8.0])
 @pytest.mark.parametrize("shade", ["dark", "bright"])
 def test_a_cameras_colour_noise_does_not_break_objects_apart(scene, sigma, shade, grouping):
@@ -211,6 +211,7 @@ def test_a_cameras_colour_noise_does_not_break_objects_apart(scene, sigma, shade
 
 CREASES = SegmentationConfig(grouping="creases")
 BOUNDARY = SegmentationConfig(grouping="boundary")
+VOTES = SegmentationConfig(grouping="votes")
 
 
 def _painted_frame(scene, T_world_cam, seed, weights):
@@ -233,7 +234,7 @@ VIEWS = (
 
 
 @pytest.mark.parametrize("kind", ["label", "stripes", "print"])
-@pytest.mark.parametrize("config", [CREASES, BOUNDARY], ids=["creases", "boundary"])
+@pytest.mark.parametrize("config", [CREASES, BOUNDARY, VOTES], ids=["creases", "boundary", "votes"])
 def test_a_printed_box_is_one_object_by_its_creases_and_pieces_by_its_colours(scene, kind, config):
     from envs.categories import box_instance
 
@@ -254,7 +255,7 @@ def test_a_printed_box_is_one_object_by_its_creases_and_pieces_by_its_colours(sc
     assert split >= 2, "colour links alone should cut the pattern into pieces"
 
 
-@pytest.mark.parametrize("config", [CREASES, BOUNDARY], ids=["creases", "boundary"])
+@pytest.mark.parametrize("config", [CREASES, BOUNDARY, VOTES], ids=["creases", "boundary", "votes"])
 def test_touching_cans_of_one_colour_are_two_objects_by_their_crease(scene, config):
     import dataclasses
 
@@ -299,8 +300,9 @@ def test_a_learned_boundary_separates_a_cup_and_a_can_the_creases_merge(scene):
                 ).labels,
                 gt,
             )
-            for name, c in (("creases", CREASES), ("boundary", BOUNDARY))
+            for name, c in (("creases", CREASES), ("boundary", BOUNDARY), ("votes", VOTES))
         }
         assert found["creases"]["num_pred"] == 1, (seed, found)
-        assert found["boundary"]["num_pred"] == 2, (seed, found)
-        assert found["boundary"]["true_positives"] == 2, (seed, found)
+        for learned in ("boundary", "votes"):
+            assert found[learned]["num_pred"] == 2, (seed, learned, found)
+            assert found[learned]["true_positives"] == 2, (seed, learned, found)
