@@ -189,12 +189,14 @@ def _two_means(v: np.ndarray, iterations: int = 8) -> tuple[np.ndarray, np.ndarr
 def refine(
     labels: np.ndarray,
     votes: np.ndarray,
+    xyz: np.ndarray,
     valid: np.ndarray,
     *,
     split_distance: float,
     split_ratio: float,
     split_share: float,
     split_valley: float,
+    split_consistency: float,
     merge_distance: float,
     min_pixels: int,
     border: int = 2,
@@ -203,7 +205,9 @@ def refine(
     metres) gather in two places more than ``split_distance`` apart and ``split_ratio``
     times their spread, each with ``split_share`` of its pixels and ``min_pixels`` at
     least, with under ``split_valley`` of the votes between them (the middle 40% of the
-    way from one place to the other: two objects, not one whose votes smear); then merging
+    way from one place to the other: two objects, not one whose votes smear), and each
+    place within ``split_consistency`` of the mean of its side's points (``xyz``, (H, W,
+    3)): the votes' own claim, that each side is an object whose centre they are); then merging
     groups that border each other (``border`` pixels) and whose median votes lie within
     ``merge_distance``. Relabelled 1..K, largest first."""
     labels = labels.astype(np.int32, copy=True)
@@ -231,6 +235,15 @@ def refine(
             continue
         along = (v - centres[0]) @ (centres[1] - centres[0]) / gap**2
         if np.mean((along > 0.3) & (along < 0.7)) >= split_valley:
+            continue
+        pts = xyz[mask]
+        if (
+            max(
+                np.linalg.norm(centres[0] - pts[~side].mean(axis=0)),
+                np.linalg.norm(centres[1] - pts[side].mean(axis=0)),
+            )
+            > split_consistency
+        ):
             continue
         # Each side keeps its largest connected piece; every pixel of the group (noisy
         # votes, dropout-filled pixels) goes with the nearer piece in the image.

@@ -105,13 +105,17 @@ class SegmentationConfig:
     vote_split_distance: float = 0.04
     """'votes': a group whose votes gather in two places further apart than this, metres,
     ..."""
-    vote_split_ratio: float = 2.0
+    vote_split_ratio: float = 3.0
     """... and this many times the votes' median distance to their place ..."""
     vote_split_share: float = 0.15
     """... each place with at least this share of the group's pixels ..."""
     vote_split_valley: float = 0.1
     """... and fewer than this share of its votes in the middle 40% between the two places
-    (one object's votes smeared along it fill that middle), is split in two."""
+    (one object's votes smeared along it fill that middle) ..."""
+    vote_split_consistency: float = 0.03
+    """... and each place within this of the mean of its side's points, metres (each side
+    is then an object whose centre its votes found; a side of one object split apart
+    votes past its own points), is split in two."""
     vote_merge_distance: float = 0.03
     """'votes': neighbouring groups whose median votes lie this close, metres, merge."""
     boundary_keep_apart: bool = False
@@ -361,11 +365,13 @@ def _vote_refine(color, xyz, valid, labels, candidate, cfg):
     return refine(
         labels,
         votes,
+        xyz,
         valid,
         split_distance=cfg.vote_split_distance,
         split_ratio=cfg.vote_split_ratio,
         split_share=cfg.vote_split_share,
         split_valley=cfg.vote_split_valley,
+        split_consistency=cfg.vote_split_consistency,
         merge_distance=cfg.vote_merge_distance,
         min_pixels=cfg.min_pixels,
     )

@@ -44,11 +44,21 @@ def test_targets_point_each_pixel_at_its_objects_mean_visible_point():
         targets(truth[:10], xyz)
 
 
-def _refine(labels, votes, **kw):
+def _points(shape):
+    """(H, W, 3) points on a plane 1 m away, x from -0.03 to 0.09 m across the columns:
+    columns 2..19 have their mean at x = 0, columns 20..37 at x = 0.06."""
+    xyz = np.zeros(shape + (3,), np.float32)
+    xyz[..., 0] = 0.06 * (np.arange(shape[1]) - 10.5) / 18
+    xyz[..., 2] = 1.0
+    return xyz
+
+
+def _refine(labels, votes, xyz=None, **kw):
     args = dict(split_distance=0.03, split_ratio=2.0, split_share=0.15, split_valley=0.1)
-    args.update(merge_distance=0.015, min_pixels=10)
+    args.update(split_consistency=0.02, merge_distance=0.015, min_pixels=10)
     args.update(kw)
-    return refine(labels, votes, np.ones(labels.shape, bool), **args)
+    xyz = _points(labels.shape) if xyz is None else xyz
+    return refine(labels, votes, xyz, np.ones(labels.shape, bool), **args)
 
 
 def test_refine_splits_a_group_whose_votes_gather_in_two_places():
@@ -70,7 +80,12 @@ def test_refine_splits_a_group_whose_votes_gather_in_two_places():
     smear = votes.copy()
     smear[..., 0] = np.linspace(0.0, 0.1, 40)[None, :]
     assert _refine(labels, smear).max() == 1
-    assert _refine(labels, smear, split_valley=1.0).max() == 2
+    assert _refine(labels, smear, split_valley=1.0, split_consistency=1.0).max() == 2
+    # Two places that are not the centres of their sides' points: no split.
+    shifted = _points(labels.shape)
+    shifted[..., 0] += 0.03
+    assert _refine(labels, votes, shifted).max() == 1
+    assert _refine(labels, votes, shifted, split_consistency=0.05).max() == 2
 
 
 def test_refine_merges_neighbours_whose_votes_meet_and_keeps_apart_those_that_do_not():
