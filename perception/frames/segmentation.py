@@ -184,6 +184,15 @@ class SegmentationConfig:
     def __post_init__(self) -> None:
         if self.grouping not in GROUPINGS:
             raise ValueError(f"unknown grouping {self.grouping!r}; expected one of {GROUPINGS}")
+        if min(self.vote_split_distance, self.vote_merge_distance) <= 0:
+            raise ValueError("vote_split_distance and vote_merge_distance must be > 0 metres")
+        if self.vote_merge_distance >= self.vote_split_distance:
+            raise ValueError(
+                f"vote_merge_distance ({self.vote_merge_distance}) must be below "
+                f"vote_split_distance ({self.vote_split_distance}): a split would merge back"
+            )
+        if not 0.0 < self.vote_split_share <= 0.5:
+            raise ValueError(f"vote_split_share must be in (0, 0.5], got {self.vote_split_share}")
 
 
 @dataclass

@@ -145,6 +145,15 @@ def test_training_learns_votes_that_tell_two_boxes_apart_and_the_weights_load(tm
         model.votes(color[:10], xyz, truth > 0)
 
 
+def test_vote_settings_that_cannot_work_are_refused():
+    from perception.segmentation import SegmentationConfig
+
+    with pytest.raises(ValueError, match="merge back"):
+        SegmentationConfig(grouping="votes", vote_merge_distance=0.05)
+    with pytest.raises(ValueError, match="vote_split_share"):
+        SegmentationConfig(grouping="votes", vote_split_share=0.7)
+
+
 def test_a_missing_network_says_how_to_train_one(tmp_path):
     with pytest.raises(FileNotFoundError, match="train-centres"):
         CentreModel.load(tmp_path / "none.safetensors")
