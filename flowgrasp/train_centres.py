@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 from flowgrasp.train_boundary import render_frames
-from perception import centres
+from perception.frames import centres
 from perception.frames.boundary import BoundaryFrames
 from perception.frames.centres import TrainCentresConfig
 

@@ -1082,7 +1082,7 @@ PERCEPTION = _prefixed(
             "compare-segmenter",
             "an eval-grasp column with an unknown segmenter",
             ONE_LINE,
-            "segmenter colour|creases|boundary), got 'robust:rfm:predicted:magic'",
+            "segmenter colour|creases|boundary|votes), got 'robust:rfm:predicted:magic'",
             _c("eval-grasp --compare robust:rfm:predicted:magic"),
         ),
         Cell(

@@ -146,7 +146,7 @@ def test_training_learns_votes_that_tell_two_boxes_apart_and_the_weights_load(tm
 
 
 def test_vote_settings_that_cannot_work_are_refused():
-    from perception.segmentation import SegmentationConfig
+    from perception.frames.segmentation import SegmentationConfig
 
     with pytest.raises(ValueError, match="merge back"):
         SegmentationConfig(grouping="votes", vote_merge_distance=0.05)
