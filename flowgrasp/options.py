@@ -33,6 +33,7 @@ __all__ = [
     "FrameOptions",
     "ModelOptions",
     "PipelineOptions",
+    "PreGraspName",
     "SceneOptions",
     "SegmenterName",
     "MAX_OBJECTS",
@@ -64,6 +65,8 @@ CameraName = Literal["ideal", "realistic"]
 """``envs.appearance.CameraName``, spelled out so the options load no simulation code."""
 SegmenterName = Literal["colour", "creases", "boundary", "votes"]
 """``perception.frames.segmentation.Grouping``, spelled out likewise."""
+PreGraspName = Literal["none", "slide"]
+"""What a pick does with an object refused as it lies (``flowgrasp.pre_grasp``)."""
 CONTACT_FORCE = 20.0
 """``envs.execute.ExecutionConfig.contact_force``, N, spelled out likewise."""
 
@@ -243,6 +246,10 @@ class PipelineOptions(SceneOptions):
     contact_force: float = CONTACT_FORCE
     """Net external force on the arm that stops a motion as a collision, N (a Panda's
     collision reflex: 20 N)."""
+    pre_grasp: PreGraspName = "none"
+    """What a pick does with an object the planner refuses as it lies (a flat box wider
+    than the opening): 'none' (the refusal stands) or 'slide' (press it towards a table
+    edge, look again and grasp what overhangs: ``flowgrasp.pre_grasp``)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -253,6 +260,10 @@ class PipelineOptions(SceneOptions):
         if self.estimator not in get_args(EstimatorName):
             raise ValueError(
                 f"unknown estimator {self.estimator!r}; expected {get_args(EstimatorName)}"
+            )
+        if self.pre_grasp not in get_args(PreGraspName):
+            raise ValueError(
+                f"unknown pre_grasp {self.pre_grasp!r}; expected {get_args(PreGraspName)}"
             )
         object.__setattr__(self, "grasp_kinds", tuple(self.grasp_kinds))
         force = self.contact_force

@@ -19,7 +19,6 @@ import functools
 import itertools
 import time
 from dataclasses import asdict, dataclass, field, fields
-from typing import get_args
 
 import numpy as np
 import torch
@@ -43,7 +42,7 @@ from envs.sensor import DEFAULT_SENSOR, SensorName, make_depth_model
 from flowgrasp.eval import truth
 from flowgrasp.options import PipelineOptions
 from flowgrasp.perceivers import Found, FoundInstance, make_perception
-from flowgrasp.pre_grasp import PreGrasp, slide_then_grasp
+from flowgrasp.pre_grasp import slide_then_grasp
 from grasping.cloud import VoxelIndex
 from grasping.plan_types import GraspPlan, PlanFailure, PlanFailureReason
 from grasping.planners import PLANNERS, make_planner, planner_class
@@ -101,10 +100,6 @@ class PipelineConfig(PipelineOptions):
     stop_on_refusal: bool = True
     """Multi-object rounds: stop when no grasp is found (an outcome in ``REFUSALS``), as the
     VGN / GIGA protocol does; otherwise a refusal counts as a failed grasp."""
-    pre_grasp: PreGrasp = "none"
-    """What a pick does with an object the planner refuses as it lies: 'none' (the
-    refusal stands) or 'slide' (``flowgrasp.pre_grasp``: press it towards a table edge,
-    perceive again and plan the grasp with the table's edges known)."""
 
     @classmethod
     def of(cls, options: PipelineOptions, **overrides) -> PipelineConfig:
@@ -123,8 +118,6 @@ class PipelineConfig(PipelineOptions):
         super().__post_init__()  # the shared options' own checks
         # Bad kinds or thresholds fail when the config is made.
         PlannerConfig(grasp_kinds=self.grasp_kinds, min_robustness=self.min_robustness)
-        if self.pre_grasp not in get_args(PreGrasp):
-            raise ValueError(f"unknown pre_grasp {self.pre_grasp!r}; expected 'none' or 'slide'")
         if self.plan_slack < 0:
             raise ValueError(f"plan_slack must be >= 0, got {self.plan_slack}")
         if self.looks < 1 or self.max_failures < 1:

@@ -24,7 +24,7 @@ not yet tried).
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -40,7 +40,6 @@ from grasping.support import TableExtent
 if TYPE_CHECKING:
     from flowgrasp.pipeline import Perceived, Pipeline
 
-PreGrasp = Literal["none", "slide"]
 MAX_SLIDES = 2
 """Strokes one pick may take before the object is given up as it then lies."""
 TABLE_EXTENT = TableExtent(x=TABLE_X, y=TABLE_Y)

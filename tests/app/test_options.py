@@ -109,6 +109,7 @@ def test_the_pipeline_is_built_from_every_shared_option(tmp_path):
         "grasp_kinds": ("top",),
         "min_robustness": 0.2,
         "contact_force": 35.0,
+        "pre_grasp": "slide",
     }
     assert set(changed) == {f.name for f in dataclasses.fields(PipelineOptions)}
     pipeline = PipelineConfig.of(PickConfig(**changed))
