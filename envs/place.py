@@ -99,9 +99,10 @@ def choose_place(
     table_plane_world: tuple[np.ndarray, float] | None,
     execution: ExecutionConfig | None = None,
 ) -> tuple[PlacePlan | None, str]:
-    """The first of ``plans`` whose path above the target and descent keep the arm clear
-    of the observed points and the table plane (``ObservedObstacles``, the margin of the
-    grasp paths), and why the first refused one was refused; (None, why) when every one is.
+    """The first of ``plans`` whose path above the target and descent (down to the object
+    held ``clearance`` above its rest: ``PlacePlan.checked_share``) keep the arm clear of
+    the observed points and the table plane (``ObservedObstacles``, the margin of the grasp
+    paths), and why the first refused one was refused; (None, why) when every one is.
     What the robot knows only: the points it saw, the plane it fitted, its own joints."""
     exe = execution or ExecutionConfig()
     panda, model = scene.panda, panda_model()
@@ -117,6 +118,7 @@ def choose_place(
     for plan in plans:
         path = interpolate(panda.joint_positions(), plan.q_preplace, exe.path_resolution)
         descent = _dense(plan.q_descent, exe.path_resolution)
+        descent = descent[: max(int(np.ceil(plan.checked_share * len(descent))), 1)]
         for name, q in (("the way above the target", path), ("the descent", descent)):
             _, hit = obstacles.first_collision(model.panda_frames(panda, q, finger_width=width))
             if hit:

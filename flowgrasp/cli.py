@@ -54,6 +54,11 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
         "EvalCategoryConfig",
         "Category head: accuracy, calibration, unknown-shape rejection.",
     ),
+    "eval-place": (
+        "flowgrasp.eval.eval_place",
+        "EvalPlaceConfig",
+        "Pick-and-place success rate over seeded episodes.",
+    ),
     "eval-grasp": (
         "flowgrasp.eval.eval_grasp",
         "EvalGraspConfig",

@@ -25,7 +25,7 @@ import numpy as np
 from flowgrasp.options import PipelineOptions, check_output_file, check_seed
 from flowgrasp.pipeline import Attempt, Perceived, Pipeline, PipelineConfig
 
-__all__ = ["PlaceTaskConfig", "place_target", "run"]
+__all__ = ["PlaceTaskConfig", "pick_and_place", "place_target", "run"]
 
 YAW_CATEGORIES = ("mug", "box")
 """Categories whose yaw the default target fixes (a handle, a long side)."""
@@ -76,23 +76,34 @@ class PlaceTaskConfig(PipelineOptions):
         PipelineConfig.of(self)  # the pipeline's own checks
 
 
-def place_target(cfg: PlaceTaskConfig, category: str, xy_start: np.ndarray):
-    """The ``grasping.place.PlaceTarget`` of ``cfg`` for an object of ``category`` that
-    stood at ``xy_start`` ((2,) metres; the robot's estimate of it)."""
+def place_target(
+    seed: int,
+    category: str,
+    xy_start: np.ndarray,
+    *,
+    x: float | None = None,
+    y: float | None = None,
+    yaw_deg: float | None = None,
+    any_yaw: bool = False,
+):
+    """The ``grasping.place.PlaceTarget`` of episode ``seed`` for an object of ``category``
+    that stood at ``xy_start`` ((2,) metres; the robot's estimate of it): at ``x``, ``y`` if
+    given, else drawn from the seed at least ``MIN_MOVE`` away; the yaw ``yaw_deg`` if
+    given, else drawn from the seed for ``YAW_CATEGORIES`` unless ``any_yaw``."""
     from grasping.place import PlaceTarget
 
-    rng = np.random.default_rng([cfg.seed, 17])
-    if cfg.x is None:
+    rng = np.random.default_rng([seed, 17])
+    if x is None:
         for _ in range(100):
             xy = np.array([rng.uniform(*TARGET_X), rng.uniform(*TARGET_Y)])
             if np.linalg.norm(xy - xy_start) >= MIN_MOVE:
                 break
     else:
-        xy = np.array([cfg.x, cfg.y])
+        xy = np.array([x, y])
     yaw = None
-    if cfg.yaw_deg is not None:
-        yaw = math.radians(cfg.yaw_deg)
-    elif not cfg.any_yaw and category in YAW_CATEGORIES:
+    if yaw_deg is not None:
+        yaw = math.radians(yaw_deg)
+    elif not any_yaw and category in YAW_CATEGORIES:
         yaw = float(rng.uniform(-math.pi, math.pi))
     return PlaceTarget(xy=(float(xy[0]), float(xy[1])), yaw=yaw)
 
@@ -115,10 +126,10 @@ class _Last:
         pass
 
 
-def place_after_pick(pipeline: Pipeline, scene, last: _Last, cfg: PlaceTaskConfig, rng):
-    """Plan and run the place of the object the pick holds; returns (target, the plan,
-    the execution's result), or (target, why there is no plan: a ``PlanFailure`` or the
-    path check's reason, None)."""
+def place_after_pick(pipeline: Pipeline, scene, last: _Last, target_of, rng):
+    """Plan and run the place of the object the pick holds, to ``target_of(category,
+    xy_start)`` (a ``PlaceTarget``); returns (target, the plan, the execution's result), or
+    (target, why there is no plan: a ``PlanFailure`` or the path check's reason, None)."""
     from envs.place import choose_place, execute_place
     from flowgrasp.eval import truth
     from grasping.place import plan_place
@@ -130,7 +141,7 @@ def place_after_pick(pipeline: Pipeline, scene, last: _Last, cfg: PlaceTaskConfi
         estimate_world = truth.true_world_estimate(scene, obj.body_id)
     else:
         estimate_world = obj.estimate.transformed(perceived.T_world_cam)
-    target = place_target(cfg, estimate_world.category, estimate_world.T_world_obj[:2, 3])
+    target = target_of(estimate_world.category, estimate_world.T_world_obj[:2, 3])
     plane = perceived.found.plane_world
     if plane is None:
         table_z = float(estimate_world.T_world_obj[2, 3] - 0.5 * estimate_world.size[2])
@@ -162,59 +173,87 @@ def place_after_pick(pipeline: Pipeline, scene, last: _Last, cfg: PlaceTaskConfi
     return target, plan, execute_place(scene, plan, held_body=obj.body_id, execution=execution)
 
 
-def run(cfg: PlaceTaskConfig) -> int:
+def pick_and_place(pipeline: Pipeline, seed: int, *, category: str | None, target_of) -> dict:
+    """One episode: a single object of ``category`` (None: drawn from the seed) picked and
+    set down at ``target_of(category, xy_start)``. Returns {"seed", "category" (the
+    truth's), "pick" (the ``Attempt`` as a dict), "place": {"target", "outcome" (PLACED,
+    MISPLACED, COLLISION, NO_PLACE_PLAN, or NOT_PICKED), "reason", and, once set down,
+    "verdict", "distance_m", "angle_deg", "confidence", "contact"}}."""
     from envs.place import judge_place
+
+    scene = pipeline.new_scene(seed, kind="single", num_objects=1, category=category)
+    truly = scene.objects[0].category if scene.objects else ""
+    last = _Last()
+    rng = np.random.default_rng([seed, 13, 0])
+    record: Attempt = pipeline.attempt(
+        scene, seed=seed, index=0, rng=rng, observer=last, keep_held=True
+    )
+    out = {"seed": seed, "category": truly, "pick": record.to_dict()}
+    if not record.success or last.plan is None:
+        out["place"] = {"outcome": "NOT_PICKED", "reason": f"the pick: {record.outcome}"}
+        return out
+    target, plan, result = place_after_pick(pipeline, scene, last, target_of, rng)
+    where = {"xy": list(target.xy), "yaw": target.yaw}
+    if result is None:
+        why = plan if isinstance(plan, str) else plan.detail
+        out["place"] = {"target": where, "outcome": "NO_PLACE_PLAN", "reason": why}
+        return out
+    body = last.frame.object(last.target).body_id
+    verdict = judge_place(scene, body, target, scene.object(body).symmetry)
+    # An arm stopped by a collision set nothing down, wherever the object is.
+    outcome = "COLLISION" if not result.placed else "PLACED" if verdict.success else "MISPLACED"
+    out["place"] = {
+        "target": where,
+        "outcome": outcome,
+        "reason": result.reason,
+        "verdict": verdict.reason,
+        "distance_m": verdict.distance_m,
+        "angle_deg": verdict.angle_deg,
+        "confidence": plan.confidence,
+        "contact": result.contact,
+    }
+    return out
+
+
+def run(cfg: PlaceTaskConfig) -> int:
     from flowgrasp.pick import format_attempt
 
     pipeline = Pipeline(PipelineConfig.of(cfg))
     _ = pipeline.estimator, pipeline.perception
-    scene = pipeline.new_scene(cfg.seed, kind="single", num_objects=1, category=cfg.category)
     print(
         f"flowgrasp place: seed {cfg.seed}, perception {cfg.perception}, estimator "
         f"{cfg.estimator}, planner {cfg.planner}, {cfg.num_candidates} candidates"
     )
-    last = _Last()
-    rng = np.random.default_rng([cfg.seed, 13, 0])
-    record: Attempt = pipeline.attempt(
-        scene, seed=cfg.seed, index=0, rng=rng, observer=last, keep_held=True
-    )
-    print(format_attempt(record), flush=True)
-    out = {"seed": cfg.seed, "pick": record.to_dict(), "place": None}
-    if not record.success or last.plan is None:
+
+    def target_of(category, xy_start):
+        return place_target(
+            cfg.seed,
+            category,
+            xy_start,
+            x=cfg.x,
+            y=cfg.y,
+            yaw_deg=cfg.yaw_deg,
+            any_yaw=cfg.any_yaw,
+        )
+
+    out = pick_and_place(pipeline, cfg.seed, category=cfg.category, target_of=target_of)
+    print(format_attempt(Attempt(**out["pick"])), flush=True)
+    place = out["place"]
+    if place["outcome"] == "NOT_PICKED":
         print("place: not tried (the pick did not hold its object)")
     else:
-        target, plan, result = place_after_pick(pipeline, scene, last, cfg, rng)
-        yaw = "any yaw" if target.yaw is None else f"yaw {math.degrees(target.yaw):.0f} deg"
-        where = f"({target.xy[0]:.3f}, {target.xy[1]:.3f}) m, {yaw}"
-        if result is None:
-            why = plan if isinstance(plan, str) else plan.detail
-            print(f"place at {where}: NO_PLACE_PLAN ({why})")
-            out["place"] = {
-                "target": {"xy": list(target.xy), "yaw": target.yaw},
-                "outcome": "NO_PLACE_PLAN",
-                "reason": why,
-            }
+        yaw = place["target"]["yaw"]
+        x, y = place["target"]["xy"]
+        where = f"({x:.3f}, {y:.3f}) m, " + (
+            "any yaw" if yaw is None else f"yaw {math.degrees(yaw):.0f} deg"
+        )
+        if place["outcome"] == "NO_PLACE_PLAN":
+            print(f"place at {where}: NO_PLACE_PLAN ({place['reason']})")
         else:
-            body = last.frame.object(last.target).body_id
-            verdict = judge_place(scene, body, target, scene.object(body).symmetry)
-            # An arm stopped by a collision set nothing down, wherever the object is.
-            outcome = (
-                "COLLISION" if not result.placed else "PLACED" if verdict.success else "MISPLACED"
-            )
             print(
-                f"place at {where}: {outcome} | {result.reason} | {verdict.reason} | "
-                f"samples agreeing {plan.confidence:.2f}"
+                f"place at {where}: {place['outcome']} | {place['reason']} | "
+                f"{place['verdict']} | samples agreeing {place['confidence']:.2f}"
             )
-            out["place"] = {
-                "target": {"xy": list(target.xy), "yaw": target.yaw},
-                "outcome": outcome,
-                "reason": result.reason,
-                "verdict": verdict.reason,
-                "distance_m": verdict.distance_m,
-                "angle_deg": verdict.angle_deg,
-                "confidence": plan.confidence,
-                "contact": result.contact,
-            }
     if cfg.json is not None:
         cfg.json.parent.mkdir(parents=True, exist_ok=True)
         cfg.json.write_text(json.dumps(out, indent=2))

@@ -101,6 +101,10 @@ class PlacePlan:
     """(W, 7) joints along the straight descent, pre-place first."""
     q_retreat: np.ndarray
     """(7,) joints back above the target after the release."""
+    checked_share: float
+    """The share of the descent (from its top) that must keep clear of the table: down to
+    the object held ``clearance`` above its rest; below, the hand is meant to come near
+    the table and the guarded descent stops at contact."""
     release_opening: float
     """Finger opening of the release: the grasp's approach opening (a rim pinch's inner
     finger, opened fully, would wedge against the far wall)."""
@@ -224,6 +228,8 @@ def plan_place(
             q_preplace=ik.q_pregrasp[k],
             q_descent=ik.q_approach[k],
             q_retreat=ik.q_lift[k],
+            checked_share=cfg.preplace_height
+            / (cfg.preplace_height + cfg.clearance + cfg.descent_past),
             release_opening=float(grasp.opening),
             confidence=_confidence(estimate_world, goals[k], target),
             timing_ms=timing,

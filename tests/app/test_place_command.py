@@ -24,13 +24,12 @@ def test_a_seeded_place_sets_the_object_down_where_asked(tmp_path):
 
 
 def test_the_default_target_moves_the_object_and_fixes_the_yaw_that_matters():
-    cfg = PlaceTaskConfig(seed=4)
     start = np.array([0.5, 0.0])
-    mug, can = place_target(cfg, "mug", start), place_target(cfg, "can", start)
+    mug, can = place_target(4, "mug", start), place_target(4, "can", start)
     assert np.linalg.norm(np.array(mug.xy) - start) >= 0.12
     assert mug.yaw is not None and can.yaw is None
-    assert place_target(PlaceTaskConfig(seed=4, any_yaw=True), "mug", start).yaw is None
-    given = place_target(PlaceTaskConfig(seed=4, x=0.4, y=-0.2, yaw_deg=90.0), "can", start)
+    assert place_target(4, "mug", start, any_yaw=True).yaw is None
+    given = place_target(4, "can", start, x=0.4, y=-0.2, yaw_deg=90.0)
     assert given.xy == (0.4, -0.2) and given.yaw == pytest.approx(math.pi / 2)
 
 
