@@ -27,6 +27,7 @@ from envs.arm_geometry import ObservedObstacles, panda_model
 from envs.execute import ExecutionConfig, lowest_point
 from envs.motion import contact_watch, follow, interpolate
 from envs.scene import TabletopScene
+from geometry.rigid import rot_z
 from grasping.place import PlacePlan, PlaceTarget
 from perception.evaluation.metrics import rotation_error
 from perception.symmetry import Symmetry
@@ -215,14 +216,7 @@ def judge_place(
     if target.yaw is None:
         angle = tilt
     else:
-        R_target = np.array(
-            [
-                [math.cos(target.yaw), -math.sin(target.yaw), 0.0],
-                [math.sin(target.yaw), math.cos(target.yaw), 0.0],
-                [0.0, 0.0, 1.0],
-            ]
-        )
-        angle = math.degrees(rotation_error(R_target, T[:3, :3], symmetry))
+        angle = math.degrees(rotation_error(rot_z(target.yaw), T[:3, :3], symmetry))
     lowest = lowest_point(scene, body)  # above the table top
     on_table = -0.01 < lowest < 0.02
     misses = []

@@ -472,6 +472,19 @@ class Pipeline:
             return o.estimate is not None
         return len(o.points_cam) >= MIN_POINTS
 
+    def world_estimate(
+        self, scene: TabletopScene, perceived: Perceived, instance_id: int
+    ) -> PoseEstimate | None:
+        """The 'world' estimate the planner plans instance ``instance_id`` from: its
+        perceived estimate in the world frame, or (the explicit oracle planner) the truth's;
+        None without one."""
+        target = perceived.object(instance_id)
+        if self.config.planner == "oracle":
+            return truth.true_world_estimate(scene, target.body_id)
+        if target.estimate is None:
+            return None
+        return target.estimate.transformed(perceived.T_world_cam)
+
     def plan(
         self,
         scene: TabletopScene,
@@ -485,17 +498,12 @@ class Pipeline:
         table plane, the camera position, and the observed depth points of everything else
         as obstacles."""
         target = perceived.object(instance_id)
-        if self.config.planner == "oracle":
-            if target.body_id is None:
-                return PlanFailure(
-                    PlanFailureReason.EMPTY_ESTIMATE,
-                    "the oracle planner's instance matches no object of the scene",
-                )
-            estimate_world = truth.true_world_estimate(scene, target.body_id)
-        elif target.estimate is None:
-            estimate_world = None
-        else:
-            estimate_world = target.estimate.transformed(perceived.T_world_cam)
+        if self.config.planner == "oracle" and target.body_id is None:
+            return PlanFailure(
+                PlanFailureReason.EMPTY_ESTIMATE,
+                "the oracle planner's instance matches no object of the scene",
+            )
+        estimate_world = self.world_estimate(scene, perceived, instance_id)
         # Thinned as the planner thins them (it thins again, which changes nothing).
         points_world = perceived.obstacle_points(instance_id, voxel=self.planner.config.voxel)
         T_world_cam = perceived.T_world_cam

@@ -131,16 +131,12 @@ def place_after_pick(pipeline: Pipeline, scene, last: _Last, target_of, rng):
     xy_start)`` (a ``PlaceTarget``); returns (target, the plan, the execution's result), or
     (target, why there is no plan: a ``PlanFailure`` or the path check's reason, None)."""
     from envs.place import choose_place, execute_place
-    from flowgrasp.eval import truth
     from grasping.place import plan_place
     from grasping.plan_types import PlanFailure
 
     perceived, target_id, grasp = last.frame, last.target, last.plan
     obj = perceived.object(target_id)
-    if pipeline.config.planner == "oracle":  # the explicit oracle plans from the truth
-        estimate_world = truth.true_world_estimate(scene, obj.body_id)
-    else:
-        estimate_world = obj.estimate.transformed(perceived.T_world_cam)
+    estimate_world = pipeline.world_estimate(scene, perceived, target_id)  # the grasp's own
     target = target_of(estimate_world.category, estimate_world.T_world_obj[:2, 3])
     plane = perceived.found.plane_world
     if plane is None:

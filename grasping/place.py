@@ -21,6 +21,7 @@ target's tolerance (symmetry-aware). World frame, metres, radians.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -189,8 +190,6 @@ def plan_place(
     ``q_current``: (7,) joints now (the lift); ``rng`` seeds the IK's seed perturbations.
     A ``PlanFailure`` (IK_FAILED) when no equivalent target pose is reachable.
     """
-    import time
-
     cfg = config or PlaceConfig()
     tick = time.perf_counter()
     T_grasp_obj = invert(grasp.T_world_grasp) @ estimate_world.T_world_obj
