@@ -337,6 +337,17 @@ class TabletopScene:
         position, quat_xyzw = p.getBasePositionAndOrientation(body_id, physicsClientId=self.client)
         return T_from_pos_quat_xyzw(position, quat_xyzw) @ obj.T_com_obj
 
+    def set_pose(self, body_id: int, T_world_obj: np.ndarray) -> None:
+        """Move object ``body_id``'s canonical frame to ``T_world_obj`` (4, 4) at once, at
+        rest: a kinematic move for scripted motion (tracking sequences), not physics."""
+        obj = self.object(body_id)
+        position, quat_xyzw = pos_quat_xyzw_from_T(
+            np.asarray(T_world_obj, dtype=float) @ invert(obj.T_com_obj)
+        )
+        c = self.client
+        p.resetBasePositionAndOrientation(body_id, position, quat_xyzw, physicsClientId=c)
+        p.resetBaseVelocity(body_id, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], physicsClientId=c)
+
     def close(self) -> None:
         """Disconnect the PyBullet client."""
         if self.client >= 0:

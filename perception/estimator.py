@@ -28,14 +28,15 @@ from perception.category.head import (
 )
 from perception.checkpoint import CheckpointMeta, load_checkpoint
 from perception.fusion import DEFAULT_FUSION, FusionConfig, fuse
-from perception.methods.base import LikelihoodMode, SamplerConfig
+from perception.methods.base import Candidates, LikelihoodMode, SamplerConfig
 from perception.methods.registry import get_method
 from perception.methods.solver import SolverMethod
 from perception.networks import RFMPoseModel
 from perception.refine import BOXES, refine_box_pose
 from perception.symmetry import Symmetry, symmetry_from_size
+from perception.tracking import DEFAULT_TRACK, LostReason, TrackConfig, inlier_share
 
-__all__ = ["MIN_POINTS", "Classifier", "Estimator", "PoseEstimate", "PoseEstimator"]
+__all__ = ["MIN_POINTS", "Classifier", "Estimator", "PoseEstimate", "PoseEstimator", "Track"]
 
 MIN_POINTS = 32
 """Fewer masked points than this carry too little shape to estimate a pose from."""
@@ -139,6 +140,42 @@ class PoseEstimate:
             samples_T_frame_obj=T_world_cam @ self.samples_T_cam_obj,
             frame="world",
         )
+
+    def in_camera(self, T_world_cam: np.ndarray) -> PoseEstimate:
+        """The inverse of :meth:`transformed`: a world-frame estimate in the camera frame of
+        a camera at ``T_world_cam`` (4, 4), e.g. a moved camera's, for tracking."""
+        T_world_cam = np.asarray(T_world_cam, dtype=np.float64)
+        if T_world_cam.shape != (4, 4):
+            raise ValueError(f"T_world_cam must be (4, 4), got {T_world_cam.shape}")
+        if self.frame != "world":
+            raise ValueError(
+                f"in_camera(T_world_cam) moves a world-frame estimate; this one is in the "
+                f"{self.frame} frame"
+            )
+        T_cam_world = np.linalg.inv(T_world_cam)
+        return replace(
+            self,
+            T_frame_obj=T_cam_world @ self.T_world_obj,
+            samples_T_frame_obj=T_cam_world @ self.samples_T_world_obj,
+            frame="cam",
+        )
+
+
+@dataclass(frozen=True)
+class Track:
+    """One object's tracked estimate in a frame (``PoseEstimator.track_batch``)."""
+
+    estimate: PoseEstimate
+    """This frame's estimate (camera frame)."""
+    inlier_share: float
+    """Share of the observed points inside the estimated box (NaN when not checked)."""
+    reference_log_likelihood: float
+    """The median candidate log-likelihood of the track's first tracked frame, against
+    which a collapse is judged (NaN until the track has one)."""
+    reinitialised: bool = False
+    """Whether the warm-started estimate was judged lost and this one made from scratch."""
+    lost_reason: LostReason | None = None
+    """Why the warm-started estimate was dropped, when ``reinitialised``."""
 
 
 def _homogeneous(R: torch.Tensor, t: torch.Tensor) -> np.ndarray:
@@ -314,6 +351,186 @@ class PoseEstimator:
         start = time.perf_counter()
         self._check_options(num_candidates, steps, solver, likelihood, fusion, generator)
         self._check_batch(points_cam, categories)
+        points, cond, centroid, timing = self._encode(points_cam, categories, generator)
+        with torch.no_grad():
+            tick = time.perf_counter()
+            config = SamplerConfig(steps=steps, solver=solver, likelihood=likelihood)
+            cand = self.method.sample(
+                self.model, cond, num_candidates=num_candidates, config=config, generator=generator
+            )
+            timing["sample"] = _ms(tick)
+        return self._finish(cand, points, cond, centroid, categories, fusion, timing, start)
+
+    def track(
+        self,
+        points_cam: np.ndarray,
+        category: str,
+        previous: PoseEstimate | Track,
+        *,
+        config: TrackConfig = DEFAULT_TRACK,
+        likelihood: LikelihoodMode = "hutchinson",
+        fusion: FusionConfig = DEFAULT_FUSION,
+        generator: torch.Generator | None = None,
+    ) -> Track:
+        """One object tracked from its previous estimate (see :meth:`track_batch`)."""
+        return self.track_batch(
+            [points_cam],
+            [category],
+            [previous],
+            config=config,
+            likelihood=likelihood,
+            fusion=fusion,
+            generator=generator,
+        )[0]
+
+    def track_batch(
+        self,
+        points_cam: Sequence[np.ndarray],
+        categories: Sequence[str],
+        previous: Sequence[PoseEstimate | Track],
+        *,
+        config: TrackConfig = DEFAULT_TRACK,
+        likelihood: LikelihoodMode = "hutchinson",
+        fusion: FusionConfig = DEFAULT_FUSION,
+        generator: torch.Generator | None = None,
+    ) -> list[Track]:
+        """B objects' estimates in this frame, each warm-started from its previous one.
+
+        The flow starts at ``config.start`` from points between prior draws and the previous
+        estimate's poses (``perception.methods.flow.warm_start``) and integrates
+        ``config.steps`` steps for ``config.num_candidates`` candidates; fusion, size and a
+        box's refinement are :meth:`estimate_batch`'s. A track is lost when too few observed
+        points lie in the estimated box, or when its median log-likelihood falls more than
+        ``config.max_likelihood_drop`` below its reference; that object is then estimated
+        from scratch (``reinitialised``, with the reason). ``previous``: per object, its
+        last :class:`Track` or an estimate (e.g. from :meth:`estimate_batch`), in this
+        frame's camera frame (``PoseEstimate.in_camera`` moves a world-frame one).
+        """
+        start = time.perf_counter()
+        if not isinstance(config, TrackConfig):
+            raise ValueError(f"config must be a TrackConfig, got {type(config).__name__}")
+        # TrackConfig checked its counts; these are the options estimate_batch checks.
+        self._check_options(1, 1, "euler", likelihood, fusion, generator)
+        self._check_batch(points_cam, categories)
+        sample_near = getattr(self.method, "sample_near", None)
+        if sample_near is None:
+            raise ValueError(
+                f"the method {self.meta.method!r} has no warm start; tracking needs the "
+                "flow on SO(3) x R^3 ('rfm')"
+            )
+        previous = self._checked_previous(previous, categories)
+        points, cond, centroid, timing = self._encode(points_cam, categories, generator)
+        anchors = [
+            p.estimate.T_cam_obj[None]
+            if config.anchors == "fused"
+            else p.estimate.samples_T_cam_obj
+            for p in previous
+        ]
+        count = max(len(a) for a in anchors)
+        # Objects with fewer anchors repeat theirs: the same mixture, one batched solve.
+        T_prev = np.stack([np.resize(a, (count, 4, 4)) if len(a) < count else a for a in anchors])
+        with torch.no_grad():
+            tick = time.perf_counter()
+            R_prev = torch.from_numpy(T_prev[..., :3, :3]).to(cond.dtype)
+            t_prev = self.model.from_camera(
+                torch.from_numpy(T_prev[..., :3, 3]).to(cond.dtype), centroid[:, None]
+            )
+            cand = sample_near(
+                self.model,
+                cond,
+                R_prev,
+                t_prev,
+                num_candidates=config.num_candidates,
+                start=config.start,
+                config=SamplerConfig(steps=config.steps, likelihood=likelihood),
+                generator=generator,
+            )
+            timing["sample"] = _ms(tick)
+        tracked = self._finish(cand, points, cond, centroid, categories, fusion, timing, start)
+        results: list[Track] = []
+        lost: dict[int, LostReason] = {}
+        for b, estimate in enumerate(tracked):
+            share = self._inlier_share(points[b], estimate, config)
+            median = float(np.median(estimate.log_likelihoods))
+            reference = previous[b].reference_log_likelihood
+            if math.isnan(reference):
+                reference = median
+            if share < config.min_inlier_share:
+                lost[b] = "points_outside"
+            elif median < reference - config.max_likelihood_drop:
+                lost[b] = "likelihood"
+            results.append(Track(estimate, inlier_share=share, reference_log_likelihood=reference))
+        if lost:
+            fresh = self.estimate_batch(
+                [points_cam[b] for b in lost],
+                [categories[b] for b in lost],
+                num_candidates=config.reinit_candidates,
+                steps=config.reinit_steps,
+                likelihood=likelihood,
+                fusion=fusion,
+                generator=generator,
+            )
+            for (b, reason), estimate in zip(lost.items(), fresh, strict=True):
+                results[b] = Track(
+                    estimate,
+                    inlier_share=self._inlier_share(points[b], estimate, config),
+                    reference_log_likelihood=math.nan,
+                    reinitialised=True,
+                    lost_reason=reason,
+                )
+        total = _ms(start)
+        return [
+            replace(
+                r, estimate=replace(r.estimate, timing_ms={**r.estimate.timing_ms, "total": total})
+            )
+            for r in results
+        ]
+
+    @staticmethod
+    def _inlier_share(points: torch.Tensor, estimate: PoseEstimate, config: TrackConfig) -> float:
+        return inlier_share(
+            points.double().numpy(), estimate.T_cam_obj, estimate.size, margin=config.box_margin_m
+        )
+
+    def _checked_previous(
+        self, previous: Sequence[PoseEstimate | Track], categories: Sequence[str]
+    ) -> list[Track]:
+        try:
+            count = len(previous)
+        except TypeError as err:
+            raise ValueError(f"previous must be a sequence of estimates ({err})") from err
+        if count != len(categories):
+            raise ValueError(f"got {len(categories)} objects but {count} previous estimates")
+        out = []
+        for b, item in enumerate(previous):
+            if isinstance(item, PoseEstimate):
+                item = Track(item, inlier_share=math.nan, reference_log_likelihood=math.nan)
+            if not isinstance(item, Track):
+                raise ValueError(
+                    f"object {b}: previous must be a PoseEstimate or a Track, got "
+                    f"{type(item).__name__}"
+                )
+            if item.estimate.frame != "cam":
+                raise ValueError(
+                    f"object {b}: the previous estimate is in the {item.estimate.frame} frame; "
+                    "give it in this frame's camera frame (PoseEstimate.in_camera)"
+                )
+            if item.estimate.category != categories[b]:
+                raise ValueError(
+                    f"object {b}: the previous estimate is of a {item.estimate.category!r}, "
+                    f"this frame names {categories[b]!r}"
+                )
+            out.append(item)
+        return out
+
+    def _encode(
+        self,
+        points_cam: Sequence[np.ndarray],
+        categories: Sequence[str],
+        generator: torch.Generator | None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict[str, float]]:
+        """Checked, subsampled points (B, P, 3), their condition (B, C), centroid (B, 3) and
+        the timing so far."""
         cat_index = torch.tensor([self._index_of(c) for c in categories])
         points = torch.stack(
             [
@@ -327,12 +544,21 @@ class PoseEstimator:
             points_n, centroid = self.model.normalise(points)
             cond = self.model.condition(points_n, cat_index)
             timing["encode"] = _ms(tick)
-            tick = time.perf_counter()
-            config = SamplerConfig(steps=steps, solver=solver, likelihood=likelihood)
-            cand = self.method.sample(
-                self.model, cond, num_candidates=num_candidates, config=config, generator=generator
-            )
-            timing["sample"] = _ms(tick)
+        return points, cond, centroid, timing
+
+    def _finish(
+        self,
+        cand: Candidates,
+        points: torch.Tensor,
+        cond: torch.Tensor,
+        centroid: torch.Tensor,
+        categories: Sequence[str],
+        fusion: FusionConfig,
+        timing: dict[str, float],
+        start: float,
+    ) -> list[PoseEstimate]:
+        """Candidates -> estimates: fused (symmetry-aware), sized, a box refined."""
+        with torch.no_grad():
             tick = time.perf_counter()
             fused = [
                 fuse(

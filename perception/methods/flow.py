@@ -17,12 +17,13 @@ it the model's output.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 
-from perception.so3 import Exp, Log, random_rotation
+from perception.so3 import Exp, Log, geodesic_distance, random_rotation
 from perception.symmetry import Symmetry
 from perception.symmetry_ops import nearest_equivalent_by_category
 
@@ -34,6 +35,8 @@ __all__ = [
     "sample_prior",
     "sample_times",
     "target_field",
+    "warm_start",
+    "warm_start_log_density",
 ]
 
 
@@ -129,6 +132,83 @@ def sample_path(
     R_s = R0 @ Exp(s[..., None] * u_R)
     t_s = (1.0 - s[..., None]) * t0 + s[..., None] * t1
     return PathSample(s=s, R_s=R_s, t_s=t_s, u_R=u_R, u_t=u_t)
+
+
+def warm_start(
+    R_prev: torch.Tensor,
+    t_prev: torch.Tensor,
+    *,
+    num_candidates: int,
+    start: float,
+    sigma: float,
+    generator: torch.Generator | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """States at time ``start`` on the paths from the prior to a previous estimate.
+
+    Each candidate picks one of the J previous poses at random and takes the path point a
+    fresh prior draw would reach at ``start`` on its way there: ``R_s = R0 Exp(s Log(R0^T
+    R_j))``, ``t_s = (1 - s) t0 + s t_j``. That is the training path's marginal with the
+    previous pose as the data point, so the flow from ``start`` to 1 only has to correct for
+    how the object moved (a tracker's warm start, GenPose's re-noising at a partial time).
+
+    R_prev: (B, J, 3, 3); t_prev: (B, J, 3) normalised -> R_s (B, M, 3, 3), t_s (B, M, 3)
+    and their log density (B, M) (:func:`warm_start_log_density`).
+    """
+    B, J = t_prev.shape[:2]
+    shape = (B, num_candidates)
+    R0, t0 = sample_prior(shape, sigma=sigma, generator=generator, dtype=t_prev.dtype)
+    pick = torch.randint(0, J, shape, generator=generator)
+    R_j = torch.gather(R_prev, 1, pick[..., None, None].expand(*shape, 3, 3))
+    t_j = torch.gather(t_prev, 1, pick[..., None].expand(*shape, 3))
+    s = torch.full(shape, start, dtype=t_prev.dtype)
+    path = sample_path(R0, t0, R_j, t_j, s)
+    log_q = warm_start_log_density(path.R_s, path.t_s, R_prev, t_prev, start=start, sigma=sigma)
+    return path.R_s, path.t_s, log_q
+
+
+def _log_sinc_sq_half(theta: torch.Tensor) -> torch.Tensor:
+    """``log (sin(theta / 2) / (theta / 2))^2``, the Haar measure's volume factor in
+    exponential coordinates (``2 (1 - cos theta) / theta^2``), stable at 0."""
+    return 2.0 * torch.log(torch.sinc(theta / (2.0 * math.pi)))
+
+
+def warm_start_log_density(
+    R_s: torch.Tensor,
+    t_s: torch.Tensor,
+    R_prev: torch.Tensor,
+    t_prev: torch.Tensor,
+    *,
+    start: float,
+    sigma: float,
+) -> torch.Tensor:
+    """Log density of :func:`warm_start`'s states (w.r.t. Haar volume x normalised units^3).
+
+    A mixture over the J previous poses with equal weights. For one pose ``(R_j, t_j)``:
+    ``t_s ~ N(s t_j, ((1 - s) sigma)^2 I)``; and since ``R_j^T R_s = Exp((1 - s) Log(R_j^T
+    R0))``, R_s is a Haar draw pulled toward R_j by the factor c = 1 - s in exponential
+    coordinates around R_j, so at angle phi = |Log(R_j^T R_s)| < c pi its density relative
+    to Haar is ``f(phi / c) / (c^3 f(phi))`` with ``f(theta) = 2 (1 - cos theta) /
+    theta^2`` (zero beyond c pi). Relative to Haar, the rotation part's log is
+    ``-3 log c + log f(phi / c) - log f(phi)`` on top of the Haar term's ``-log 8 pi^2``.
+
+    R_s: (B, M, 3, 3); t_s: (B, M, 3); R_prev: (B, J, 3, 3); t_prev: (B, J, 3) -> (B, M).
+    """
+    c = 1.0 - start
+    phi = geodesic_distance(R_prev[:, None], R_s[:, :, None])  # (B, M, J)
+    log_rot = (
+        -math.log(8.0 * math.pi**2)
+        - 3.0 * math.log(c)
+        + _log_sinc_sq_half(phi / c)
+        - _log_sinc_sq_half(phi)
+    )
+    log_rot = torch.where(phi < c * math.pi, log_rot, torch.full_like(log_rot, -math.inf))
+    spread = c * sigma
+    offset = t_s[:, :, None] - start * t_prev[:, None]
+    log_trans = -0.5 * (offset * offset).sum(-1) / spread**2 - 1.5 * math.log(
+        2.0 * math.pi * spread**2
+    )
+    J = t_prev.shape[1]
+    return torch.logsumexp(log_rot + log_trans, dim=-1) - math.log(J)
 
 
 def cfm_loss(

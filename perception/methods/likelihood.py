@@ -196,17 +196,24 @@ def solve_with_log_likelihood(
     method: SolverMethod = "euler",
     divergence: DivergenceMethod = "exact",
     generator: torch.Generator | None = None,
+    start: float = 0.0,
+    log_density0: torch.Tensor | None = None,
 ) -> tuple[Solution, torch.Tensor]:
     """Integrates the field from prior samples and returns each end point's log density.
 
     R0: (..., 3, 3) and t0: (..., 3) drawn from the prior with ``sigma``
-    -> (:class:`Solution`, log p1 (...)).
+    -> (:class:`Solution`, log p1 (...)). A warm start (``start`` > 0) begins at states
+    drawn from another density, whose log (...) at each start state ``log_density0`` gives;
+    the end points' log densities are then those of that start density carried by the flow.
     """
+    if (start > 0.0) != (log_density0 is not None):
+        raise ValueError("a warm start (start > 0) needs log_density0, and only it takes one")
     if divergence == "exact":
         evaluator = exact_divergence
     elif divergence == "hutchinson":
         evaluator = partial(hutchinson_divergence, generator=generator)
     else:
         raise ValueError(f"unknown divergence {divergence!r}; expected 'exact' or 'hutchinson'")
-    solution = solve(field, R0, t0, steps=steps, method=method, divergence=evaluator)
-    return solution, log_prior(t0, sigma=sigma) - solution.divergence_integral
+    solution = solve(field, R0, t0, steps=steps, method=method, divergence=evaluator, start=start)
+    log_p0 = log_prior(t0, sigma=sigma) if log_density0 is None else log_density0
+    return solution, log_p0 - solution.divergence_integral

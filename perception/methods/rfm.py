@@ -10,7 +10,14 @@ from collections.abc import Sequence
 import torch
 
 from perception.methods.base import Candidates, ObjectiveConfig, SamplerConfig
-from perception.methods.flow import cfm_loss, pair_targets, sample_path, sample_prior, sample_times
+from perception.methods.flow import (
+    cfm_loss,
+    pair_targets,
+    sample_path,
+    sample_prior,
+    sample_times,
+    warm_start,
+)
 from perception.methods.likelihood import solve_with_log_likelihood
 from perception.methods.solver import solve
 from perception.networks import RFMPoseModel, VelocityNet
@@ -84,6 +91,52 @@ class RiemannianFlowMatching:
             method=config.solver,
             divergence=config.likelihood,
             generator=generator,
+        )
+        return Candidates(R=solution.R, t=solution.t, log_likelihood=log_p)
+
+    def sample_near(
+        self,
+        model: RFMPoseModel,
+        cond: torch.Tensor,
+        R_prev: torch.Tensor,
+        t_prev: torch.Tensor,
+        *,
+        num_candidates: int,
+        start: float,
+        config: SamplerConfig,
+        generator: torch.Generator | None,
+    ) -> Candidates:
+        """The flow warm-started near previous poses: candidates start at time ``start`` on
+        the paths toward them (:func:`perception.methods.flow.warm_start`) and integrate the
+        remaining ``config.steps`` steps; their log densities are the warm start's carried
+        by the flow.
+
+        cond: (B, C); R_prev: (B, J, 3, 3); t_prev: (B, J, 3) normalised -> M candidates.
+        """
+        context = model.field.context(cond)[:, None]
+        R_s, t_s, log_q = warm_start(
+            R_prev,
+            t_prev,
+            num_candidates=num_candidates,
+            start=start,
+            sigma=model.cfg.prior_sigma,
+            generator=generator,
+        )
+        field = ConditionedField(model.field, context)
+        if config.likelihood == "none":
+            solution = solve(field, R_s, t_s, steps=config.steps, method=config.solver, start=start)
+            return Candidates(R=solution.R, t=solution.t, log_likelihood=None)
+        solution, log_p = solve_with_log_likelihood(
+            field,
+            R_s,
+            t_s,
+            sigma=model.cfg.prior_sigma,
+            steps=config.steps,
+            method=config.solver,
+            divergence=config.likelihood,
+            generator=generator,
+            start=start,
+            log_density0=log_q,
         )
         return Candidates(R=solution.R, t=solution.t, log_likelihood=log_p)
 

@@ -33,14 +33,14 @@ SolverMethod = Literal["euler", "midpoint"]
 
 @dataclass(frozen=True)
 class Solution:
-    """End point of an integration from s = 0 to s = 1."""
+    """End point of an integration from s = ``start`` to s = 1."""
 
     R: torch.Tensor
     """(..., 3, 3) final rotations."""
     t: torch.Tensor
     """(..., 3) final translations."""
     divergence_integral: torch.Tensor | None
-    """(...) ``integral_0^1 div v ds`` along each path, or None without an evaluator."""
+    """(...) ``integral_start^1 div v ds`` along each path, or None without an evaluator."""
 
 
 def solve(
@@ -51,20 +51,24 @@ def solve(
     steps: int,
     method: SolverMethod = "euler",
     divergence: DivergenceEvaluator | None = None,
+    start: float = 0.0,
 ) -> Solution:
-    """Integrates ``field`` from s = 0 to 1 in ``steps`` equal steps.
+    """Integrates ``field`` from s = ``start`` (0 unless a tracker warm-starts the flow part
+    way, :mod:`perception.tracking`) to 1 in ``steps`` equal steps.
 
     ``euler`` evaluates the field once per step (at the step's start), ``midpoint`` twice
     (the second evaluation at the half step gives a second-order scheme). With a
     ``divergence`` evaluator the divergence is integrated by the same quadrature rule.
 
-    R0: (..., 3, 3); t0: (..., 3) -> :class:`Solution`.
+    R0: (..., 3, 3); t0: (..., 3), the state at s = ``start`` -> :class:`Solution`.
     """
+    if not 0.0 <= start < 1.0:
+        raise ValueError(f"start must be a time in [0, 1), got {start!r}")
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
     if method not in ("euler", "midpoint"):
         raise ValueError(f"unknown solver method {method!r}; expected 'euler' or 'midpoint'")
-    ds = 1.0 / steps
+    ds = (1.0 - start) / steps
     R, t = R0, t0
     integral = None if divergence is None else torch.zeros(t0.shape[:-1], dtype=t0.dtype)
 
@@ -74,7 +78,7 @@ def solve(
         return divergence(field, R_, t_, s_)
 
     for k in range(steps):
-        s = k * ds
+        s = start + k * ds
         v_R, v_t, div = evaluate(R, t, s)
         if method == "midpoint":
             R_mid = R @ Exp(0.5 * ds * v_R)

@@ -39,6 +39,20 @@ def test_T_world_obj_is_the_bbox_centre_frame(scene, category):
     assert T_rest[2, 2] > 0.9999  # upright stays upright
 
 
+def test_set_pose_moves_the_canonical_frame_at_rest(scene):
+    # A mug's centre of mass is off its bbox centre: setting the base there instead would
+    # leave the reported pose centimetres (and its handle's turn) away from the asked one.
+    scene.reset(None)
+    inst = make_instance("mug", instance_seed("train", 4))
+    obj = scene.add_object(inst, make_T(rot_z(0.2), [0.5, 0.0, TABLE_TOP_Z + inst.size[2]]))
+    p.resetBaseVelocity(obj.body_id, [0.1, 0.0, 0.0], [0.0, 0.0, 1.0], physicsClientId=scene.client)
+    T_goal = make_T(rot_z(1.3), [0.45, 0.08, TABLE_TOP_Z + 0.5 * inst.size[2] + 0.001])
+    scene.set_pose(obj.body_id, T_goal)
+    np.testing.assert_allclose(scene.T_world_obj(obj.body_id), T_goal, atol=1e-9)
+    linear, angular = p.getBaseVelocity(obj.body_id, physicsClientId=scene.client)
+    assert np.allclose(linear, 0.0) and np.allclose(angular, 0.0)
+
+
 @pytest.mark.parametrize("category", CATEGORY_NAMES)
 def test_settled_objects_stay_put(scene, category):
     objects = scene.reset(11, instances=[make_instance(category, instance_seed("train", 9))])
