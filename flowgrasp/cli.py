@@ -59,6 +59,11 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
         "EvalPlaceConfig",
         "Pick-and-place success rate over seeded episodes.",
     ),
+    "eval-track": (
+        "flowgrasp.eval.eval_track",
+        "EvalTrackConfig",
+        "Tracking against per-frame estimation on scripted sequences.",
+    ),
     "eval-grasp": (
         "flowgrasp.eval.eval_grasp",
         "EvalGraspConfig",

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import torch
 
-from perception.so3 import Exp, Log, geodesic_distance, random_rotation
+from perception.so3 import Exp, Log, random_rotation
 from perception.symmetry import Symmetry
 from perception.symmetry_ops import nearest_equivalent_by_category
 
@@ -166,6 +166,16 @@ def warm_start(
     return path.R_s, path.t_s, log_q
 
 
+def _angle(Q: torch.Tensor) -> torch.Tensor:
+    """Rotation angle in [0, pi] of Q (..., 3, 3): ``atan2(|vee(Q - Q^T)| / 2, (tr Q - 1) / 2)``,
+    accurate at 0 and pi and a few times cheaper than the rotation vector."""
+    skew = torch.stack(
+        (Q[..., 2, 1] - Q[..., 1, 2], Q[..., 0, 2] - Q[..., 2, 0], Q[..., 1, 0] - Q[..., 0, 1]), -1
+    )
+    cos = 0.5 * (Q.diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0)
+    return torch.atan2(0.5 * torch.linalg.vector_norm(skew, dim=-1), cos)
+
+
 def _log_sinc_sq_half(theta: torch.Tensor) -> torch.Tensor:
     """``log (sin(theta / 2) / (theta / 2))^2``, the Haar measure's volume factor in
     exponential coordinates (``2 (1 - cos theta) / theta^2``), stable at 0."""
@@ -194,7 +204,7 @@ def warm_start_log_density(
     R_s: (B, M, 3, 3); t_s: (B, M, 3); R_prev: (B, J, 3, 3); t_prev: (B, J, 3) -> (B, M).
     """
     c = 1.0 - start
-    phi = geodesic_distance(R_prev[:, None], R_s[:, :, None])  # (B, M, J)
+    phi = _angle(R_prev[:, None].transpose(-1, -2) @ R_s[:, :, None])  # (B, M, J)
     log_rot = (
         -math.log(8.0 * math.pi**2)
         - 3.0 * math.log(c)

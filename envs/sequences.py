@@ -1,0 +1,110 @@
+"""Scripted motion for tracking sequences: where the camera and every object are at frame k.
+
+A sequence starts from a settled scene and a camera view, and moves them in closed form
+(frame k's state depends on k alone, so a sequence can be resumed or replayed exactly):
+
+- ``turntable``: every object turns about one vertical axis through the objects' mean
+  position (a turntable or a lazy Susan), ``rate`` degrees a frame;
+- ``orbit``: the objects stay and the camera circles that axis, ``rate`` degrees a frame
+  (a camera carried around the table);
+- ``slide``: every object slides along one horizontal direction, ``rate`` centimetres a
+  frame, turning back every ``period`` frames (a tray pushed to and fro).
+
+The objects are moved kinematically (``TabletopScene.set_pose``): the truth of a tracking
+sequence is the script, not physics. Directions come from the sequence's seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, get_args
+
+import numpy as np
+
+from geometry.rigid import rot_z
+
+__all__ = ["SEQUENCE_KINDS", "Motion", "SequenceKind"]
+
+SequenceKind = Literal["turntable", "orbit", "slide"]
+SEQUENCE_KINDS: tuple[str, ...] = get_args(SequenceKind)
+
+
+@dataclass(frozen=True)
+class Motion:
+    """One sequence's script: its kind, speed, the pivot or direction its seed drew, and
+    the state it starts from."""
+
+    kind: SequenceKind
+    rate: float
+    """Degrees a frame (turntable, orbit) or centimetres a frame (slide)."""
+    T_world_cam0: np.ndarray
+    """(4, 4) the camera at frame 0."""
+    poses0: dict[int, np.ndarray]
+    """Body id -> (4, 4) ``T_world_obj`` at frame 0."""
+    sign: float = 1.0
+    """+1 or -1: which way it turns."""
+    direction: np.ndarray | None = None
+    """(2,) unit vector of a slide."""
+    period: int = 10
+    """Frames a slide goes one way before it turns back."""
+
+    @classmethod
+    def start(
+        cls,
+        kind: SequenceKind,
+        rate: float,
+        T_world_cam0: np.ndarray,
+        poses0: dict[int, np.ndarray],
+        rng: np.random.Generator,
+    ) -> Motion:
+        if kind not in SEQUENCE_KINDS:
+            raise ValueError(f"unknown sequence kind {kind!r}; expected {SEQUENCE_KINDS}")
+        if not rate > 0:
+            raise ValueError(f"rate must be > 0, got {rate}")
+        if not poses0:
+            raise ValueError("a sequence needs at least one object")
+        angle = rng.uniform(0.0, 2.0 * np.pi)
+        return cls(
+            kind=kind,
+            rate=float(rate),
+            T_world_cam0=np.asarray(T_world_cam0, dtype=float),
+            poses0={b: np.asarray(T, dtype=float) for b, T in poses0.items()},
+            sign=float(rng.choice([-1.0, 1.0])),
+            direction=np.array([np.cos(angle), np.sin(angle)]),
+        )
+
+    @property
+    def pivot(self) -> np.ndarray:
+        """(3,) a point on the vertical axis the turntable and the orbit turn about."""
+        return np.mean([T[:3, 3] for T in self.poses0.values()], axis=0)
+
+    def _turn(self, frame: int) -> np.ndarray:
+        """(4, 4) the rotation by frame ``frame``'s angle about the vertical pivot axis."""
+        T = np.eye(4)
+        T[:3, :3] = rot_z(np.radians(self.sign * self.rate * frame))
+        T[:3, 3] = self.pivot - T[:3, :3] @ self.pivot
+        return T
+
+    def _offset(self, frame: int) -> np.ndarray:
+        """(4, 4) the slide's translation at frame ``frame`` (a triangle wave)."""
+        phase = frame % (2 * self.period)
+        steps = phase if phase <= self.period else 2 * self.period - phase
+        T = np.eye(4)
+        T[:2, 3] = 0.01 * self.rate * steps * self.direction
+        return T
+
+    def camera(self, frame: int) -> np.ndarray:
+        """(4, 4) ``T_world_cam`` at frame ``frame``."""
+        if self.kind == "orbit":
+            return self._turn(frame) @ self.T_world_cam0
+        return self.T_world_cam0.copy()
+
+    def poses(self, frame: int) -> dict[int, np.ndarray]:
+        """Body id -> (4, 4) ``T_world_obj`` at frame ``frame``."""
+        if self.kind == "turntable":
+            move = self._turn(frame)
+        elif self.kind == "slide":
+            move = self._offset(frame)
+        else:
+            move = np.eye(4)
+        return {b: move @ T for b, T in self.poses0.items()}

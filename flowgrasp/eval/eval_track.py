@@ -1,0 +1,448 @@
+"""`flowgrasp eval-track`: tracking against per-frame estimation on scripted sequences.
+
+Sequence k (seed ``seed + k``) sets a scene of ``--scene`` kind, takes the first view of
+that seed and plays ``--frames`` frames of ``--kind`` motion (``envs.sequences``: objects on
+a turntable, a camera circling them, a slide to and fro). Each frame is rendered through
+the configured camera and sensor, and perception finds the instances and categories
+(``--perception predicted``, the default, or the simulator's masks, an explicit oracle).
+Two columns then estimate the same instances:
+
+- ``per_frame``: every frame from noise, at the tracker's budget (its candidates and steps);
+- ``track``: the flow warm-started from each object's previous estimate
+  (``PoseEstimator.track_batch``). Instances are associated with tracks by category and
+  by the nearest tracked centre in the world frame (within ``--gate``); an instance no
+  track takes starts one from noise, and a track lost on its points or its likelihood
+  starts again (counted).
+
+Scores, after estimation: each instance is matched to a scene body by its mask (truth,
+evaluation only) and scored against that body's true pose at that frame, symmetry-aware.
+The summary (``OUT.json``) follows eval-pose's report schema: ``columns`` by name, each
+with ``mean`` (5deg2cm, 10deg5cm, rotation and translation errors), ``per_category``,
+``fps`` (frames a second from the median time of a frame's estimation, every object of
+it) and the lost-track counts. Records (one per sequence and column, with the settings'
+fingerprint) are written as they come, and a rerun resumes them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import statistics
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from flowgrasp.eval import fingerprint
+from flowgrasp.eval.reports import append_records, read_records
+from flowgrasp.options import PipelineOptions, check_output_file, check_seed
+
+__all__ = ["COLUMNS", "EvalTrackConfig", "run", "summarise"]
+
+COLUMNS = ("per_frame", "track")
+TRACK_SETTINGS_VERSION = 1
+"""Bumped when the tracker's or the association's code-level settings change."""
+
+
+@dataclass(frozen=True)
+class EvalTrackConfig(PipelineOptions):
+    """Options of `flowgrasp eval-track`: the pipeline's (``flowgrasp.options.PipelineOptions``:
+    perception, segmenter, camera, checkpoint) and these."""
+
+    sequences: int = 5
+    """Sequences, each its own scene seed."""
+    frames: int = 30
+    """Frames a sequence (the first starts every track from noise)."""
+    kind: Literal["turntable", "orbit", "slide"] = "turntable"
+    """The motion (``envs.sequences``)."""
+    rate: float = 3.0
+    """Degrees a frame (turntable, orbit) or centimetres a frame (slide)."""
+    scene: Literal["single", "clutter"] = "clutter"
+    """The scene kind of each sequence."""
+    objects: int = 3
+    """Objects of a clutter scene."""
+    seed: int = 0
+    """Sequence k uses scene seed ``seed + k`` (published figures: 1,000,000+)."""
+    start: float = 0.7
+    """The tracker's warm-start time (``perception.tracking.TrackConfig.start``)."""
+    steps: int = 2
+    """Its Euler steps from ``start`` (per_frame takes as many from noise)."""
+    track_candidates: int = 20
+    """Its candidates a frame (per_frame draws as many)."""
+    gate: float = 0.08
+    """Farthest an instance's centroid may be from a track's centre to continue it, m."""
+    json: Path | None = None
+    """Summary file; default runs/eval_track/track.json (records and table beside it)."""
+    overwrite: bool = False
+    """Discard the records already there and start afresh."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.estimator != "rfm":
+            raise ValueError(
+                f"eval-track tracks the learned estimator ('rfm'), not {self.estimator!r}"
+            )
+        for name in ("sequences", "frames", "objects", "steps", "track_candidates"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(
+                    f"--{name.replace('_', '-')} must be an integer >= 1, got {value!r}"
+                )
+        if not self.rate > 0:
+            raise ValueError(f"--rate must be > 0, got {self.rate}")
+        if not self.gate > 0:
+            raise ValueError(f"--gate must be > 0 m, got {self.gate}")
+        check_seed(self.seed, span=self.sequences)
+        self.track_config()  # its own checks (start in (0, 1))
+        if self.json is not None and Path(self.json).is_dir():
+            raise ValueError(f"--json {self.json} is a directory; name the summary file")
+        check_output_file(self.json, flag="--json")
+
+    def track_config(self):
+        from perception.tracking import TrackConfig
+
+        return TrackConfig(start=self.start, steps=self.steps, num_candidates=self.track_candidates)
+
+
+def column_fingerprint(cfg: EvalTrackConfig, column: str, checkpoint_sha256: str) -> dict:
+    """The settings that decide a column's records, by name."""
+    from envs.sensor import sensor_fingerprint
+    from flowgrasp.pipeline import PipelineConfig
+
+    pipeline = PipelineConfig.of(cfg)
+    return {
+        "column": column,
+        "version": TRACK_SETTINGS_VERSION,
+        "checkpoint_sha256": checkpoint_sha256,
+        "perception": cfg.perception,
+        "segmenter": cfg.segmenter,
+        "camera": cfg.camera,
+        "sensor": sensor_fingerprint(pipeline.sensor) if pipeline.depth_noise else None,
+        "frames": cfg.frames,
+        "kind": cfg.kind,
+        "rate": cfg.rate,
+        "scene": cfg.scene,
+        "objects": cfg.objects if cfg.scene == "clutter" else 1,
+        "track": dataclasses.asdict(cfg.track_config()),
+        "gate": cfg.gate,
+    }
+
+
+class _Tracks:
+    """The track column's state across a sequence's frames: per track its category, its
+    last ``Track`` and the camera pose of the frame it was made in."""
+
+    MAX_MISSED = 5
+    """Frames a track survives without an instance (occluded, out of view)."""
+
+    def __init__(self) -> None:
+        self.items: list[dict] = []
+        self.restarts = 0
+        self.started = 0
+
+    def step(self, estimator, instances, T_world_cam, cfg: EvalTrackConfig, generator):
+        """Estimates of this frame's instances [(points_cam, category, centroid_world)] in
+        order, continuing or starting tracks."""
+        from perception.estimator import Track
+
+        taken: dict[int, int] = {}  # instance -> track index
+        pairs = []
+        for i, (_, category, centre) in enumerate(instances):
+            for k, item in enumerate(self.items):
+                if item["category"] != category:
+                    continue
+                T_world_obj = item["T_world_cam"] @ item["track"].estimate.T_cam_obj
+                distance = float(np.linalg.norm(T_world_obj[:3, 3] - centre))
+                if distance <= cfg.gate:
+                    pairs.append((distance, i, k))
+        used: set[int] = set()
+        for _, i, k in sorted(pairs):
+            if i not in taken and k not in used:
+                taken[i] = k
+                used.add(k)
+        estimates: list = [None] * len(instances)
+        cont = sorted(taken)
+        if cont:
+            previous = []
+            for i in cont:
+                item = self.items[taken[i]]
+                moved = (
+                    item["track"].estimate.transformed(item["T_world_cam"]).in_camera(T_world_cam)
+                )
+                previous.append(dataclasses.replace(item["track"], estimate=moved))
+            tracks = estimator.track_batch(
+                [instances[i][0] for i in cont],
+                [instances[i][1] for i in cont],
+                previous,
+                config=cfg.track_config(),
+                generator=generator,
+            )
+            for i, track in zip(cont, tracks, strict=True):
+                item = self.items[taken[i]]
+                item.update(track=track, T_world_cam=T_world_cam, missed=0)
+                self.restarts += int(track.reinitialised)
+                estimates[i] = (track.estimate, track.reinitialised)
+        # Tracks no instance continued this frame wait (occluded, out of view), a while.
+        for k, item in enumerate(self.items):
+            if k not in used:
+                item["missed"] += 1
+        self.items = [item for item in self.items if item["missed"] <= self.MAX_MISSED]
+        new = [i for i in range(len(instances)) if i not in taken]
+        if new:
+            config = cfg.track_config()
+            fresh = estimator.estimate_batch(
+                [instances[i][0] for i in new],
+                [instances[i][1] for i in new],
+                num_candidates=config.reinit_candidates,
+                steps=config.reinit_steps,
+                generator=generator,
+            )
+            for i, estimate in zip(new, fresh, strict=True):
+                track = Track(
+                    estimate, inlier_share=float("nan"), reference_log_likelihood=float("nan")
+                )
+                self.items.append(
+                    {
+                        "category": instances[i][1],
+                        "track": track,
+                        "T_world_cam": T_world_cam,
+                        "missed": 0,
+                    }
+                )
+                self.started += 1
+                estimates[i] = (estimate, False)
+        return estimates
+
+
+def run_sequence(pipeline, cfg: EvalTrackConfig, seed: int) -> dict[str, dict]:
+    """One sequence's records, one per column."""
+    import torch
+
+    from envs.sequences import Motion
+    from flowgrasp.eval import truth
+    from flowgrasp.pipeline import MIN_POINTS, PerceivedObject
+
+    estimator = pipeline.estimator
+    if cfg.scene == "single":
+        scene = pipeline.new_scene(seed)
+    else:
+        scene = pipeline.new_scene(seed, kind="clutter", num_objects=cfg.objects)
+    bodies = [o.body_id for o in scene.objects]
+    motion = Motion.start(
+        cfg.kind,
+        cfg.rate,
+        pipeline.camera_pose(seed, 0),
+        {b: scene.T_world_obj(b) for b in bodies},
+        np.random.default_rng([seed, 18]),
+    )
+    tracks = _Tracks()
+    frames = {c: [] for c in COLUMNS}
+    budget = cfg.track_config()
+    for f in range(cfg.frames):
+        for body, T in motion.poses(f).items():
+            scene.set_pose(body, T)
+        T_world_cam = motion.camera(f)
+        rgbd = pipeline.observe(scene, T_world_cam, np.random.default_rng([seed, 18, f]))
+        found = pipeline.perception.find(rgbd, scene, generator=torch.Generator().manual_seed(f))
+        known = [
+            i
+            for i in found.instances
+            if i.known and len(i.points_cam) >= MIN_POINTS and i.category in estimator.categories
+        ]
+        instances = [
+            (
+                i.points_cam,
+                i.category,
+                T_world_cam[:3, :3] @ i.points_cam.mean(0) + T_world_cam[:3, 3],
+            )
+            for i in known
+        ]
+        results: dict[str, list] = {}
+        times: dict[str, float] = {}
+        for column in COLUMNS:
+            generator = torch.Generator().manual_seed(int(seed * 1000 + f))
+            tick = time.perf_counter()
+            if not instances:
+                results[column] = []
+            elif column == "per_frame":
+                out = estimator.estimate_batch(
+                    [x[0] for x in instances],
+                    [x[1] for x in instances],
+                    num_candidates=budget.num_candidates,
+                    steps=budget.steps,
+                    generator=generator,
+                )
+                results[column] = [(e, False) for e in out]
+            else:
+                results[column] = tracks.step(estimator, instances, T_world_cam, cfg, generator)
+            times[column] = 1e3 * (time.perf_counter() - tick)
+        # Evaluation only, after estimation: which body each instance is, and its truth.
+        objects = [
+            PerceivedObject(instance=i, points_cam=i.points_cam, estimate=None) for i in known
+        ]
+        truth.match_objects(scene, rgbd, found.labels, objects)
+        seen = {o.body_id for o in objects if o.body_id is not None}
+        for column in COLUMNS:
+            scored = []
+            for o, (estimate, restarted) in zip(objects, results[column], strict=True):
+                if o.body_id is None:
+                    continue
+                rot, trans = truth.pose_error(
+                    estimate, o.T_cam_obj_true, scene.object(o.body_id).symmetry
+                )
+                scored.append(
+                    {
+                        "body": int(o.body_id),
+                        "category": scene.object(o.body_id).category,
+                        "predicted_category": o.category,
+                        "rot_deg": round(rot, 4),
+                        "trans_cm": round(trans, 4),
+                        "restarted": bool(restarted),
+                    }
+                )
+            frames[column].append(
+                {
+                    "frame": f,
+                    "ms": round(times[column], 3),
+                    "objects": scored,
+                    "missed": len(set(bodies) - seen),
+                }
+            )
+    return {
+        c: {
+            "seed": seed,
+            "frames": frames[c],
+            **(
+                {"tracks_started": tracks.started, "restarts": tracks.restarts}
+                if c == "track"
+                else {}
+            ),
+        }
+        for c in COLUMNS
+    }
+
+
+def _rates(objects: list[dict]) -> dict:
+    rot = np.array([o["rot_deg"] for o in objects])
+    trans = np.array([o["trans_cm"] for o in objects])
+    return {
+        "count": len(objects),
+        "5deg2cm": float(np.mean((rot <= 5) & (trans <= 2))) if len(objects) else None,
+        "10deg5cm": float(np.mean((rot <= 10) & (trans <= 5))) if len(objects) else None,
+        "mean_rot_deg": float(rot.mean()) if len(objects) else None,
+        "mean_trans_cm": float(trans.mean()) if len(objects) else None,
+    }
+
+
+def summarise(records: list[dict], *, skip_first: bool = True) -> dict:
+    """One column's report over its sequence records: every scored object of every frame
+    (the first frame left out with ``skip_first``: both columns start from noise there)."""
+    objects = [
+        o
+        for r in records
+        for fr in r["frames"]
+        if not (skip_first and fr["frame"] == 0)
+        for o in fr["objects"]
+    ]
+    per_category = {}
+    for name in sorted({o["category"] for o in objects}):
+        per_category[name] = _rates([o for o in objects if o["category"] == name])
+    ms = [fr["ms"] for r in records for fr in r["frames"] if fr["frame"] > 0 and fr["objects"]]
+    median = statistics.median(ms) if ms else None
+    out = {
+        "sequences": len(records),
+        "mean": _rates(objects),
+        "per_category": per_category,
+        "median_frame_ms": median,
+        "fps": None if not median else 1000.0 / median,
+        "objects_per_frame": float(
+            np.mean([len(fr["objects"]) for r in records for fr in r["frames"]])
+        )
+        if records
+        else None,
+        "missed_object_frames": int(sum(fr["missed"] for r in records for fr in r["frames"])),
+    }
+    if records and "restarts" in records[0]:
+        out["restarts"] = int(sum(r["restarts"] for r in records))
+        out["tracks_started"] = int(sum(r["tracks_started"] for r in records))
+    return out
+
+
+def _table(reports: dict[str, dict]) -> str:
+    names = list(reports)
+    rows = ["| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+
+    def row(label, get):
+        rows.append(f"| {label} | " + " | ".join(get(reports[n]) for n in names) + " |")
+
+    def pct(v):
+        return "-" if v is None else f"{100 * v:.1f}"
+
+    def num(v, fmt="{:.2f}"):
+        return "-" if v is None else fmt.format(v)
+
+    row("object-frames", lambda r: str(r["mean"]["count"]))
+    row("5deg2cm (%)", lambda r: pct(r["mean"]["5deg2cm"]))
+    row("10deg5cm (%)", lambda r: pct(r["mean"]["10deg5cm"]))
+    row("mean rotation error (deg)", lambda r: num(r["mean"]["mean_rot_deg"]))
+    row("mean translation error (cm)", lambda r: num(r["mean"]["mean_trans_cm"]))
+    row("median frame (ms)", lambda r: num(r["median_frame_ms"], "{:.1f}"))
+    row("frames a second", lambda r: num(r["fps"], "{:.0f}"))
+    row(
+        "tracks restarted / started",
+        lambda r: f"{r['restarts']} / {r['tracks_started']}" if "restarts" in r else "-",
+    )
+    for name in sorted({c for r in reports.values() for c in r["per_category"]}):
+        row(
+            f"{name}: 5deg2cm (%)",
+            lambda r, n=name: pct(r["per_category"].get(n, {}).get("5deg2cm")),
+        )
+    return "\n".join(rows)
+
+
+def run(cfg: EvalTrackConfig) -> int:
+    import torch
+    from tqdm import tqdm
+
+    from flowgrasp.pipeline import Pipeline, PipelineConfig
+
+    out = Path(cfg.json or "runs/eval_track/track.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    records_path = out.with_suffix(".records.jsonl")
+    if cfg.overwrite:
+        fingerprint.discard(records_path, out, out.with_suffix(".md"))
+    records = read_records(records_path)
+    digest = fingerprint.checkpoint_sha256(cfg.checkpoint)
+    prints = {c: column_fingerprint(cfg, c, digest) for c in COLUMNS}
+    for c in COLUMNS:
+        fingerprint.check_resume(records, column=c, fingerprint=prints[c], path=records_path)
+    torch.set_num_threads(1)
+    seeds = [cfg.seed + k for k in range(cfg.sequences)]
+    done = {r["seed"] for r in records if r["column"] == COLUMNS[-1]}
+    todo = [s for s in seeds if s not in done]
+    if todo:
+        pipeline = Pipeline(PipelineConfig.of(cfg))
+        try:
+            with append_records(records_path) as sink:
+                for seed in tqdm(todo, desc="sequences", unit="seq"):
+                    made = run_sequence(pipeline, cfg, seed)
+                    for c in COLUMNS:  # both columns of a sequence, or neither
+                        record = fingerprint.stamp({"column": c, **made[c]}, prints[c])
+                        records.append(record)
+                        sink.write(json.dumps(record) + "\n")
+                    sink.flush()
+        finally:
+            if pipeline.scene is not None:
+                pipeline.scene.close()
+    reports = {}
+    for c in COLUMNS:
+        mine = {r["seed"]: r for r in records if r["column"] == c}
+        reports[c] = summarise([mine[s] for s in seeds if s in mine])
+    out.write_text(json.dumps({"columns": reports, "settings": prints[COLUMNS[-1]]}, indent=2))
+    table = _table(reports)
+    out.with_suffix(".md").write_text(table + "\n")
+    print(table)
+    print(f"wrote {out}, {out.with_suffix('.md')} and {records_path}")
+    return 0

@@ -1,0 +1,77 @@
+"""`flowgrasp eval-track`: both columns on the same instances, records that resume, settings
+that are refused, and a summary that counts what the records hold."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from flowgrasp.eval.eval_track import EvalTrackConfig, run, summarise
+
+
+def _frame(f, errors, ms=5.0):
+    objects = [
+        {"body": 1, "category": c, "rot_deg": r, "trans_cm": t, "restarted": False}
+        for c, r, t in errors
+    ]
+    return {"frame": f, "ms": ms, "objects": objects, "missed": 0}
+
+
+def test_the_summary_leaves_out_the_first_frame_and_counts_the_rest():
+    record = {
+        "seed": 0,
+        "frames": [
+            _frame(0, [("mug", 90.0, 9.0)], ms=50.0),
+            _frame(1, [("mug", 4.0, 1.0), ("can", 6.0, 1.0)], ms=4.0),
+            _frame(2, [("mug", 3.0, 3.0)], ms=6.0),
+        ],
+        "restarts": 1,
+        "tracks_started": 2,
+    }
+    report = summarise([record])
+    assert report["mean"]["count"] == 3
+    assert report["mean"]["5deg2cm"] == pytest.approx(1 / 3)
+    assert report["mean"]["10deg5cm"] == 1.0
+    assert report["per_category"]["mug"]["count"] == 2
+    assert report["median_frame_ms"] == 5.0 and report["fps"] == 200.0
+    assert report["restarts"] == 1 and report["tracks_started"] == 2
+
+
+@pytest.mark.slow
+def test_sequences_are_recorded_resumed_and_other_settings_refused(tmp_path):
+    out = tmp_path / "track.json"
+    cfg = EvalTrackConfig(sequences=1, frames=5, scene="single", seed=3, json=out)
+    assert run(cfg) == 0
+    records_path = out.with_suffix(".records.jsonl")
+    records = [json.loads(line) for line in records_path.read_text().splitlines()]
+    assert [r["column"] for r in records] == ["per_frame", "track"]
+    report = json.loads(out.read_text())["columns"]
+    for name in ("per_frame", "track"):
+        column = report[name]
+        assert column["sequences"] == 1 and column["fps"] > 0
+        # One object, scored where perception found it in frames 1-4 (frame 0 starts both
+        # columns from noise and is left out).
+        assert 1 <= column["mean"]["count"] <= 4
+        assert column["mean"]["5deg2cm"] is not None
+    assert report["track"]["tracks_started"] >= 1
+    assert report["track"]["mean"]["count"] == report["per_frame"]["mean"]["count"]
+    # The same instances are scored in both columns, frame by frame.
+    bodies = [[o["body"] for o in fr["objects"]] for fr in records[0]["frames"]]
+    assert bodies == [[o["body"] for o in fr["objects"]] for fr in records[1]["frames"]]
+    # A rerun resumes (nothing added); other settings are refused.
+    assert run(cfg) == 0
+    assert len(records_path.read_text().splitlines()) == 2
+    with pytest.raises(SystemExit, match="start"):
+        run(EvalTrackConfig(sequences=1, frames=5, scene="single", seed=3, json=out, start=0.5))
+
+
+def test_bad_options_raise():
+    with pytest.raises(ValueError, match="--frames"):
+        EvalTrackConfig(frames=0)
+    with pytest.raises(ValueError, match="start must be in"):
+        EvalTrackConfig(start=1.5)
+    with pytest.raises(ValueError, match="learned estimator"):
+        EvalTrackConfig(estimator="icp")
+    with pytest.raises(ValueError, match="--rate"):
+        EvalTrackConfig(rate=-1.0)
