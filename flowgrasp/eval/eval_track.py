@@ -37,6 +37,7 @@ import numpy as np
 
 from flowgrasp.eval import fingerprint
 from flowgrasp.eval.reports import append_records, read_records
+from flowgrasp.eval.stats import paired_rate_difference
 from flowgrasp.options import PipelineOptions, check_output_file, check_seed
 
 __all__ = ["COLUMNS", "EvalTrackConfig", "run", "summarise"]
@@ -370,6 +371,29 @@ def summarise(records: list[dict], *, skip_first: bool = True) -> dict:
     return out
 
 
+def _hits(record: dict, metric: str) -> tuple[int, int]:
+    """(objects within the metric's bounds, objects scored) of one sequence, frame 0 out."""
+    rot_max, trans_max = {"5deg2cm": (5, 2), "10deg5cm": (10, 5)}[metric]
+    objects = [o for fr in record["frames"] if fr["frame"] > 0 for o in fr["objects"]]
+    hits = sum(o["rot_deg"] <= rot_max and o["trans_cm"] <= trans_max for o in objects)
+    return int(hits), len(objects)
+
+
+def paired(records: list[dict], baseline: list[dict]) -> dict:
+    """This column minus the baseline's, in points, per metric: the sequences resampled as
+    clusters (their frames are not independent), the same sequences in both."""
+    if [r["seed"] for r in records] != [r["seed"] for r in baseline] or not records:
+        return {}
+    out = {}
+    for metric in ("5deg2cm", "10deg5cm"):
+        a = [_hits(r, metric) for r in records]
+        b = [_hits(r, metric) for r in baseline]
+        out[metric] = paired_rate_difference(
+            [x[0] for x in a], [x[1] for x in a], [x[0] for x in b], [x[1] for x in b]
+        )
+    return out
+
+
 def _table(reports: dict[str, dict]) -> str:
     names = list(reports)
     rows = ["| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
@@ -388,6 +412,16 @@ def _table(reports: dict[str, dict]) -> str:
     row("10deg5cm (%)", lambda r: pct(r["mean"]["10deg5cm"]))
     row("mean rotation error (deg)", lambda r: num(r["mean"]["mean_rot_deg"]))
     row("mean translation error (cm)", lambda r: num(r["mean"]["mean_trans_cm"]))
+    for metric in ("5deg2cm", "10deg5cm"):
+
+        def vs(r, metric=metric):
+            d = r.get("vs_per_frame", {}).get(metric)
+            if not d:
+                return "-"
+            lo, hi = d["ci95"]
+            return f"{d['diff']:+.1f} [{lo:+.1f}, {hi:+.1f}]"
+
+        row(f"{metric} minus per_frame (points)", vs)
     row("median frame (ms)", lambda r: num(r["median_frame_ms"], "{:.1f}"))
     row("frames a second", lambda r: num(r["fps"], "{:.0f}"))
     row(
@@ -437,9 +471,13 @@ def run(cfg: EvalTrackConfig) -> int:
             if pipeline.scene is not None:
                 pipeline.scene.close()
     reports = {}
+    ordered = {}
     for c in COLUMNS:
         mine = {r["seed"]: r for r in records if r["column"] == c}
-        reports[c] = summarise([mine[s] for s in seeds if s in mine])
+        ordered[c] = [mine[s] for s in seeds if s in mine]
+        reports[c] = summarise(ordered[c])
+    for c in COLUMNS[1:]:
+        reports[c]["vs_per_frame"] = paired(ordered[c], ordered[COLUMNS[0]])
     out.write_text(json.dumps({"columns": reports, "settings": prints[COLUMNS[-1]]}, indent=2))
     table = _table(reports)
     out.with_suffix(".md").write_text(table + "\n")

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from flowgrasp.eval.eval_track import EvalTrackConfig, run, summarise
+from flowgrasp.eval.eval_track import EvalTrackConfig, paired, run, summarise
 
 
 def _frame(f, errors, ms=5.0):
@@ -75,3 +75,19 @@ def test_bad_options_raise():
         EvalTrackConfig(estimator="icp")
     with pytest.raises(ValueError, match="--rate"):
         EvalTrackConfig(rate=-1.0)
+
+
+def test_the_paired_difference_is_over_the_same_sequences():
+    def record(seed, rots):
+        return {
+            "seed": seed,
+            "frames": [_frame(0, [])] + [_frame(1, [("can", r, 1.0) for r in rots])],
+        }
+
+    track = [record(0, [1.0, 2.0]), record(1, [1.0, 9.0])]
+    per_frame = [record(0, [1.0, 8.0]), record(1, [7.0, 9.0])]
+    out = paired(track, per_frame)
+    # 3 of 4 within 5 deg against 1 of 4: +50 points.
+    assert out["5deg2cm"]["diff"] == 50.0
+    assert out["10deg5cm"]["diff"] == 0.0
+    assert paired(track, per_frame[:1]) == {}
