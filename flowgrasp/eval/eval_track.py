@@ -5,14 +5,17 @@ that seed and plays ``--frames`` frames of ``--kind`` motion (``envs.sequences``
 a turntable, a camera circling them, a slide to and fro). Each frame is rendered through
 the configured camera and sensor, and perception finds the instances and categories
 (``--perception predicted``, the default, or the simulator's masks, an explicit oracle).
-Two columns then estimate the same instances:
+Three columns then estimate the same instances:
 
 - ``per_frame``: every frame from noise, at the tracker's budget (its candidates and steps);
 - ``track``: the flow warm-started from each object's previous estimate
   (``PoseEstimator.track_batch``). Instances are associated with tracks by category and
   by the nearest tracked centre in the world frame (within ``--gate``); an instance no
   track takes starts one from noise, and a track lost on its points or its likelihood
-  starts again (counted).
+  starts again (counted);
+- ``icp_track``: the classical tracker, ICP to the category template from the previous
+  pose (``IcpEstimator.track``), associated the same way, started and restarted by ICP
+  from scratch.
 
 Scores, after estimation: each instance is matched to a scene body by its mask (truth,
 evaluation only) and scored against that body's true pose at that frame, symmetry-aware.
@@ -42,7 +45,7 @@ from flowgrasp.options import PipelineOptions, check_output_file, check_seed
 
 __all__ = ["COLUMNS", "EvalTrackConfig", "run", "summarise"]
 
-COLUMNS = ("per_frame", "track")
+COLUMNS = ("per_frame", "track", "icp_track")
 TRACK_SETTINGS_VERSION = 1
 """Bumped when the tracker's or the association's code-level settings change."""
 
@@ -132,22 +135,22 @@ def column_fingerprint(cfg: EvalTrackConfig, column: str, checkpoint_sha256: str
 
 
 class _Tracks:
-    """The track column's state across a sequence's frames: per track its category, its
-    last ``Track`` and the camera pose of the frame it was made in."""
+    """A tracking column's state across a sequence's frames: per track its category, its
+    last ``Track`` and the camera pose of the frame it was made in. ``continue_`` carries
+    tracks into a frame and ``start`` begins new ones: the learned tracker's, or ICP's."""
 
     MAX_MISSED = 5
     """Frames a track survives without an instance (occluded, out of view)."""
 
-    def __init__(self) -> None:
+    def __init__(self, continue_, start) -> None:
+        self.continue_, self.start = continue_, start
         self.items: list[dict] = []
         self.restarts = 0
         self.started = 0
 
-    def step(self, estimator, instances, T_world_cam, cfg: EvalTrackConfig, generator):
-        """Estimates of this frame's instances [(points_cam, category, centroid_world)] in
-        order, continuing or starting tracks."""
-        from perception.estimator import Track
-
+    def step(self, instances, T_world_cam, gate: float, generator) -> list:
+        """(estimate, restarted) for each of this frame's instances [(points_cam, category,
+        centroid_world)], in order, continuing or starting tracks."""
         taken: dict[int, int] = {}  # instance -> track index
         pairs = []
         for i, (_, category, centre) in enumerate(instances):
@@ -156,7 +159,7 @@ class _Tracks:
                     continue
                 T_world_obj = item["T_world_cam"] @ item["track"].estimate.T_cam_obj
                 distance = float(np.linalg.norm(T_world_obj[:3, 3] - centre))
-                if distance <= cfg.gate:
+                if distance <= gate:
                     pairs.append((distance, i, k))
         used: set[int] = set()
         for _, i, k in sorted(pairs):
@@ -169,17 +172,10 @@ class _Tracks:
             previous = []
             for i in cont:
                 item = self.items[taken[i]]
-                moved = (
-                    item["track"].estimate.transformed(item["T_world_cam"]).in_camera(T_world_cam)
-                )
+                moved = item["track"].estimate.transformed(item["T_world_cam"])
+                moved = moved.in_camera(T_world_cam)
                 previous.append(dataclasses.replace(item["track"], estimate=moved))
-            tracks = estimator.track_batch(
-                [instances[i][0] for i in cont],
-                [instances[i][1] for i in cont],
-                previous,
-                config=cfg.track_config(),
-                generator=generator,
-            )
+            tracks = self.continue_([instances[i] for i in cont], previous, generator)
             for i, track in zip(cont, tracks, strict=True):
                 item = self.items[taken[i]]
                 item.update(track=track, T_world_cam=T_world_cam, missed=0)
@@ -192,18 +188,8 @@ class _Tracks:
         self.items = [item for item in self.items if item["missed"] <= self.MAX_MISSED]
         new = [i for i in range(len(instances)) if i not in taken]
         if new:
-            config = cfg.track_config()
-            fresh = estimator.estimate_batch(
-                [instances[i][0] for i in new],
-                [instances[i][1] for i in new],
-                num_candidates=config.reinit_candidates,
-                steps=config.reinit_steps,
-                generator=generator,
-            )
-            for i, estimate in zip(new, fresh, strict=True):
-                track = Track(
-                    estimate, inlier_share=float("nan"), reference_log_likelihood=float("nan")
-                )
+            fresh = self.start([instances[i] for i in new], generator)
+            for i, track in zip(new, fresh, strict=True):
                 self.items.append(
                     {
                         "category": instances[i][1],
@@ -213,8 +199,72 @@ class _Tracks:
                     }
                 )
                 self.started += 1
-                estimates[i] = (estimate, False)
+                estimates[i] = (track.estimate, False)
         return estimates
+
+
+def _flow_tracks(estimator, cfg: EvalTrackConfig) -> _Tracks:
+    """The learned tracker (``PoseEstimator.track_batch``); new tracks from noise at its
+    re-initialisation budget."""
+    from perception.estimator import Track
+
+    config = cfg.track_config()
+
+    def continue_(instances, previous, generator):
+        return estimator.track_batch(
+            [x[0] for x in instances],
+            [x[1] for x in instances],
+            previous,
+            config=config,
+            generator=generator,
+        )
+
+    def start(instances, generator):
+        fresh = estimator.estimate_batch(
+            [x[0] for x in instances],
+            [x[1] for x in instances],
+            num_candidates=config.reinit_candidates,
+            steps=config.reinit_steps,
+            generator=generator,
+        )
+        nan = float("nan")
+        return [Track(e, inlier_share=nan, reference_log_likelihood=nan) for e in fresh]
+
+    return _Tracks(continue_, start)
+
+
+def _icp_tracks(icp, cfg: EvalTrackConfig) -> _Tracks:
+    """The classical tracker: ICP from the previous pose (``IcpEstimator.track``), lost by
+    the learned tracker's points test and then started again by ICP from scratch."""
+    from perception.estimator import Track
+    from perception.tracking import inlier_share
+
+    config = cfg.track_config()
+    nan = float("nan")
+
+    def start(instances, generator=None):
+        return [
+            Track(icp.estimate(p, c), inlier_share=nan, reference_log_likelihood=nan)
+            for p, c, _ in instances
+        ]
+
+    def continue_(instances, previous, generator):
+        out = []
+        for (points, category, centre), prev in zip(instances, previous, strict=True):
+            estimate = icp.track(points, category, prev.estimate)
+            share = inlier_share(
+                points, estimate.T_cam_obj, estimate.size, margin=config.box_margin_m
+            )
+            if share < config.min_inlier_share:
+                (again,) = start([(points, category, centre)])
+                out.append(
+                    dataclasses.replace(again, reinitialised=True, lost_reason="points_outside")
+                )
+            else:
+                out.append(Track(estimate, inlier_share=share, reference_log_likelihood=nan))
+        return out
+
+    return _Tracks(continue_, start)
 
 
 def run_sequence(pipeline, cfg: EvalTrackConfig, seed: int) -> dict[str, dict]:
@@ -238,7 +288,12 @@ def run_sequence(pipeline, cfg: EvalTrackConfig, seed: int) -> dict[str, dict]:
         {b: scene.T_world_obj(b) for b in bodies},
         np.random.default_rng([seed, 18]),
     )
-    tracks = _Tracks()
+    from flowgrasp.pipeline import _load_estimator
+
+    trackers = {
+        "track": _flow_tracks(estimator, cfg),
+        "icp_track": _icp_tracks(_load_estimator("icp", str(cfg.checkpoint)), cfg),
+    }
     frames = {c: [] for c in COLUMNS}
     budget = cfg.track_config()
     for f in range(cfg.frames):
@@ -277,7 +332,7 @@ def run_sequence(pipeline, cfg: EvalTrackConfig, seed: int) -> dict[str, dict]:
                 )
                 results[column] = [(e, False) for e in out]
             else:
-                results[column] = tracks.step(estimator, instances, T_world_cam, cfg, generator)
+                results[column] = trackers[column].step(instances, T_world_cam, cfg.gate, generator)
             times[column] = 1e3 * (time.perf_counter() - tick)
         # Evaluation only, after estimation: which body each instance is, and its truth.
         objects = [
@@ -316,8 +371,8 @@ def run_sequence(pipeline, cfg: EvalTrackConfig, seed: int) -> dict[str, dict]:
             "seed": seed,
             "frames": frames[c],
             **(
-                {"tracks_started": tracks.started, "restarts": tracks.restarts}
-                if c == "track"
+                {"tracks_started": trackers[c].started, "restarts": trackers[c].restarts}
+                if c in trackers
                 else {}
             ),
         }
@@ -454,15 +509,17 @@ def run(cfg: EvalTrackConfig) -> int:
         fingerprint.check_resume(records, column=c, fingerprint=prints[c], path=records_path)
     torch.set_num_threads(1)
     seeds = [cfg.seed + k for k in range(cfg.sequences)]
-    done = {r["seed"] for r in records if r["column"] == COLUMNS[-1]}
-    todo = [s for s in seeds if s not in done]
+    have = {(r["column"], r["seed"]) for r in records}
+    todo = [s for s in seeds if any((c, s) not in have for c in COLUMNS)]
     if todo:
         pipeline = Pipeline(PipelineConfig.of(cfg))
         try:
             with append_records(records_path) as sink:
                 for seed in tqdm(todo, desc="sequences", unit="seq"):
                     made = run_sequence(pipeline, cfg, seed)
-                    for c in COLUMNS:  # both columns of a sequence, or neither
+                    for c in COLUMNS:  # a sequence's columns all at once
+                        if (c, seed) in have:
+                            continue
                         record = fingerprint.stamp({"column": c, **made[c]}, prints[c])
                         records.append(record)
                         sink.write(json.dumps(record) + "\n")
@@ -478,7 +535,7 @@ def run(cfg: EvalTrackConfig) -> int:
         reports[c] = summarise(ordered[c])
     for c in COLUMNS[1:]:
         reports[c]["vs_per_frame"] = paired(ordered[c], ordered[COLUMNS[0]])
-    out.write_text(json.dumps({"columns": reports, "settings": prints[COLUMNS[-1]]}, indent=2))
+    out.write_text(json.dumps({"columns": reports, "settings": prints}, indent=2))
     table = _table(reports)
     out.with_suffix(".md").write_text(table + "\n")
     print(table)

@@ -213,6 +213,53 @@ class IcpEstimator:
             for p, c in zip(points_cam, categories)
         ]
 
+    def track(
+        self, points_cam: np.ndarray, category: str, previous: PoseEstimate, *, iterations: int = 10
+    ) -> PoseEstimate:
+        """The classical tracker: ICP started from the previous frame's pose and size.
+
+        ``previous`` (a camera-frame estimate in this frame's camera frame, e.g. this
+        estimator's or the learned one's) gives the starting rotation and translation and
+        the per-axis scale (its size over the template's); ``iterations`` Gauss-Newton
+        steps refine them. One sample, the refined pose; its log-likelihood
+        the same residual score as :meth:`estimate`'s.
+        """
+        start = time.perf_counter()
+        if category not in self.templates:
+            raise KeyError(f"no template for category {category!r}")
+        if not isinstance(previous, PoseEstimate) or previous.frame != "cam":
+            raise ValueError("previous must be a camera-frame PoseEstimate")
+        if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
+            raise ValueError(f"iterations must be an integer >= 1, got {iterations!r}")
+        cfg = self.config
+        pts = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
+        if len(pts) < MIN_POINTS:
+            raise ValueError(f"{len(pts)} points; at least {MIN_POINTS} are needed")
+        if not np.all(np.isfinite(pts)):
+            raise ValueError("points_cam contains NaN or infinite coordinates")
+        obs_tree = cKDTree(pts)
+        if len(pts) > cfg.num_points:
+            rng = np.random.default_rng(cfg.seed)
+            pts = pts[rng.choice(len(pts), cfg.num_points, replace=False)]
+        tpl = self.templates[category]
+        ctx = _Context(pts, obs_tree, tpl, self._trees[category])
+        scale = np.clip(np.asarray(previous.size) / tpl.size, *cfg.scale_bounds)
+        T = previous.T_cam_obj
+        fit = _Fit(R=T[:3, :3].copy(), t=T[:3, 3].copy(), scale=scale)
+        self._refine(fit, ctx, iterations)
+        sample = np.eye(4)
+        sample[:3, :3], sample[:3, 3] = fit.R, fit.t
+        return PoseEstimate(
+            category=category,
+            symmetry=tpl.symmetry,
+            T_frame_obj=sample,
+            size=fit.scale * tpl.size,
+            samples_T_frame_obj=sample[None].copy(),
+            log_likelihoods=np.array([-0.5 * fit.cost / cfg.noise_std**2]),
+            frame="cam",
+            timing_ms={"total": 1e3 * (time.perf_counter() - start)},
+        )
+
     def _initial_fit(self, ctx: _Context, R: np.ndarray) -> _Fit:
         """Start a candidate at rotation R: uniform scale and centre from the visible part."""
         tpl, centroid = ctx.tpl, ctx.pts.mean(axis=0)

@@ -45,23 +45,29 @@ def test_sequences_are_recorded_resumed_and_other_settings_refused(tmp_path):
     assert run(cfg) == 0
     records_path = out.with_suffix(".records.jsonl")
     records = [json.loads(line) for line in records_path.read_text().splitlines()]
-    assert [r["column"] for r in records] == ["per_frame", "track"]
+    assert [r["column"] for r in records] == ["per_frame", "track", "icp_track"]
     report = json.loads(out.read_text())["columns"]
-    for name in ("per_frame", "track"):
+    for name in ("per_frame", "track", "icp_track"):
         column = report[name]
         assert column["sequences"] == 1 and column["fps"] > 0
         # One object, scored where perception found it in frames 1-4 (frame 0 starts both
         # columns from noise and is left out).
         assert 1 <= column["mean"]["count"] <= 4
         assert column["mean"]["5deg2cm"] is not None
-    assert report["track"]["tracks_started"] >= 1
+    assert report["track"]["tracks_started"] >= 1 and report["icp_track"]["tracks_started"] >= 1
     assert report["track"]["mean"]["count"] == report["per_frame"]["mean"]["count"]
     # The same instances are scored in both columns, frame by frame.
     bodies = [[o["body"] for o in fr["objects"]] for fr in records[0]["frames"]]
-    assert bodies == [[o["body"] for o in fr["objects"]] for fr in records[1]["frames"]]
+    for other in records[1:]:
+        assert bodies == [[o["body"] for o in fr["objects"]] for fr in other["frames"]]
+    # A column missing from a sequence's records is made again, and only it.
+    records_path.write_text("\n".join(records_path.read_text().splitlines()[:2]) + "\n")
+    assert run(cfg) == 0
+    lines = records_path.read_text().splitlines()
+    assert [json.loads(line)["column"] for line in lines] == ["per_frame", "track", "icp_track"]
     # A rerun resumes (nothing added); other settings are refused.
     assert run(cfg) == 0
-    assert len(records_path.read_text().splitlines()) == 2
+    assert len(records_path.read_text().splitlines()) == 3
     with pytest.raises(SystemExit, match="start"):
         run(EvalTrackConfig(sequences=1, frames=5, scene="single", seed=3, json=out, start=0.5))
 

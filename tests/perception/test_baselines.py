@@ -181,3 +181,24 @@ def test_icp_is_an_estimator_the_pipeline_calls_as_it_calls_the_learned_one(
     )[0]
     plain = estimator.estimate_batch([box], ["box"], num_candidates=2)[0]
     np.testing.assert_array_equal(seeded.samples_T_cam_obj, plain.samples_T_cam_obj)
+
+
+def test_the_icp_tracker_follows_a_moved_box_from_its_previous_pose(estimator):
+    rng = np.random.default_rng(3)
+    T0 = POSES[0]
+    first = estimator.estimate(_observe(_box_mesh(), T0, rng), "box")
+    # The box turned 8 degrees and moved 1.5 cm: ICP from the previous pose follows it.
+    motion = _pose((0.0, np.radians(8.0), 0.0), (0.015, 0.0, 0.0))
+    T1 = T0.copy()
+    T1[:3, :3] = motion[:3, :3] @ T0[:3, :3]
+    T1[:3, 3] = T0[:3, 3] + motion[:3, 3]
+    tracked = estimator.track(_observe(_box_mesh(), T1, rng), "box", first)
+    before = np.degrees(rotation_error(T1[:3, :3], first.T_cam_obj[:3, :3], Symmetry.box()))
+    after = np.degrees(rotation_error(T1[:3, :3], tracked.T_cam_obj[:3, :3], Symmetry.box()))
+    assert before > 6.0 and after < 2.0, (before, after)
+    assert np.linalg.norm(tracked.T_cam_obj[:3, 3] - T1[:3, 3]) < 0.01
+    assert tracked.samples_T_cam_obj.shape == (1, 4, 4)
+    with pytest.raises(ValueError, match="camera-frame"):
+        estimator.track(_observe(_box_mesh(), T1, rng), "box", first.transformed(np.eye(4)))
+    with pytest.raises(ValueError, match="iterations"):
+        estimator.track(_observe(_box_mesh(), T1, rng), "box", first, iterations=0)
