@@ -8,7 +8,10 @@ A sequence starts from a settled scene and a camera view, and moves them in clos
 - ``orbit``: the objects stay and the camera circles that axis, ``rate`` degrees a frame
   (a camera carried around the table);
 - ``slide``: every object slides along one horizontal direction, ``rate`` centimetres a
-  frame, turning back every ``period`` frames (a tray pushed to and fro).
+  frame, turning back every ``period`` frames (a tray pushed to and fro);
+- ``occluder``: the turntable's motion while a board (:class:`Occluder`) passes between the
+  camera and the objects in the middle half of the sequence, hiding each in turn (a hand
+  or an arm passing in front).
 
 The objects are moved kinematically (``TabletopScene.set_pose``): the truth of a tracking
 sequence is the script, not physics. Directions come from the sequence's seed.
@@ -20,12 +23,15 @@ from dataclasses import dataclass
 from typing import Literal, get_args
 
 import numpy as np
+import pybullet as p
 
+from envs.scene import TABLE_TOP_Z
+from envs.transforms import pos_quat_xyzw_from_T
 from geometry.rigid import rot_z
 
-__all__ = ["SEQUENCE_KINDS", "Motion", "SequenceKind"]
+__all__ = ["SEQUENCE_KINDS", "Motion", "Occluder", "SequenceKind"]
 
-SequenceKind = Literal["turntable", "orbit", "slide"]
+SequenceKind = Literal["turntable", "orbit", "slide", "occluder"]
 SEQUENCE_KINDS: tuple[str, ...] = get_args(SequenceKind)
 
 
@@ -101,10 +107,69 @@ class Motion:
 
     def poses(self, frame: int) -> dict[int, np.ndarray]:
         """Body id -> (4, 4) ``T_world_obj`` at frame ``frame``."""
-        if self.kind == "turntable":
+        if self.kind in ("turntable", "occluder"):
             move = self._turn(frame)
         elif self.kind == "slide":
             move = self._offset(frame)
         else:
             move = np.eye(4)
         return {b: move @ T for b, T in self.poses0.items()}
+
+
+class Occluder:
+    """A grey board that passes between the camera and the objects: a static body (no
+    mass, so nothing pushes it and it pushes nothing while no physics is stepped) moved
+    each frame along a line across the view, halfway from the camera to the objects.
+
+    It is a body of the simulation, not an object of the scene: perception sees it as it
+    would see a hand, and the scores never count it.
+    """
+
+    SIZE = (0.02, 0.07, 0.5)
+    """Thickness (along the view), width (across it) and height, metres."""
+    SWEEP = 0.25
+    """It crosses from this far to one side of the view's centre line to as far the other."""
+
+    def __init__(self, client: int) -> None:
+        self.client = client
+        half = [0.5 * x for x in self.SIZE]
+        self.body = p.createMultiBody(
+            baseMass=0.0,
+            baseVisualShapeIndex=p.createVisualShape(
+                p.GEOM_BOX,
+                halfExtents=half,
+                rgbaColor=[0.45, 0.45, 0.45, 1.0],
+                physicsClientId=client,
+            ),
+            basePosition=[0.0, 0.0, -10.0],
+            physicsClientId=client,
+        )
+
+    def pose(self, motion: Motion, frame: int, frames: int) -> np.ndarray:
+        """(4, 4) the board's pose at ``frame`` of ``frames``: out of sight below the floor
+        outside the sequence's middle half, else on its way across."""
+        T = np.eye(4)
+        first, last = frames // 4, (3 * frames) // 4
+        if not first <= frame <= last or last == first:
+            T[2, 3] = -10.0
+            return T
+        camera = motion.camera(frame)[:3, 3]
+        towards = motion.pivot - camera
+        towards[2] = 0.0
+        towards /= max(np.linalg.norm(towards), 1e-9)
+        across = np.array([-towards[1], towards[0], 0.0])
+        share = (frame - first) / (last - first)
+        middle = 0.5 * (camera + motion.pivot)
+        T[:3, :3] = np.column_stack([towards, across, [0.0, 0.0, 1.0]])
+        T[:3, 3] = middle + motion.sign * (2.0 * share - 1.0) * self.SWEEP * across
+        T[2, 3] = TABLE_TOP_Z + 0.5 * self.SIZE[2]  # standing on the table
+        return T
+
+    def place(self, motion: Motion, frame: int, frames: int) -> None:
+        position, quat_xyzw = pos_quat_xyzw_from_T(self.pose(motion, frame, frames))
+        p.resetBasePositionAndOrientation(
+            self.body, position, quat_xyzw, physicsClientId=self.client
+        )
+
+    def remove(self) -> None:
+        p.removeBody(self.body, physicsClientId=self.client)

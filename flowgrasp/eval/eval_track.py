@@ -59,7 +59,7 @@ class EvalTrackConfig(PipelineOptions):
     """Sequences, each its own scene seed."""
     frames: int = 30
     """Frames a sequence (the first starts every track from noise)."""
-    kind: Literal["turntable", "orbit", "slide"] = "turntable"
+    kind: Literal["turntable", "orbit", "slide", "occluder"] = "turntable"
     """The motion (``envs.sequences``)."""
     rate: float = 3.0
     """Degrees a frame (turntable, orbit) or centimetres a frame (slide)."""
@@ -269,13 +269,8 @@ def _icp_tracks(icp, cfg: EvalTrackConfig) -> _Tracks:
 
 def run_sequence(pipeline, cfg: EvalTrackConfig, seed: int) -> dict[str, dict]:
     """One sequence's records, one per column."""
-    import torch
+    from envs.sequences import Motion, Occluder
 
-    from envs.sequences import Motion
-    from flowgrasp.eval import truth
-    from flowgrasp.pipeline import MIN_POINTS, PerceivedObject
-
-    estimator = pipeline.estimator
     if cfg.scene == "single":
         scene = pipeline.new_scene(seed)
     else:
@@ -288,8 +283,21 @@ def run_sequence(pipeline, cfg: EvalTrackConfig, seed: int) -> dict[str, dict]:
         {b: scene.T_world_obj(b) for b in bodies},
         np.random.default_rng([seed, 18]),
     )
-    from flowgrasp.pipeline import _load_estimator
+    occluder = Occluder(scene.client) if cfg.kind == "occluder" else None
+    try:
+        return _play(pipeline, cfg, seed, scene, bodies, motion, occluder)
+    finally:
+        if occluder is not None:
+            occluder.remove()
 
+
+def _play(pipeline, cfg, seed, scene, bodies, motion, occluder) -> dict[str, dict]:
+    import torch
+
+    from flowgrasp.eval import truth
+    from flowgrasp.pipeline import MIN_POINTS, PerceivedObject, _load_estimator
+
+    estimator = pipeline.estimator
     trackers = {
         "track": _flow_tracks(estimator, cfg),
         "icp_track": _icp_tracks(_load_estimator("icp", str(cfg.checkpoint)), cfg),
@@ -299,6 +307,8 @@ def run_sequence(pipeline, cfg: EvalTrackConfig, seed: int) -> dict[str, dict]:
     for f in range(cfg.frames):
         for body, T in motion.poses(f).items():
             scene.set_pose(body, T)
+        if occluder is not None:
+            occluder.place(motion, f, cfg.frames)
         T_world_cam = motion.camera(f)
         rgbd = pipeline.observe(scene, T_world_cam, np.random.default_rng([seed, 18, f]))
         found = pipeline.perception.find(rgbd, scene, generator=torch.Generator().manual_seed(f))
@@ -320,9 +330,11 @@ def run_sequence(pipeline, cfg: EvalTrackConfig, seed: int) -> dict[str, dict]:
         for column in COLUMNS:
             generator = torch.Generator().manual_seed(int(seed * 1000 + f))
             tick = time.perf_counter()
-            if not instances:
+            if column in trackers:  # every frame, so tracks without an instance age
+                results[column] = trackers[column].step(instances, T_world_cam, cfg.gate, generator)
+            elif not instances:
                 results[column] = []
-            elif column == "per_frame":
+            else:
                 out = estimator.estimate_batch(
                     [x[0] for x in instances],
                     [x[1] for x in instances],
@@ -331,8 +343,6 @@ def run_sequence(pipeline, cfg: EvalTrackConfig, seed: int) -> dict[str, dict]:
                     generator=generator,
                 )
                 results[column] = [(e, False) for e in out]
-            else:
-                results[column] = trackers[column].step(instances, T_world_cam, cfg.gate, generator)
             times[column] = 1e3 * (time.perf_counter() - tick)
         # Evaluation only, after estimation: which body each instance is, and its truth.
         objects = [

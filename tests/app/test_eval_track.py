@@ -97,3 +97,28 @@ def test_the_paired_difference_is_over_the_same_sequences():
     assert out["5deg2cm"]["diff"] == 50.0
     assert out["10deg5cm"]["diff"] == 0.0
     assert paired(track, per_frame[:1]) == {}
+
+
+@pytest.mark.slow
+def test_an_occluder_sequence_hides_objects_and_leaves_nothing_behind(tmp_path):
+    from flowgrasp.eval import eval_track
+    from flowgrasp.pipeline import Pipeline, PipelineConfig
+
+    cfg = EvalTrackConfig(
+        sequences=1, frames=8, kind="occluder", objects=3, seed=1, json=tmp_path / "o.json"
+    )
+    pipeline = Pipeline(PipelineConfig.of(cfg))
+    made = eval_track.run_sequence(pipeline, cfg, 1)
+    import pybullet as p
+
+    client = pipeline.scene.client
+    bodies = {
+        p.getBodyUniqueId(k, physicsClientId=client)
+        for k in range(p.getNumBodies(physicsClientId=client))
+    }
+    # The board is gone; the scene's objects and the robot and table stay.
+    assert {o.body_id for o in pipeline.scene.objects} <= bodies
+    scored = [len(fr["objects"]) for fr in made["per_frame"]["frames"]]
+    # While the board passes (frames 2-6) it hides something in some frame.
+    assert min(scored[2:7]) < max(scored[0], scored[-1]), scored
+    pipeline.scene.close()

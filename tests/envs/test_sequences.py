@@ -63,3 +63,38 @@ def test_bad_motion_raises():
         _start("orbit", rate=0.0)
     with pytest.raises(ValueError, match="at least one object"):
         Motion.start("orbit", 1.0, np.eye(4), {}, np.random.default_rng(0))
+
+
+def test_the_occluder_crosses_between_camera_and_objects_in_the_middle_half():
+    import pybullet as p
+
+    from envs.sequences import Occluder
+
+    m = _start("occluder")
+    client = p.connect(p.DIRECT)
+    try:
+        board = Occluder(client)
+        frames = 20
+        assert board.pose(m, 2, frames)[2, 3] < -1.0  # out of sight before
+        assert board.pose(m, 18, frames)[2, 3] < -1.0  # and after
+        camera, pivot = m.camera(10)[:3, 3], m.pivot
+        sides = []
+        for f in (5, 10, 15):
+            T = board.pose(m, f, frames)
+            # Halfway from the camera to the objects (in plan), across the line between.
+            along = (
+                (T[:2, 3] - camera[:2]) @ (pivot - camera)[:2] / np.sum((pivot - camera)[:2] ** 2)
+            )
+            assert along == pytest.approx(0.5)
+            offset = np.cross(
+                np.append((pivot - camera)[:2], 0), np.append(T[:2, 3] - camera[:2], 0)
+            )
+            sides.append(np.sign(offset[2]) if abs(offset[2]) > 1e-9 else 0.0)
+        assert sides[0] == -sides[2] and sides[1] == 0.0  # it crosses the line of sight
+        board.place(m, 10, frames)
+        position, _ = p.getBasePositionAndOrientation(board.body, physicsClientId=client)
+        np.testing.assert_allclose(position, board.pose(m, 10, frames)[:3, 3], atol=1e-9)
+        board.remove()
+        assert p.getNumBodies(physicsClientId=client) == 0
+    finally:
+        p.disconnect(client)
