@@ -134,139 +134,6 @@ def column_fingerprint(cfg: EvalTrackConfig, column: str, checkpoint_sha256: str
     }
 
 
-class _Tracks:
-    """A tracking column's state across a sequence's frames: per track its category, its
-    last ``Track`` and the camera pose of the frame it was made in. ``continue_`` carries
-    tracks into a frame and ``start`` begins new ones: the learned tracker's, or ICP's."""
-
-    MAX_MISSED = 5
-    """Frames a track survives without an instance (occluded, out of view)."""
-
-    def __init__(self, continue_, start) -> None:
-        self.continue_, self.start = continue_, start
-        self.items: list[dict] = []
-        self.restarts = 0
-        self.started = 0
-
-    def step(self, instances, T_world_cam, gate: float, generator) -> list:
-        """(estimate, restarted) for each of this frame's instances [(points_cam, category,
-        centroid_world)], in order, continuing or starting tracks."""
-        taken: dict[int, int] = {}  # instance -> track index
-        pairs = []
-        for i, (_, category, centre) in enumerate(instances):
-            for k, item in enumerate(self.items):
-                if item["category"] != category:
-                    continue
-                T_world_obj = item["T_world_cam"] @ item["track"].estimate.T_cam_obj
-                distance = float(np.linalg.norm(T_world_obj[:3, 3] - centre))
-                if distance <= gate:
-                    pairs.append((distance, i, k))
-        used: set[int] = set()
-        for _, i, k in sorted(pairs):
-            if i not in taken and k not in used:
-                taken[i] = k
-                used.add(k)
-        estimates: list = [None] * len(instances)
-        cont = sorted(taken)
-        if cont:
-            previous = []
-            for i in cont:
-                item = self.items[taken[i]]
-                moved = item["track"].estimate.transformed(item["T_world_cam"])
-                moved = moved.in_camera(T_world_cam)
-                previous.append(dataclasses.replace(item["track"], estimate=moved))
-            tracks = self.continue_([instances[i] for i in cont], previous, generator)
-            for i, track in zip(cont, tracks, strict=True):
-                item = self.items[taken[i]]
-                item.update(track=track, T_world_cam=T_world_cam, missed=0)
-                self.restarts += int(track.reinitialised)
-                estimates[i] = (track.estimate, track.reinitialised)
-        # Tracks no instance continued this frame wait (occluded, out of view), a while.
-        for k, item in enumerate(self.items):
-            if k not in used:
-                item["missed"] += 1
-        self.items = [item for item in self.items if item["missed"] <= self.MAX_MISSED]
-        new = [i for i in range(len(instances)) if i not in taken]
-        if new:
-            fresh = self.start([instances[i] for i in new], generator)
-            for i, track in zip(new, fresh, strict=True):
-                self.items.append(
-                    {
-                        "category": instances[i][1],
-                        "track": track,
-                        "T_world_cam": T_world_cam,
-                        "missed": 0,
-                    }
-                )
-                self.started += 1
-                estimates[i] = (track.estimate, False)
-        return estimates
-
-
-def _flow_tracks(estimator, cfg: EvalTrackConfig) -> _Tracks:
-    """The learned tracker (``PoseEstimator.track_batch``); new tracks from noise at its
-    re-initialisation budget."""
-    from perception.estimator import Track
-
-    config = cfg.track_config()
-
-    def continue_(instances, previous, generator):
-        return estimator.track_batch(
-            [x[0] for x in instances],
-            [x[1] for x in instances],
-            previous,
-            config=config,
-            generator=generator,
-        )
-
-    def start(instances, generator):
-        fresh = estimator.estimate_batch(
-            [x[0] for x in instances],
-            [x[1] for x in instances],
-            num_candidates=config.reinit_candidates,
-            steps=config.reinit_steps,
-            generator=generator,
-        )
-        nan = float("nan")
-        return [Track(e, inlier_share=nan, reference_log_likelihood=nan) for e in fresh]
-
-    return _Tracks(continue_, start)
-
-
-def _icp_tracks(icp, cfg: EvalTrackConfig) -> _Tracks:
-    """The classical tracker: ICP from the previous pose (``IcpEstimator.track``), lost by
-    the learned tracker's points test and then started again by ICP from scratch."""
-    from perception.estimator import Track
-    from perception.tracking import inlier_share
-
-    config = cfg.track_config()
-    nan = float("nan")
-
-    def start(instances, generator=None):
-        return [
-            Track(icp.estimate(p, c), inlier_share=nan, reference_log_likelihood=nan)
-            for p, c, _ in instances
-        ]
-
-    def continue_(instances, previous, generator):
-        out = []
-        for (points, category, centre), prev in zip(instances, previous, strict=True):
-            estimate = icp.track(points, category, prev.estimate)
-            share = inlier_share(
-                points, estimate.T_cam_obj, estimate.size, margin=config.box_margin_m
-            )
-            if share < config.min_inlier_share:
-                (again,) = start([(points, category, centre)])
-                out.append(
-                    dataclasses.replace(again, reinitialised=True, lost_reason="points_outside")
-                )
-            else:
-                out.append(Track(estimate, inlier_share=share, reference_log_likelihood=nan))
-        return out
-
-    return _Tracks(continue_, start)
-
-
 def run_sequence(pipeline, cfg: EvalTrackConfig, seed: int) -> dict[str, dict]:
     """One sequence's records, one per column."""
     from envs.sequences import Motion, Occluder
@@ -298,9 +165,14 @@ def _play(pipeline, cfg, seed, scene, bodies, motion, occluder) -> dict[str, dic
     from flowgrasp.pipeline import MIN_POINTS, PerceivedObject, _load_estimator
 
     estimator = pipeline.estimator
+    from perception.multi_track import MultiTracker
+
+    config = cfg.track_config()
     trackers = {
-        "track": _flow_tracks(estimator, cfg),
-        "icp_track": _icp_tracks(_load_estimator("icp", str(cfg.checkpoint)), cfg),
+        "track": MultiTracker.learned(estimator, config, gate=cfg.gate),
+        "icp_track": MultiTracker.icp(
+            _load_estimator("icp", str(cfg.checkpoint)), config, gate=cfg.gate
+        ),
     }
     frames = {c: [] for c in COLUMNS}
     budget = cfg.track_config()
@@ -317,21 +189,15 @@ def _play(pipeline, cfg, seed, scene, bodies, motion, occluder) -> dict[str, dic
             for i in found.instances
             if i.known and len(i.points_cam) >= MIN_POINTS and i.category in estimator.categories
         ]
-        instances = [
-            (
-                i.points_cam,
-                i.category,
-                T_world_cam[:3, :3] @ i.points_cam.mean(0) + T_world_cam[:3, 3],
-            )
-            for i in known
-        ]
+        instances = [(i.points_cam, i.category) for i in known]
         results: dict[str, list] = {}
         times: dict[str, float] = {}
         for column in COLUMNS:
             generator = torch.Generator().manual_seed(int(seed * 1000 + f))
             tick = time.perf_counter()
             if column in trackers:  # every frame, so tracks without an instance age
-                results[column] = trackers[column].step(instances, T_world_cam, cfg.gate, generator)
+                tracked = trackers[column].step(instances, T_world_cam, generator=generator)
+                results[column] = [(t.estimate, t.restarted) for t in tracked]
             elif not instances:
                 results[column] = []
             else:
