@@ -16,9 +16,33 @@ import torch
 from perception.networks import RFMPoseModel
 from perception.symmetry import Symmetry
 
-__all__ = ["Candidates", "LikelihoodMode", "Method", "ObjectiveConfig", "SamplerConfig"]
+__all__ = [
+    "Candidates",
+    "LikelihoodMode",
+    "Method",
+    "ObjectiveConfig",
+    "SamplerConfig",
+    "Shard",
+    "drawn_rows",
+]
 
 LikelihoodMode = Literal["hutchinson", "exact", "none"]
+
+Shard = tuple[int, int]
+"""(rank, world) of a data-parallel run: this process holds rows ``rank * B`` to
+``(rank + 1) * B`` of a global batch of ``world * B`` objects."""
+
+
+def drawn_rows(B: int, shard: Shard | None) -> tuple[int, slice]:
+    """The batch size a loss draws its randomness for, and the rows of the draws that are
+    this process's: a rank of a data-parallel run (``shard``) draws for the whole global
+    batch and keeps its own rows, so that the ranks together use exactly the draws one
+    process would, and every rank's generator stays in step with it. ``B``: the rows this
+    process holds; None: a single process, all of them."""
+    if shard is None:
+        return B, slice(None)
+    rank, world = shard
+    return B * world, slice(rank * B, (rank + 1) * B)
 
 
 @dataclass(frozen=True)
@@ -76,10 +100,13 @@ class Method(Protocol):
         symmetries: Sequence[Symmetry],
         config: ObjectiveConfig,
         generator: torch.Generator | None,
+        shard: Shard | None = None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """cond: (B, C); R1: (B, 3, 3); t1: (B, 3) normalised; symmetry_index: (B,), each
         row's group in ``symmetries`` (its object's own)
-        -> (scalar loss, logged components)."""
+        -> (scalar loss, logged components). ``shard``: the rows of a data-parallel global
+        batch these are (:func:`drawn_rows`); None for a single process. The draws come
+        from ``generator`` (a CPU one) and move to ``cond``'s device."""
         ...
 
     def sample(

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 
 import torch
 
-from perception.methods.base import Candidates, ObjectiveConfig, SamplerConfig
+from perception.methods.base import Candidates, ObjectiveConfig, SamplerConfig, Shard, drawn_rows
 from perception.methods.flow import sample_times
 from perception.methods.likelihood import jacobian_trace, log_gaussian, rademacher
 from perception.networks import RFMPoseModel
@@ -45,13 +45,17 @@ class EuclideanFlowMatching:
         symmetries: Sequence[Symmetry],
         config: ObjectiveConfig,
         generator: torch.Generator | None,
+        shard: Shard | None = None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """cond: (B, C); R1: (B, 3, 3); t1: (B, 3) normalised; symmetry_index: (B,), each
         row's group in ``symmetries`` (its object's own)
-        -> (scalar loss, {"rot", "trans"}), K = ``config.draws`` draws per object."""
+        -> (scalar loss, {"rot", "trans"}), K = ``config.draws`` draws per object;
+        ``shard``: see ``Method.loss``."""
         B, K = cond.shape[0], config.draws
-        X0 = torch.randn((B, K, 3, 3), generator=generator)
-        t0 = model.cfg.prior_sigma * torch.randn((B, K, 3), generator=generator)
+        drawn, rows = drawn_rows(B, shard)
+        X0 = torch.randn((drawn, K, 3, 3), generator=generator)[rows].to(cond.device)
+        t0 = model.cfg.prior_sigma * torch.randn((drawn, K, 3), generator=generator)
+        t0 = t0[rows].to(cond.device)
         X1 = R1[:, None].expand(B, K, 3, 3)
         if config.ot_pairing:
             X1 = nearest_equivalent_by_category(
@@ -60,7 +64,8 @@ class EuclideanFlowMatching:
                 category_index=symmetry_index.repeat_interleave(K),
                 symmetries=symmetries,
             ).reshape(B, K, 3, 3)
-        s = sample_times((B, K), late_bias=config.late_bias, generator=generator)
+        s = sample_times((drawn, K), late_bias=config.late_bias, generator=generator)
+        s = s[rows].to(cond.device)
         w = s[..., None, None]
         X_s = (1 - w) * X0 + w * X1
         t1k = t1[:, None].expand(B, K, 3)

@@ -9,7 +9,7 @@ from collections.abc import Sequence
 
 import torch
 
-from perception.methods.base import Candidates, ObjectiveConfig, SamplerConfig
+from perception.methods.base import Candidates, ObjectiveConfig, SamplerConfig, Shard, drawn_rows
 from perception.methods.flow import (
     cfm_loss,
     pair_targets,
@@ -43,12 +43,16 @@ class RiemannianFlowMatching:
         symmetries: Sequence[Symmetry],
         config: ObjectiveConfig,
         generator: torch.Generator | None,
+        shard: Shard | None = None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """cond: (B, C); R1: (B, 3, 3); t1: (B, 3) normalised; symmetry_index: (B,), each
         row's group in ``symmetries`` (its object's own)
-        -> (scalar loss, {"rot", "trans"}). Each object gets K = ``config.draws`` draws."""
+        -> (scalar loss, {"rot", "trans"}). Each object gets K = ``config.draws`` draws;
+        ``shard``: see ``Method.loss``."""
         B, K = cond.shape[0], config.draws
-        R0, t0 = sample_prior((B, K), sigma=model.cfg.prior_sigma, generator=generator)
+        drawn, rows = drawn_rows(B, shard)
+        R0, t0 = sample_prior((drawn, K), sigma=model.cfg.prior_sigma, generator=generator)
+        R0, t0 = R0[rows].to(cond.device), t0[rows].to(cond.device)
         R1k = R1[:, None].expand(B, K, 3, 3)
         if config.ot_pairing:
             paired = pair_targets(
@@ -58,7 +62,8 @@ class RiemannianFlowMatching:
                 symmetries=symmetries,
             )
             R1k = paired.reshape(B, K, 3, 3)
-        s = sample_times((B, K), late_bias=config.late_bias, generator=generator)
+        s = sample_times((drawn, K), late_bias=config.late_bias, generator=generator)
+        s = s[rows].to(cond.device)
         path = sample_path(R0, t0, R1k, t1[:, None].expand(B, K, 3), s)
         context = model.field.context(cond)[:, None]
         v_R, v_t = model.field(context, s, path.R_s, path.t_s)

@@ -30,7 +30,14 @@ from collections.abc import Callable, Sequence
 
 import torch
 
-from perception.methods.base import Candidates, LikelihoodMode, ObjectiveConfig, SamplerConfig
+from perception.methods.base import (
+    Candidates,
+    LikelihoodMode,
+    ObjectiveConfig,
+    SamplerConfig,
+    Shard,
+    drawn_rows,
+)
 from perception.methods.likelihood import jacobian_trace, log_gaussian, rademacher
 from perception.networks import RFMPoseModel
 from perception.so3 import project_to_so3
@@ -140,14 +147,18 @@ class ScoreDiffusion:
         symmetries: Sequence[Symmetry],
         config: ObjectiveConfig,
         generator: torch.Generator | None,
+        shard: Shard | None = None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """cond: (B, C); R1: (B, 3, 3); t1: (B, 3) normalised; symmetry_index: (B,), each
         row's group in ``symmetries`` (its object's own)
-        -> (scalar loss, {"rot", "trans"}), K = ``config.draws`` noise levels per object."""
+        -> (scalar loss, {"rot", "trans"}), K = ``config.draws`` noise levels per object;
+        ``shard``: see ``Method.loss``."""
         B, K = cond.shape[0], config.draws
+        drawn, rows = drawn_rows(B, shard)
         x1 = torch.cat((R1.flatten(-2), t1), dim=-1)[:, None].expand(B, K, 12)
-        sigma = self.schedule.sigma(torch.rand((B, K), generator=generator))
-        z = torch.randn((B, K, 12), generator=generator)
+        u = torch.rand((drawn, K), generator=generator)[rows].to(cond.device)
+        sigma = self.schedule.sigma(u)
+        z = torch.randn((drawn, K, 12), generator=generator)[rows].to(cond.device)
         n = self._predict(
             model, model.field.context(cond)[:, None], x1 + sigma[..., None] * z, sigma
         )

@@ -4,6 +4,11 @@ One step: B objects from the shard stream, one point feature per object, K (time
 draws per object through the method's loss, plus the scale network's loss on rotations
 perturbed by ~10 deg. AdamW with linear warm-up, a constant phase and a cosine decay over
 the last part; an EMA of the weights is what checkpoints hold and validation uses.
+
+Under ``torchrun --nproc_per_node N -m flowgrasp train ...`` the run is data-parallel
+(:mod:`perception.training.distributed`): ``batch_objects`` stays the global batch, each
+process computes the loss of its B / N rows, DistributedDataParallel averages the gradients,
+and rank 0 alone validates and writes the checkpoints and the log.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
 from perception.checkpoint import (
@@ -27,12 +33,14 @@ from perception.checkpoint import (
     save_checkpoint,
     save_train_state,
 )
+from perception.device import DeviceOptions, resolve_device
 from perception.estimator import PoseEstimator
-from perception.methods.base import ObjectiveConfig
+from perception.methods.base import Method, ObjectiveConfig, Shard
 from perception.methods.registry import get_method
 from perception.networks import ModelConfig, RFMPoseModel
 from perception.so3 import Exp
 from perception.symmetry import Symmetry
+from perception.training import distributed
 from perception.training.data import (
     Augment,
     Batch,
@@ -42,13 +50,14 @@ from perception.training.data import (
     merge_categories,
     merge_groups,
 )
+from perception.training.distributed import Ranks
 from perception.training.validation import validate
 
 __all__ = ["TrainConfig", "run"]
 
 
 @dataclass(frozen=True)
-class TrainConfig:
+class TrainConfig(DeviceOptions):
     """Options of ``flowgrasp train`` (YAML in configs/ sets them, flags override)."""
 
     train_dirs: tuple[str, ...] = ("data/train",)
@@ -63,7 +72,8 @@ class TrainConfig:
     steps: int = 15000
     """Optimizer steps."""
     batch_objects: int = 64
-    """B: objects per step."""
+    """B: objects per step (the global batch of a run on several processes, which each
+    take B / processes of them)."""
     draws: int = 16
     """K: (time, noise) draws per object, sharing the object's point feature."""
     num_points: int = 512
@@ -107,7 +117,7 @@ class TrainConfig:
     seed: int = 0
     """Seed of the model's initialisation, the data order and the draws."""
     num_threads: int = 2
-    """torch CPU threads."""
+    """torch CPU threads (of each process, on several)."""
     val_interval: int = 2000
     """Steps between validations (and at the end)."""
     val_objects: int = 96
@@ -188,6 +198,7 @@ def _scale_loss(
     model: RFMPoseModel,
     cond: torch.Tensor,
     batch: Batch,
+    rows: slice,
     symmetries: Sequence[Symmetry],
     cfg: TrainConfig,
     rng: np.random.Generator,
@@ -196,20 +207,89 @@ def _scale_loss(
     """Squared log-extent error on a random symmetric equivalent (of the object's own group,
     ``symmetries`` indexed by ``batch.symmetry``) of the noisy GT rotation, so that the
     scale network never depends on which equivalent it is shown. Every element of an
-    object's group maps its bbox onto itself, so the target extents stay valid."""
-    g = np.stack([symmetries[int(i)].sample(1, rng)[0] for i in batch.symmetry])
-    R = batch.R_cam_obj @ torch.from_numpy(g).float()
+    object's group maps its bbox onto itself, so the target extents stay valid.
+
+    ``batch``: the global batch (on the CPU), whose ``rows`` ``cond`` holds; the draws are
+    made for all of it, as one process makes them, and this process's rows kept."""
+    g = np.stack([symmetries[int(i)].sample(1, rng)[0] for i in batch.symmetry])[rows]
+    R = batch.R_cam_obj[rows] @ torch.from_numpy(g).float()
     sigma = math.radians(cfg.scale_rotation_noise_deg) / math.sqrt(3.0)
-    R_noisy = R @ Exp(sigma * torch.randn(R.shape[:-2] + (3,), generator=generator))
-    target = torch.log(batch.size / model.cfg.metric_scale)
+    noise = torch.randn(batch.R_cam_obj.shape[:-2] + (3,), generator=generator)[rows]
+    R_noisy = (R @ Exp(sigma * noise)).to(cond.device)
+    target = torch.log(batch.size[rows] / model.cfg.metric_scale).to(cond.device)
     return ((model.scale(cond, R_noisy) - target) ** 2).sum(-1).mean()
 
 
+class _Objective(torch.nn.Module):
+    """A step's losses as the forward of a module holding the model, so that
+    DistributedDataParallel (which all-reduces the gradients of what its forward ran) can
+    wrap it. Takes the global batch and computes this process's rows of it."""
+
+    def __init__(
+        self,
+        model: RFMPoseModel,
+        *,
+        method: Method,
+        objective: ObjectiveConfig,
+        groups: Sequence[Symmetry],
+        cfg: TrainConfig,
+        rng: np.random.Generator,
+        generator: torch.Generator,
+        ranks: Ranks | None,
+        device: torch.device,
+    ) -> None:
+        super().__init__()
+        self.model, self.method, self.objective, self.groups = model, method, objective, groups
+        self.cfg, self.rng, self.generator, self.device = cfg, rng, generator, device
+        self.rows = slice(None) if ranks is None else ranks.rows(cfg.batch_objects)
+        self.shard: Shard | None = None if ranks is None else (ranks.rank, ranks.world)
+
+    def forward(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, dict[str, float]]:
+        """-> (the method's loss, the scale network's loss, the method's logged parts)."""
+        model, rows = self.model, self.rows
+        points, centroid = model.normalise(batch.points_cam[rows].to(self.device))
+        cond = model.condition(points, batch.category[rows].to(self.device))
+        t1 = model.from_camera(batch.t_cam_obj[rows].to(self.device), centroid)
+        loss, parts = self.method.loss(
+            model,
+            cond,
+            batch.R_cam_obj[rows].to(self.device),
+            t1,
+            batch.symmetry[rows].to(self.device),
+            symmetries=self.groups,
+            config=self.objective,
+            generator=self.generator,
+            shard=self.shard,
+        )
+        scale = _scale_loss(
+            model, cond, batch, rows, self.groups, self.cfg, self.rng, self.generator
+        )
+        return loss, scale, parts
+
+
 def run(cfg: TrainConfig) -> dict:
-    """Trains, validates and checkpoints; returns the training summary."""
+    """Trains, validates and checkpoints; returns the training summary. Started by torchrun
+    (``WORLD_SIZE`` in the environment), this process is one rank of a data-parallel run."""
+    ranks = distributed.from_environment(cfg.batch_objects)
+    device = resolve_device(cfg.device, local_rank=None if ranks is None else ranks.local_rank)
     torch.set_num_threads(cfg.num_threads)
+    if ranks is None:
+        return _train(cfg, None, device)
+    distributed.start(ranks, device)
+    try:
+        summary = _train(cfg, ranks, device)
+    except BaseException:
+        distributed.stop(wait=False)
+        raise
+    distributed.stop()
+    return summary
+
+
+def _train(cfg: TrainConfig, ranks: Ranks | None, device: torch.device) -> dict:
+    lead = ranks is None or ranks.rank == 0  # the one process that writes and validates
     out_dir = Path(cfg.out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if lead:
+        out_dir.mkdir(parents=True, exist_ok=True)
     splits = [Split.read(d) for d in cfg.train_dirs]
     categories, symmetries = merge_categories(splits)
     method = get_method(cfg.method)
@@ -224,14 +304,17 @@ def run(cfg: TrainConfig) -> dict:
         output_dims=method.output_dims,
     )
     torch.manual_seed(cfg.seed)
-    model = RFMPoseModel(model_cfg)
+    model = RFMPoseModel(model_cfg).to(device)
     ema = copy.deepcopy(model).requires_grad_(False)
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, elapsed = 0, 0.0
+    # Every rank resumes from the same files, so they all start from the same weights.
     if cfg.resume and (out_dir / "train_state.json").is_file():
         state = load_train_state(out_dir, model=model, optimizer=optimizer)
         ema.load_state_dict(load_checkpoint(out_dir)[0].state_dict())
         step, elapsed = int(state["step"]), float(state["elapsed_s"])
+    # One set of generators for the run, the same on every rank: each rank draws for the
+    # whole global batch and keeps its rows, so every rank's generators stay in step.
     rng = np.random.default_rng([cfg.seed, step])
     generator = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
     val_split = Split.read(cfg.val_dir) if cfg.val_dir is not None else None
@@ -257,7 +340,7 @@ def run(cfg: TrainConfig) -> dict:
         )
     )
     val_batch = None
-    if val_split is not None:
+    if val_split is not None and lead:
         val_batch = load_objects(
             val_split,
             categories=categories,
@@ -267,6 +350,23 @@ def run(cfg: TrainConfig) -> dict:
             groups=groups,
         )
     summary: dict = {"config": asdict(cfg), "categories": list(categories)}
+    if ranks is not None:
+        summary["processes"] = ranks.world
+    objective_module = _Objective(
+        model,
+        method=method,
+        objective=objective,
+        groups=groups,
+        cfg=cfg,
+        rng=rng,
+        generator=generator,
+        ranks=ranks,
+        device=device,
+    )
+    step_losses: torch.nn.Module = objective_module
+    if ranks is not None:
+        ids = [device.index] if device.type == "cuda" else None
+        step_losses = DistributedDataParallel(objective_module, device_ids=ids)
 
     def meta() -> CheckpointMeta:
         training = {**summary, "steps": step, "elapsed_s": round(elapsed, 1)}
@@ -279,29 +379,17 @@ def run(cfg: TrainConfig) -> dict:
         )
 
     # A fresh run starts a fresh log; a resumed one continues it.
-    log = (out_dir / "log.jsonl").open("a" if step > 0 else "w")
-    bar = tqdm(total=cfg.steps, initial=step, disable=not cfg.progress, dynamic_ncols=True)
+    log = (out_dir / "log.jsonl").open("a" if step > 0 else "w") if lead else None
+    show = cfg.progress and lead
+    bar = tqdm(total=cfg.steps, initial=step, disable=not show, dynamic_ncols=True)
     running: dict[str, float] = {}
     model.train()
     while step < cfg.steps:
         tick = time.perf_counter()
-        batch = next(stream)
+        batch = next(stream)  # the global batch: the same on every rank
         for group in optimizer.param_groups:
             group["lr"] = cfg.lr * _lr_factor(step, cfg)
-        points, centroid = model.normalise(batch.points_cam)
-        cond = model.condition(points, batch.category)
-        t1 = model.from_camera(batch.t_cam_obj, centroid)
-        loss, parts = method.loss(
-            model,
-            cond,
-            batch.R_cam_obj,
-            t1,
-            batch.symmetry,
-            symmetries=groups,
-            config=objective,
-            generator=generator,
-        )
-        scale = _scale_loss(model, cond, batch, groups, cfg, rng, generator)
+        loss, scale, parts = step_losses(batch)
         total = loss + cfg.scale_weight * scale
         optimizer.zero_grad(set_to_none=True)
         total.backward()
@@ -317,11 +405,16 @@ def run(cfg: TrainConfig) -> dict:
         if step % cfg.log_interval == 0 or step == cfg.steps:
             count = cfg.log_interval if step % cfg.log_interval == 0 else step % cfg.log_interval
             means = {k: v / count for k, v in running.items()}
+            if ranks is not None:
+                means = distributed.mean_over_ranks(means, device)
             running = {}
             record = {"step": step, "lr": optimizer.param_groups[0]["lr"], "time_s": elapsed}
-            log.write(json.dumps({**record, **means}) + "\n")
-            log.flush()
+            if log is not None:
+                log.write(json.dumps({**record, **means}) + "\n")
+                log.flush()
             bar.set_postfix(loss=f"{means['loss']:.3f}", rot=f"{means['rot']:.3f}")
+        if not lead:
+            continue
         if val_batch is not None and (step % cfg.val_interval == 0 or step == cfg.steps):
             metrics = validate(PoseEstimator(ema, meta()), val_batch, groups=groups)
             summary["val"] = {"step": step, **metrics}
@@ -334,6 +427,7 @@ def run(cfg: TrainConfig) -> dict:
         if step % cfg.checkpoint_interval == 0 or step == cfg.steps:
             checkpoint()
     bar.close()
-    log.close()
+    if log is not None:
+        log.close()
     summary.update(steps=step, elapsed_s=round(elapsed, 1))
     return summary
