@@ -20,15 +20,16 @@ from pathlib import Path
 
 import numpy as np
 
-from flowgrasp.options import check_output_file
+from flowgrasp.options import DeviceOptions, check_output_file
 from flowgrasp.pipeline import DEFAULT_CHECKPOINT, Pipeline, PipelineConfig, TargetSearch
 from grasping.plan_types import GraspPlan
 from grasping.planners import ITERATIVE, planner_class
 
 
 @dataclass(frozen=True)
-class BenchConfig:
-    """Options of `flowgrasp bench`."""
+class BenchConfig(DeviceOptions):
+    """Options of `flowgrasp bench` (``--device``: where the estimator measurements run; the
+    pipeline's perception and planning run on the CPU, as a pick's do)."""
 
     checkpoint: Path = DEFAULT_CHECKPOINT
     """Checkpoint of the estimator."""
@@ -196,10 +197,11 @@ def _frame_perception(cfg: BenchConfig) -> dict:
 
 
 def run(cfg: BenchConfig) -> int:
+    from perception.device import resolve_device
     from perception.estimator import PoseEstimator
     from perception.evaluation.latency import bench_estimator
 
-    estimator = PoseEstimator.from_checkpoint(cfg.checkpoint)
+    estimator = PoseEstimator.from_checkpoint(cfg.checkpoint, device=resolve_device(cfg.device))
     common = {"num_threads": cfg.threads, "repeats": cfg.repeats}
     main = bench_estimator(estimator, **common)
     by_mode = {
@@ -214,6 +216,7 @@ def run(cfg: BenchConfig) -> int:
     scene_previous = _scene_latency(cfg, previous)
     frame = _frame_perception(cfg)
     result = {
+        "estimator_device": str(estimator.device),
         "frame_perception": frame,
         "estimator": main,
         "likelihood_50_ms": modes,

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from flowgrasp.options import (
+    DeviceOptions,
     FrameOptions,
     check_output_file,
     check_port,
@@ -26,10 +27,10 @@ from flowgrasp.options import (
 
 
 @dataclass(frozen=True)
-class EstimateConfig(FrameOptions):
+class EstimateConfig(FrameOptions, DeviceOptions):
     """Options of `flowgrasp estimate`: the estimator's and the segmenter's
-    (``flowgrasp.options.FrameOptions``; the checkpoint's category head beside it) and
-    these."""
+    (``flowgrasp.options.FrameOptions``; the checkpoint's category head beside it), where
+    its networks run (``DeviceOptions``) and these."""
 
     capture: Path = field(kw_only=True)
     """Capture directory (color.png, depth.png|npy|exr, meta.json, optional mask.png and
@@ -69,13 +70,15 @@ def estimate_capture(cfg: EstimateConfig):
     import torch
 
     from perception.category.head import UNKNOWN
+    from perception.device import resolve_device
     from perception.estimator import PoseEstimator
     from perception.frame import estimate_frame
     from perception.frames.capture import read_capture
     from perception.frames.segmentation import SegmentationConfig
 
+    device = resolve_device(cfg.device)
     capture = read_capture(cfg.capture)
-    estimator = PoseEstimator.from_checkpoint(cfg.checkpoint)
+    estimator = PoseEstimator.from_checkpoint(cfg.checkpoint, device=device)
     frame = capture if cfg.use_mask else replace(capture, mask=None, categories=None)
     for i, name in (frame.categories or {}).items():
         if name not in (*estimator.categories, UNKNOWN):

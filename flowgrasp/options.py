@@ -7,7 +7,9 @@ every command that estimates), ``FrameOptions`` (+ how a frame is segmented: est
 ``SceneOptions`` (+ how a simulated scene is rendered, and ``CacheOptions``: where its
 meshes are kept; eval-perception) and ``PipelineOptions`` (+ perception, pose estimator,
 planner and the execution's stop: pick, eval-grasp and view, whose pipeline
-``flowgrasp.pipeline.PipelineConfig.of`` builds from it). A config's ``__post_init__``
+``flowgrasp.pipeline.PipelineConfig.of`` builds from it); and ``DeviceOptions`` (where the
+networks run: train, estimate, eval-pose and bench), declared in ``perception.device``
+because train's config lives in perception, and taken from there. A config's ``__post_init__``
 runs the checks, so a bad value stops the command with one line naming the flag and its
 range, before any work starts. Nothing here loads model or simulation code (the names
 below that mirror the simulation's are spelled out and a test holds them equal).
@@ -22,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, get_args
 
+from perception.device import DeviceName, DeviceOptions
 from perception.shipped import SHIPPED_CHECKPOINT
 
 __all__ = [
@@ -29,6 +32,8 @@ __all__ = [
     "CacheOptions",
     "DEFAULT_CANDIDATES",
     "CameraName",
+    "DeviceName",
+    "DeviceOptions",
     "EstimatorName",
     "FrameOptions",
     "ModelOptions",

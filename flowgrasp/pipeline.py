@@ -817,11 +817,13 @@ def _rank(plan: GraspPlan) -> tuple[bool, float]:
 
 
 @functools.lru_cache(maxsize=4)
-def _load_estimator(name: str, checkpoint: str) -> Estimator:
+def _load_estimator(name: str, checkpoint: str, *, device: torch.device | None = None) -> Estimator:
+    """The estimator ``name`` ('rfm' from ``checkpoint``, its networks on ``device``, None:
+    the CPU; or 'icp')."""
     if name == "rfm":
         from perception.estimator import PoseEstimator
 
-        return PoseEstimator.from_checkpoint(checkpoint)
+        return PoseEstimator.from_checkpoint(checkpoint, device=device)
     if name == "icp":
         from perception.baselines import CategoryTemplate, IcpEstimator
 

@@ -243,16 +243,25 @@ class PoseEstimator:
         self.category_head = category_head
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, *, category_head: bool = True) -> PoseEstimator:
+    def from_checkpoint(
+        cls, path: str | Path, *, category_head: bool = True, device: torch.device | None = None
+    ) -> PoseEstimator:
         """Loads a checkpoint directory or a ``NAME.safetensors`` / ``NAME.json`` pair, and
         (unless ``category_head`` is False) the category head stored beside it when there
         is one (``perception.category.head.category_head_paths``); a head fitted on another
-        encoder is refused with a ValueError."""
+        encoder is refused with a ValueError. ``device``: where the networks run (None: the
+        CPU; ``perception.device.resolve_device`` makes one from a name)."""
         model, meta = load_checkpoint(path)
         head = None
         if category_head and any(p.exists() for p in category_head_paths(path)):
             head = load_category_head(path, model)
-        return cls(model, meta, head)
+        return cls(model.to(device or "cpu"), meta, head)
+
+    @property
+    def device(self) -> torch.device:
+        """Where the pose networks run. Inputs and outputs stay numpy on the CPU, as do the
+        random draws (CPU generators) and the fusion; only the networks' work moves."""
+        return next(self.model.parameters()).device
 
     @property
     def categories(self) -> tuple[str, ...]:
@@ -298,8 +307,8 @@ class PoseEstimator:
             ]
         )
         with torch.no_grad():
-            feature = self.model.encoder(self.model.normalise(points)[0])
-        return self.category_head.predict(feature)
+            feature = self.model.encoder(self.model.normalise(points.to(self.device))[0])
+        return self.category_head.predict(feature.cpu())
 
     def estimate(
         self,
@@ -355,8 +364,14 @@ class PoseEstimator:
         with torch.no_grad():
             tick = time.perf_counter()
             config = SamplerConfig(steps=steps, solver=solver, likelihood=likelihood)
-            cand = self.method.sample(
-                self.model, cond, num_candidates=num_candidates, config=config, generator=generator
+            cand = _on_cpu(
+                self.method.sample(
+                    self.model,
+                    cond,
+                    num_candidates=num_candidates,
+                    config=config,
+                    generator=generator,
+                )
             )
             timing["sample"] = _ms(tick)
         return self._finish(cand, points, cond, centroid, categories, fusion, timing, start)
@@ -435,15 +450,17 @@ class PoseEstimator:
             t_prev = self.model.from_camera(
                 torch.from_numpy(T_prev[..., :3, 3]).to(cond.dtype), centroid[:, None]
             )
-            cand = sample_near(
-                self.model,
-                cond,
-                R_prev,
-                t_prev,
-                num_candidates=config.num_candidates,
-                start=config.start,
-                config=SamplerConfig(steps=config.steps, likelihood=likelihood),
-                generator=generator,
+            cand = _on_cpu(
+                sample_near(
+                    self.model,
+                    cond,
+                    R_prev,
+                    t_prev,
+                    num_candidates=config.num_candidates,
+                    start=config.start,
+                    config=SamplerConfig(steps=config.steps, likelihood=likelihood),
+                    generator=generator,
+                )
             )
             timing["sample"] = _ms(tick)
         tracked = self._finish(cand, points, cond, centroid, categories, fusion, timing, start)
@@ -541,10 +558,11 @@ class PoseEstimator:
         timing: dict[str, float] = {}
         with torch.no_grad():
             tick = time.perf_counter()
-            points_n, centroid = self.model.normalise(points)
-            cond = self.model.condition(points_n, cat_index)
+            points_n, centroid = self.model.normalise(points.to(self.device))
+            cond = self.model.condition(points_n, cat_index.to(self.device))
             timing["encode"] = _ms(tick)
-        return points, cond, centroid, timing
+        # The centroid maps candidates back to the camera, on the CPU with them.
+        return points, cond, centroid.cpu(), timing
 
     def _finish(
         self,
@@ -572,7 +590,7 @@ class PoseEstimator:
             ]
             R_fused = torch.stack([f.R for f in fused])
             t_fused = torch.stack([f.t for f in fused])
-            sizes = self.model.size(cond, R_fused)
+            sizes = self._size(cond, R_fused)
             # An object may have more symmetry than its category (a box whose short sides
             # tie): the estimated size decides, and its candidates are fused again with it.
             groups = [
@@ -592,7 +610,7 @@ class PoseEstimator:
                 )
                 R_fused[b], t_fused[b] = again.R, again.t
             if refuse:
-                sizes[refuse] = self.model.size(cond[refuse], R_fused[refuse])
+                sizes[refuse] = self._size(cond[refuse], R_fused[refuse])
         T_fused = _homogeneous(R_fused, self.model.to_camera(t_fused, centroid))
         t_cam = self.model.to_camera(cand.t, centroid[:, None])
         T_samples = _homogeneous(cand.R, t_cam)
@@ -606,7 +624,7 @@ class PoseEstimator:
         if boxes:
             with torch.no_grad():
                 R_boxes = torch.from_numpy(T_fused[boxes, :3, :3]).to(cond.dtype)
-                sizes[boxes] = self.model.size(cond[boxes], R_boxes)
+                sizes[boxes] = self._size(cond[boxes], R_boxes)
         timing["fuse"] = _ms(tick)
         if cand.log_likelihood is None:
             log_lik = np.full(cand.t.shape[:2], np.nan)
@@ -628,6 +646,11 @@ class PoseEstimator:
             )
             for b, name in enumerate(categories)
         ]
+
+    def _size(self, cond: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
+        """The scale network's extents (B, 3), on the CPU, of conditions (B, C) on the
+        networks' device at CPU rotations (B, 3, 3)."""
+        return self.model.size(cond, R.to(cond.device)).cpu()
 
     # -- input checks -------------------------------------------------------------------
     def _index_of(self, category: str) -> int:
@@ -742,6 +765,14 @@ class PoseEstimator:
         else:
             index = torch.randint(0, num, (target,), generator=generator)
         return torch.from_numpy(points).float()[index]
+
+
+def _on_cpu(candidates: Candidates) -> Candidates:
+    """The candidates on the CPU, where fusion and the records take them (no copy there)."""
+    ll = candidates.log_likelihood
+    return Candidates(
+        R=candidates.R.cpu(), t=candidates.t.cpu(), log_likelihood=None if ll is None else ll.cpu()
+    )
 
 
 def _ms(since: float) -> float:

@@ -82,7 +82,9 @@ class PointEncoder(nn.Module):
         new = torch.ones_like(sorted_winner, dtype=torch.bool)
         new[:, 1:] = sorted_winner[:, 1:] != sorted_winner[:, :-1]
         rank = new.cumsum(dim=-1) - 1
-        unique = torch.zeros(winner.shape[0], int(rank.max()) + 1, dtype=torch.long)
+        unique = torch.zeros(
+            winner.shape[0], int(rank.max()) + 1, dtype=torch.long, device=winner.device
+        )
         unique.scatter_(1, rank, sorted_winner)
         slot = torch.empty_like(winner).scatter_(1, order, rank)
         features = self.mlp(torch.gather(points, 1, unique[..., None].expand(-1, -1, 3)))

@@ -65,6 +65,8 @@ def _given(cell) -> str:
     command = " ".join(["flowgrasp", *(shlex.quote(w) if " " in w else w for w in words)])
     if cell.id.endswith("-debug"):
         command = "FLOWGRASP_DEBUG=1 " + command
+    for name, value in reversed(getattr(cell.case, "env", {}).items()):
+        command = f"{name}={shlex.quote(value)} {command}"
     return f"{_cell_text(cell.given)}: `{command}`"
 
 

@@ -43,11 +43,13 @@ from flowgrasp.eval.reports import (
 )
 from flowgrasp.options import (
     CacheOptions,
+    DeviceOptions,
     ModelOptions,
     check_output_file,
     check_seed,
 )
 from flowgrasp.pipeline import _load_estimator
+from perception.device import resolve_device
 from perception.estimator import MAX_CANDIDATES, MAX_STEPS
 from perception.evaluation.metrics import ObjectScore, aggregate, score_object
 from perception.evaluation.paired import paired_difference
@@ -68,10 +70,11 @@ ICP_CANDIDATES = 8
 
 
 @dataclass(frozen=True)
-class EvalPoseConfig(ModelOptions, CacheOptions):
+class EvalPoseConfig(ModelOptions, CacheOptions, DeviceOptions):
     """Options of `flowgrasp eval-pose`: the learned estimator's
     (``flowgrasp.options.ModelOptions``: the first column's checkpoint, and the candidates
-    of every column without its own count) and these."""
+    of every column without its own count), where the learned columns' networks run
+    (``DeviceOptions``) and these."""
 
     set: str = "dev_clean"
     """Test set: 'clean', 'clutter', 'occluded', 'noisy', 'packed', 'pile' (held-out, for
@@ -286,7 +289,7 @@ def _run_column(
     """Estimate the objects below ``count`` that are not ``done``, a whole block at a time
     (blocks of ``batch_size`` from index 0; the sampler draws for a block jointly, so a
     block is always estimated complete and only its missing records are written)."""
-    estimator = _load_estimator(col.kind, col.checkpoint)
+    estimator = _load_estimator(col.kind, col.checkpoint, device=resolve_device(cfg.device))
     total = len(data["category"])
     bar = tqdm(total=count, initial=len(done & set(range(count))), desc=col.name, unit="obj")
     for start in range(0, count, cfg.batch_size):
@@ -331,6 +334,8 @@ def column_fingerprint(col: Column, cfg: EvalPoseConfig, set_sha256: str, hashes
         "seed": cfg.seed if learned else None,
         "batch_size": cfg.batch_size if learned else None,
         "nocs_mug_convention": cfg.nocs_mug_convention,
+        # Named off the CPU only, so that the CPU's records keep the fingerprints they had.
+        **({"device": cfg.device} if learned and cfg.device != "cpu" else {}),
     }
 
 
@@ -385,6 +390,7 @@ def _resolve_object_set(cfg: EvalPoseConfig) -> Path:
 
 
 def run(cfg: EvalPoseConfig) -> int:
+    resolve_device(cfg.device)  # a GPU asked for and missing is refused before any work
     if cfg.object_set is not None:
         set_dir = _resolve_object_set(cfg)
         set_name = f"{Path(cfg.object_set).stem}_{cfg.set}"

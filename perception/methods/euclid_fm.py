@@ -98,12 +98,12 @@ class EuclideanFlowMatching:
                 sigma * torch.randn((B, M, 3), generator=generator),
             ),
             dim=-1,
-        )
+        ).to(cond.device)
         log_p0 = log_gaussian(x[..., :9], 1.0) + log_gaussian(x[..., 9:], sigma)
-        integral = torch.zeros((B, M))
+        integral = torch.zeros((B, M), device=cond.device)
         ds = 1.0 / config.steps
         for k in range(config.steps):
-            s = torch.tensor(k * ds)
+            s = torch.tensor(k * ds, device=cond.device)
 
             def f(y: torch.Tensor, s: torch.Tensor = s) -> torch.Tensor:
                 v_X, v_t = model.field(context, s, y[..., :9].unflatten(-1, (3, 3)), y[..., 9:])
@@ -114,7 +114,7 @@ class EuclideanFlowMatching:
             else:
                 probe = None
                 if config.likelihood == "hutchinson":
-                    probe = rademacher(x.shape, dtype=x.dtype, generator=generator)
+                    probe = rademacher(x.shape, dtype=x.dtype, generator=generator, device=x.device)
                 v, div = jacobian_trace(f, x, probe=probe)
                 integral = integral + ds * div
             x = x + ds * v

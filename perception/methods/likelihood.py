@@ -94,7 +94,7 @@ def _perturbed_field(field: VelocityField, R: torch.Tensor, t: torch.Tensor, s: 
     """The field as a function of a tangent perturbation ``eps (..., 6)`` at (R, t)."""
 
     def f(eps: torch.Tensor) -> torch.Tensor:
-        eye = torch.eye(3, dtype=R.dtype)
+        eye = torch.eye(3, dtype=R.dtype, device=R.device)
         v_R, v_t = field(R @ (eye + hat(eps[..., :3])), t + eps[..., 3:], s)
         return torch.cat((v_R, v_t), dim=-1)
 
@@ -129,20 +129,26 @@ def jacobian_trace(
     """
     with torch.enable_grad():
         if probe is None:
-            eps = torch.zeros((x.shape[-1], *x.shape), dtype=x.dtype, requires_grad=True)
+            shape = (x.shape[-1], *x.shape)
+            eps = torch.zeros(shape, dtype=x.dtype, device=x.device, requires_grad=True)
             y = f(x + eps)
             grad = _grad(torch.diagonal(y, dim1=0, dim2=-1).sum(), eps)
             return y[0].detach(), torch.diagonal(grad, dim1=0, dim2=-1).sum(-1)
-        eps = torch.zeros(x.shape, dtype=x.dtype, requires_grad=True)
+        eps = torch.zeros(x.shape, dtype=x.dtype, device=x.device, requires_grad=True)
         y = f(x + eps)
         return y.detach(), (probe * _grad((y * probe).sum(), eps)).sum(-1)
 
 
 def rademacher(
-    shape: tuple[int, ...], *, dtype: torch.dtype, generator: torch.Generator | None
+    shape: tuple[int, ...],
+    *,
+    dtype: torch.dtype,
+    generator: torch.Generator | None,
+    device: torch.device | None = None,
 ) -> torch.Tensor:
-    """Random +-1 entries (the Hutchinson probe of least variance)."""
-    return torch.randint(0, 2, shape, generator=generator).to(dtype) * 2.0 - 1.0
+    """Random +-1 entries (the Hutchinson probe of least variance), drawn from ``generator``
+    (a CPU one) and moved to ``device``."""
+    return (torch.randint(0, 2, shape, generator=generator).to(dtype) * 2.0 - 1.0).to(device)
 
 
 def exact_divergence(
@@ -156,10 +162,10 @@ def exact_divergence(
     R: (..., 3, 3); t: (..., 3) -> v_R (..., 3), v_t (..., 3), div (...).
     """
     if isinstance(field, TangentField):
-        basis = torch.eye(6, dtype=t.dtype).reshape(6, *([1] * (t.dim() - 1)), 6)
+        basis = torch.eye(6, dtype=t.dtype, device=t.device).reshape(6, *([1] * (t.dim() - 1)), 6)
         v, dv = field.jvp(R, t, s, *_body_tangents(R, basis.expand(6, *t.shape[:-1], 6)))
         return (*_split(v), torch.diagonal(dv, dim1=0, dim2=-1).sum(-1))
-    zero = torch.zeros((*t.shape[:-1], 6), dtype=t.dtype)
+    zero = torch.zeros((*t.shape[:-1], 6), dtype=t.dtype, device=t.device)
     v, div = jacobian_trace(_perturbed_field(field, R, t, s), zero)
     return (*_split(v), div)
 
@@ -178,7 +184,7 @@ def hutchinson_divergence(
     VJP (``z . J^T z``, the same number) per call.
     R: (..., 3, 3); t: (..., 3) -> v_R (..., 3), v_t (..., 3), div (...).
     """
-    z = rademacher((*t.shape[:-1], 6), dtype=t.dtype, generator=generator)
+    z = rademacher((*t.shape[:-1], 6), dtype=t.dtype, generator=generator, device=t.device)
     if isinstance(field, TangentField):
         v, dv = field.jvp(R, t, s, *_body_tangents(R, z[None]))
         return (*_split(v), (z * dv[0]).sum(-1))

@@ -83,6 +83,7 @@ class RiemannianFlowMatching:
         B = cond.shape[0]
         context = model.field.context(cond)[:, None]  # (B, 1, H), shared by the candidates
         R0, t0 = sample_prior((B, num_candidates), sigma=model.cfg.prior_sigma, generator=generator)
+        R0, t0 = R0.to(cond.device), t0.to(cond.device)
         field = ConditionedField(model.field, context)
         if config.likelihood == "none":
             solution = solve(field, R0, t0, steps=config.steps, method=config.solver)
@@ -127,6 +128,8 @@ class RiemannianFlowMatching:
             sigma=model.cfg.prior_sigma,
             generator=generator,
         )
+        # Drawn on the CPU (its generator), integrated where the networks are.
+        R_s, t_s, log_q = (x.to(cond.device) for x in (R_s, t_s, log_q))
         field = ConditionedField(model.field, context)
         if config.likelihood == "none":
             solution = solve(field, R_s, t_s, steps=config.steps, method=config.solver, start=start)
@@ -154,9 +157,9 @@ class ConditionedField:
         self.net, self.context = net, context
 
     def __call__(self, R: torch.Tensor, t: torch.Tensor, s: float):
-        return self.net(self.context, torch.tensor(s, dtype=t.dtype), R, t)
+        return self.net(self.context, torch.tensor(s, dtype=t.dtype, device=t.device), R, t)
 
     def jvp(self, R: torch.Tensor, t: torch.Tensor, s: float, dR: torch.Tensor, dt: torch.Tensor):
         return self.net.forward_with_tangents(
-            self.context, torch.tensor(s, dtype=t.dtype), R, t, dR, dt
+            self.context, torch.tensor(s, dtype=t.dtype, device=t.device), R, t, dR, dt
         )

@@ -98,7 +98,7 @@ def integrate_pf_ode(
             continue
         probe = None
         if likelihood == "hutchinson":
-            probe = rademacher(x.shape, dtype=x.dtype, generator=generator)
+            probe = rademacher(x.shape, dtype=x.dtype, generator=generator, device=x.device)
         n, div_n = jacobian_trace(lambda y, sigma=sigma: predict_noise(y, sigma), x, probe=probe)
         # f = -n, and log p changes by -div f * d_sigma = div n * d_sigma.
         log_p = log_p + div_n * d_sigma
@@ -125,7 +125,7 @@ class ScoreDiffusion:
         sigma: torch.Tensor | float,
     ) -> torch.Tensor:
         """x (..., 12) at levels sigma (broadcastable to x[..., 0]) -> n (..., 12)."""
-        sigma = torch.as_tensor(sigma, dtype=x.dtype)
+        sigma = torch.as_tensor(sigma, dtype=x.dtype, device=x.device)
         c_in = torch.rsqrt(self.sigma_data**2 + sigma**2)[..., None]
         x_in = c_in * x
         n_X, n_t = model.field(
@@ -184,7 +184,7 @@ class ScoreDiffusion:
         B, M = cond.shape[0], num_candidates
         context = model.field.context(cond)[:, None]
         sigmas = self.schedule.grid(config.steps)
-        x = sigmas[0] * torch.randn((B, M, 12), generator=generator)
+        x = (sigmas[0] * torch.randn((B, M, 12), generator=generator)).to(cond.device)
         x, log_p = integrate_pf_ode(
             lambda y, sigma: self._predict(model, context, y, sigma),
             x,

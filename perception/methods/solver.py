@@ -70,7 +70,9 @@ def solve(
         raise ValueError(f"unknown solver method {method!r}; expected 'euler' or 'midpoint'")
     ds = (1.0 - start) / steps
     R, t = R0, t0
-    integral = None if divergence is None else torch.zeros(t0.shape[:-1], dtype=t0.dtype)
+    integral = (
+        None if divergence is None else torch.zeros(t0.shape[:-1], dtype=t0.dtype, device=t0.device)
+    )
 
     def evaluate(R_: torch.Tensor, t_: torch.Tensor, s_: float):
         if divergence is None:

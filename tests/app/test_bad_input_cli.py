@@ -19,6 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 import pytest
+import torch
 import trimesh
 from bad_input_cells import Cell, params
 
@@ -40,6 +41,8 @@ class Case(NamedTuple):
     stop: str | None = None
     """'evaluate' or 'spawn': fail the test if eval-pose starts estimating or eval-grasp
     starts workers, i.e. if the input was not refused up front."""
+    env: dict[str, str] = {}
+    """Environment variables set for the command (the launcher's, a machine without a GPU)."""
 
 
 def _prefixed(prefix: str, cells: list[Cell]) -> list[Cell]:
@@ -47,8 +50,14 @@ def _prefixed(prefix: str, cells: list[Cell]) -> list[Cell]:
     return [c._replace(id=f"{prefix}-{c.id}") for c in cells]
 
 
-def _c(argv: str, files: dict | None = None, stop: str | None = None) -> Case:
-    return Case(argv, files or {}, stop)
+def _c(
+    argv: str, files: dict | None = None, stop: str | None = None, env: dict | None = None
+) -> Case:
+    return Case(argv, files or {}, stop, env or {})
+
+
+NO_GPU = {"CUDA_VISIBLE_DEVICES": ""}
+"""A machine whose torch sees no CUDA GPU."""
 
 
 TOP = _prefixed(
@@ -366,6 +375,28 @@ TRAIN = _prefixed(
                 {"run/train_state.json": "{", "run/train_state.safetensors": b""},
             ),
         ),
+        Cell(
+            "device-cuda",
+            "--device cuda on a machine without a CUDA GPU",
+            ONE_LINE,
+            "--device cuda: this machine has no CUDA GPU that torch can use",
+            _c(
+                "train --device cuda --steps 1 --train-dirs {split} --val-dir None "
+                "--out-dir {tmp}/run",
+                env=NO_GPU,
+            ),
+        ),
+        Cell(
+            "world-size",
+            "a global batch that does not split over torchrun's processes",
+            ONE_LINE,
+            "batch_objects 16 (the global batch) does not split evenly over WORLD_SIZE 3",
+            _c(
+                "train --batch-objects 16 --steps 1 --train-dirs {split} --val-dir None "
+                "--out-dir {tmp}/run",
+                env={"WORLD_SIZE": "3", "RANK": "0", "LOCAL_RANK": "0"},
+            ),
+        ),
     ],
 )
 
@@ -378,6 +409,13 @@ EVAL_POSE = _prefixed(
             ONE_LINE,
             "flowgrasp eval-pose: error: unknown test set 'nonexistent'",
             _c("eval-pose --set nonexistent --json {tmp}/e.json"),
+        ),
+        Cell(
+            "device-cuda",
+            "--device cuda on a machine without a CUDA GPU",
+            ONE_LINE,
+            "--device cuda: this machine has no CUDA GPU",
+            _c("eval-pose --device cuda --json {tmp}/e.json", stop="evaluate", env=NO_GPU),
         ),
         Cell(
             "set-not-split",
@@ -917,6 +955,13 @@ CAPTURE_CLI = _prefixed(
             _c("estimate --capture {tmp}/nope"),
         ),
         Cell(
+            "device-cuda",
+            "--device cuda on a machine without a CUDA GPU",
+            ONE_LINE,
+            "--device cuda: this machine has no CUDA GPU",
+            _c("estimate --capture {tmp}/nope --device cuda", env=NO_GPU),
+        ),
+        Cell(
             "capture-empty",
             "a capture folder without its files",
             ONE_LINE,
@@ -1297,7 +1342,12 @@ class _WorkStartedError(Exception):
 
 
 def _prepare(cell: Cell, tmp: Path, split: Path, monkeypatch) -> list[str]:
-    """Write the cell's files, stub out the work it must not reach; -> its argv."""
+    """Write the cell's files, stub out the work it must not reach, set its environment;
+    -> its argv."""
+    if "CUDA_VISIBLE_DEVICES" in cell.case.env and torch.cuda.is_initialized():
+        pytest.skip("CUDA started in this process: hiding the GPU no longer takes effect")
+    for name, value in cell.case.env.items():
+        monkeypatch.setenv(name, value)
     bad_ckpt = tmp / "bad.safetensors"
     bad_ckpt.write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{trunc")
     (tmp / "bad.json").write_text(SHIPPED_JSON.read_text())

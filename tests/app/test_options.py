@@ -164,3 +164,25 @@ def test_the_options_load_no_model_or_simulation_code():
     )
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert run.returncode == 0, run.stderr
+
+
+def test_the_device_option_is_declared_once_and_taken_by_its_commands():
+    from flowgrasp.bench import BenchConfig
+    from flowgrasp.estimate import EstimateConfig
+    from flowgrasp.eval.eval_pose import EvalPoseConfig
+    from flowgrasp.options import DeviceOptions
+    from perception.training.train import TrainConfig
+
+    packages = ("geometry", "perception", "grasping", "envs", "flowgrasp")
+    declared = [
+        str(path.relative_to(ROOT))
+        for package in packages
+        for path in sorted((ROOT / package).rglob("*.py"))
+        for line in path.read_text(encoding="utf-8").splitlines()
+        if re.match(r"^\s*device\s*:\s*(DeviceName|str|typing\.Literal|Literal)\b", line)
+    ]
+    assert declared == ["perception/device.py"], declared
+    for cls in (TrainConfig, EstimateConfig, EvalPoseConfig, BenchConfig):
+        assert issubclass(cls, DeviceOptions), cls.__name__
+        assert "device" not in cls.__dict__.get("__annotations__", {}), cls.__name__
+        assert {f.name: f.default for f in dataclasses.fields(cls)}["device"] == "cpu"
