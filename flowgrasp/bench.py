@@ -4,6 +4,8 @@ Medians of repeated runs, measured side by side in one process:
 - ``estimate`` of one object for 10 / 30 / 50 / 100 candidates (likelihood and fusion
   included), and a batch of 5 objects;
 - likelihood modes at 50 candidates (none / Hutchinson / exact), to show what each costs;
+- tracking one and five objects a frame (``PoseEstimator.track_batch``) beside estimation
+  from noise at the tracker's budget and at the default one;
 - perception of a rendered 5-object frame: segmentation, categories and poses (the
   predicted perception, target <= 100 ms);
 - perception + planning of one object on rendered test scenes (the pick's hot path).
@@ -199,7 +201,7 @@ def _frame_perception(cfg: BenchConfig) -> dict:
 def run(cfg: BenchConfig) -> int:
     from perception.device import resolve_device
     from perception.estimator import PoseEstimator
-    from perception.evaluation.latency import bench_estimator
+    from perception.evaluation.latency import bench_estimator, bench_tracking
 
     estimator = PoseEstimator.from_checkpoint(cfg.checkpoint, device=resolve_device(cfg.device))
     common = {"num_threads": cfg.threads, "repeats": cfg.repeats}
@@ -209,6 +211,7 @@ def run(cfg: BenchConfig) -> int:
         for mode in ("none", "hutchinson", "exact")
     }
     modes = {mode: r["single_ms"][50] for mode, r in by_mode.items()}
+    tracking = bench_tracking(estimator, **common)
     previous = f"{cfg.planner}@{ITERATIVE}"
     pipeline = _pipeline_latency(cfg, cfg.planner)
     pipeline_previous = _pipeline_latency(cfg, previous)
@@ -221,6 +224,7 @@ def run(cfg: BenchConfig) -> int:
         "estimator": main,
         "likelihood_50_ms": modes,
         "likelihood_50_output": {mode: r["single_output"][50] for mode, r in by_mode.items()},
+        "tracking": tracking,
         "pipeline": pipeline,
         "pipeline_iterative": pipeline_previous,
         "scene": scene,
@@ -238,6 +242,14 @@ def run(cfg: BenchConfig) -> int:
         f"| estimate_batch, {main['batch_objects']} objects x {main['batch_candidates']} "
         f"candidates | {main['batch_ms']:.1f} ({main['batch_per_object_ms']:.1f} per object) |",
         *(f"| 50 candidates, likelihood '{mode}' | {ms:.1f} |" for mode, ms in modes.items()),
+        *(
+            f"| track, {n} object(s), {tracking['candidates']} candidates x {tracking['steps']} "
+            f"steps from {tracking['start']:g} | {r['track_ms']:.1f} ({r['track_fps']:.0f} a "
+            f"second; from noise at that budget {r['per_frame_ms']:.1f}, at 50 x 10 "
+            f"{r['default_ms']:.1f}) |"
+            for n, r in tracking.items()
+            if isinstance(n, int)
+        ),
         *(
             f"| frame of 5 objects: {stage} | {frame[stage + '_ms']:.1f} |"
             for stage in ("segment", "classify", "estimate")

@@ -12,8 +12,9 @@ import torch
 from perception.estimator import PoseEstimate, PoseEstimator
 from perception.fusion import DEFAULT_FUSION, FusionConfig
 from perception.methods.base import LikelihoodMode
+from perception.tracking import DEFAULT_TRACK, TrackConfig
 
-__all__ = ["bench_estimator"]
+__all__ = ["bench_estimator", "bench_tracking"]
 
 
 def _cloud(num_points: int, rng: np.random.Generator) -> np.ndarray:
@@ -136,3 +137,72 @@ def bench_estimator(
         "num_threads": num_threads,
         "repeats": repeats,
     }
+
+
+def bench_tracking(
+    estimator: PoseEstimator,
+    *,
+    objects: Sequence[int] = (1, 5),
+    config: TrackConfig = DEFAULT_TRACK,
+    num_threads: int = 2,
+    repeats: int = 20,
+    warmup: int = 3,
+    num_points: int = 1024,
+    seed: int = 0,
+) -> dict:
+    """Median wall time of a frame's ``track_batch`` for each count of objects, side by side
+    with estimation from noise at the same budget (the tracker's candidates and steps) and
+    at the default one (50 candidates, 10 steps), on the same clouds. The tracker starts
+    each timed call from the same previous estimate. Returns ``{N: {"track_ms",
+    "per_frame_ms", "default_ms", "track_fps", "restarts", "track_samples"}}`` (``restarts``:
+    the last timed call's tracks judged lost, which it timed as estimation from noise;
+    ``track_samples``: its candidates per object) plus the settings."""
+    rng = np.random.default_rng(seed)
+    generator = torch.Generator().manual_seed(seed)
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(num_threads)
+    out: dict = {"start": config.start, "steps": config.steps, "candidates": config.num_candidates}
+    try:
+        for count in objects:
+            clouds = [_cloud(num_points, rng) for _ in range(count)]
+            names = [estimator.categories[i % len(estimator.categories)] for i in range(count)]
+            first = estimator.estimate_batch(clouds, names, generator=generator)
+            tracks: list = []
+
+            def track(first=first, clouds=clouds, names=names, tracks=tracks):
+                tracks[:] = estimator.track_batch(
+                    clouds, names, first, config=config, generator=generator
+                )
+                return [t.estimate for t in tracks]
+
+            track_ms, _, _ = _median_ms(track, repeats, warmup)
+            restarts = sum(t.reinitialised for t in tracks)
+            per_frame_ms, _, _ = _median_ms(
+                lambda clouds=clouds, names=names: estimator.estimate_batch(
+                    clouds,
+                    names,
+                    num_candidates=config.num_candidates,
+                    steps=config.steps,
+                    generator=generator,
+                ),
+                repeats,
+                warmup,
+            )
+            default_ms, _, _ = _median_ms(
+                lambda clouds=clouds, names=names: estimator.estimate_batch(
+                    clouds, names, generator=generator
+                ),
+                repeats,
+                warmup,
+            )
+            out[count] = {
+                "track_ms": track_ms,
+                "per_frame_ms": per_frame_ms,
+                "default_ms": default_ms,
+                "track_fps": 1000.0 / track_ms,
+                "restarts": int(restarts),
+                "track_samples": [len(t.estimate.samples_T_cam_obj) for t in tracks],
+            }
+    finally:
+        torch.set_num_threads(previous_threads)
+    return out

@@ -51,5 +51,11 @@ def test_bench_reports_every_row_with_what_it_timed(tmp_path):
     iterative = result["scene_iterative"]  # plans every object
     assert iterative["objects_planned_median"] == iterative["objects_plannable_median"]
     rows = [line for line in out.with_suffix(".md").read_text().splitlines() if line[:2] == "| "]
-    assert len(rows) == 1 + 4 + 1 + 3 + 4 + len(GROUPINGS) + 2 + len(PLAN_STAGES) + 4
+    # Tracking one and five objects, each call carrying its objects' tracks.
+    tracking = result["tracking"]
+    for count in ("1", "5"):
+        row = tracking[count]
+        assert len(row["track_samples"]) == int(count)
+        assert row["track_ms"] > 0.0 and row["per_frame_ms"] > 0.0 and row["default_ms"] > 0.0
+    assert len(rows) == 1 + 4 + 1 + 3 + 2 + 4 + len(GROUPINGS) + 2 + len(PLAN_STAGES) + 4
     assert sum("@iterative" in row for row in rows) == 4

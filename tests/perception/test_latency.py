@@ -9,7 +9,8 @@ import math
 import pytest
 import torch
 
-from perception.evaluation.latency import bench_estimator
+from perception.evaluation.latency import bench_estimator, bench_tracking
+from perception.tracking import TrackConfig
 
 SMALL = {"batch_objects": 2, "batch_candidates": 3, "repeats": 1, "warmup": 0, "num_threads": 1}
 
@@ -50,3 +51,16 @@ def test_bench_without_likelihood_times_a_call_without_likelihoods(tiny_estimato
 def test_bench_needs_a_timed_repeat(tiny_estimator):
     with pytest.raises(ValueError, match="repeats must be >= 1"):
         bench_estimator(tiny_estimator, candidates=(2,), **{**SMALL, "repeats": 0})
+
+
+def test_bench_tracking_times_a_tracked_frame_beside_estimation_from_noise(tiny_estimator):
+    config = TrackConfig(num_candidates=4, steps=1, min_inlier_share=0.0)
+    result = bench_tracking(
+        tiny_estimator, objects=(1, 3), config=config, repeats=1, warmup=0, num_threads=1
+    )
+    assert result["candidates"] == 4 and result["steps"] == 1
+    for count in (1, 3):
+        row = result[count]
+        # Nothing was lost (no points test), so the timed call tracked every object.
+        assert row["restarts"] == 0 and row["track_samples"] == [4] * count
+        assert row["track_fps"] == pytest.approx(1000.0 / row["track_ms"])
