@@ -49,6 +49,7 @@ from grasping.planners import PLANNERS, make_planner, planner_class
 from grasping.reach import PlannerConfig
 from grasping.support import TableExtent
 from perception.estimator import Classifier, Estimator, PoseEstimate
+from perception.evaluation.metrics import rotation_error
 from perception.frames.depth_filter import flying_pixels
 from perception.shipped import SHIPPED_CHECKPOINT
 
@@ -70,6 +71,12 @@ to execute (the protocol's "no grasp found": the round ends, and it is no grasp 
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 """The shipped model (``perception.shipped``)."""
 MIN_POINTS = 32
+CONTINUE_GATE_M = 0.15
+"""The closed loop's second look continues the target with an instance of its category
+whose centroid is within this of the target's estimated centre (a push moves it <= 8 cm)."""
+REPLAN_SHIFT_M = 0.005
+REPLAN_TURN_DEG = 3.0
+"""The closed loop plans again when the tracked pose moved this far or turned this much."""
 """An instance with fewer valid depth points gets no pose estimate."""
 
 
@@ -100,6 +107,14 @@ class PipelineConfig(PipelineOptions):
     stop_on_refusal: bool = True
     """Multi-object rounds: stop when no grasp is found (an outcome in ``REFUSALS``), as the
     VGN / GIGA protocol does; otherwise a refusal counts as a failed grasp."""
+    disturb: bool = False
+    """An episode's first pick has its target pushed along the table after it was
+    estimated and planned for (``envs.disturb``, seeded): the grasp planned from that look
+    misses unless the robot looks again (``closed_loop``)."""
+    closed_loop: bool = False
+    """Before the arm moves, look again from the same viewpoint, track the target from its
+    estimate (``PoseEstimator.track`` / ``IcpEstimator.track``) and plan again from the
+    tracked pose when it moved (the closed loop; ``disturb`` shows what it buys)."""
 
     @classmethod
     def of(cls, options: PipelineOptions, **overrides) -> PipelineConfig:
@@ -126,6 +141,11 @@ class PipelineConfig(PipelineOptions):
             )
         make_depth_model(self.sensor)  # an unknown name fails when the config is made
         make_colour_noise(self.colour_noise)
+        if self.closed_loop and self.estimator not in ("rfm", "icp"):
+            raise ValueError(
+                f"the closed loop tracks the target with the pose estimator; estimator "
+                f"{self.estimator!r} has no tracker (use 'rfm' or 'icp')"
+            )
         if self.estimator == "oracle" and self.perception != "oracle":
             raise ValueError(
                 "the oracle estimator reads the true poses of the scene's objects, so it "
@@ -181,6 +201,13 @@ class Attempt:
     ``ExecutionConfig.tipped_angle``; they stay in the scene as they now lie)."""
     slides: int = 0
     """Slide strokes this pick took before its grasp (``PipelineConfig.pre_grasp``)."""
+    pushed_cm: float | None = None
+    """How far the disturbance moved the target before the arm moved, cm
+    (``PipelineConfig.disturb``; None: no push)."""
+    relooked: bool = False
+    """Whether the closed loop looked again before the arm moved."""
+    replanned: bool = False
+    """Whether it planned again, from the tracked pose (the target had moved)."""
 
     @property
     def success(self) -> bool:
@@ -465,6 +492,44 @@ class Pipeline:
         for o, estimate in zip(known, found):
             o.estimate = estimate
 
+    def _before_moving(self, scene, perceived, target, plan, *, index, seed, look, rng):
+        """Between the plan and the arm's first move: the seeded push (``disturb``, the
+        episode's first pick only) and the closed loop's second look (``closed_loop``).
+        Returns the frame, target instance and plan to execute, and what happened."""
+        from envs.disturb import push_object
+
+        loop: dict = {"done": True}
+        body = perceived.object(target).body_id
+        if self.config.disturb and index == 0 and body is not None:
+            # A move of the world, as a hand would make; perception never reads it.
+            push = push_object(scene, body, np.random.default_rng([seed, 31, index]))
+            loop["pushed_cm"] = round(100.0 * push.moved_m, 3)
+        if not self.config.closed_loop or not isinstance(plan, GraspPlan):
+            return perceived, target, plan, loop
+        previous = perceived.object(target)
+        again = self.perceive(scene, self.camera_pose(seed, index, look), rng)
+        loop["relooked"] = True
+        found = _continued(previous, perceived.T_world_cam, again)
+        if found is None:
+            return perceived, target, plan, loop  # not seen again: the first plan stands
+        moved = previous.estimate.transformed(perceived.T_world_cam).in_camera(again.T_world_cam)
+        if self.config.estimator == "rfm":
+            tracked = self.estimator.track(
+                found.points_cam,
+                found.category,
+                moved,
+                generator=torch.Generator().manual_seed(int(rng.integers(2**31))),
+            ).estimate
+        else:
+            tracked = self.estimator.track(found.points_cam, found.category, moved)
+        found.estimate = tracked
+        shift = np.linalg.norm(tracked.T_cam_obj[:3, 3] - moved.T_cam_obj[:3, 3])
+        turn = rotation_error(moved.T_cam_obj[:3, :3], tracked.T_cam_obj[:3, :3], tracked.symmetry)
+        if shift < REPLAN_SHIFT_M and turn < np.radians(REPLAN_TURN_DEG):
+            return perceived, target, plan, loop  # it has not moved: the plan stands
+        loop["replanned"] = True
+        return again, found.id, self.plan(scene, again, found.id, rng), loop
+
     def plannable(self, o: PerceivedObject) -> bool:
         """Whether the planner can plan for ``o``: it has an estimate, or (a planner that
         needs none) enough observed points."""
@@ -638,6 +703,7 @@ class Pipeline:
         arm at the lift still holding it (a place follows), not cleared away."""
         last = self.config.looks - 1
         up_before = truth.up_axes(scene)
+        loop: dict = {}
         for look in range(self.config.looks):
             perceived = self.perceive(scene, self.camera_pose(seed, index, look), rng)
             if observer is not None:
@@ -658,6 +724,10 @@ class Pipeline:
             # The best plan first; one whose path the pre-move check refuses (nothing
             # moved) gives way to the next best object's (planned then, if need be).
             for target, plan in itertools.chain([first], ranked):
+                if not loop and (self.config.disturb or self.config.closed_loop):
+                    perceived, target, plan, loop = self._before_moving(
+                        scene, perceived, target, plan, index=index, seed=seed, look=look, rng=rng
+                    )
                 if observer is not None:
                     observer.planned(scene, perceived, target, plan)
                 result = self.execute(scene, perceived, plan, target)
@@ -692,6 +762,9 @@ class Pipeline:
         truth.describe_target(record, scene, perceived.object(target))
         record.looks = look + 1
         record.slides = slides
+        record.pushed_cm = loop.get("pushed_cm")
+        record.relooked = loop.get("relooked", False)
+        record.replanned = loop.get("replanned", False)
         record.timing_ms.update(perceived.timing_ms, plan=plan_ms, execute=execute_ms)
         if observer is not None:
             observer.finished(scene, record)
@@ -814,6 +887,22 @@ def _rank(plan: GraspPlan) -> tuple[bool, float]:
     """The sort key of a plan among a frame's: category-level plans before fallback ones,
     then by score, best first."""
     return plan.fallback, -plan.score
+
+
+def _continued(previous: PerceivedObject, T_world_cam_before: np.ndarray, again: Perceived):
+    """The instance of a second look that continues ``previous``: of its category, with an
+    estimate, its points' centroid nearest the previous estimate's centre (world frame),
+    within ``CONTINUE_GATE_M``; None if none is."""
+    centre = (T_world_cam_before @ previous.estimate.T_cam_obj)[:3, 3]
+    best, best_d = None, CONTINUE_GATE_M
+    for o in again.objects:
+        if o.category != previous.category or o.estimate is None or not len(o.points_cam):
+            continue
+        c = again.T_world_cam[:3, :3] @ o.points_cam.mean(0) + again.T_world_cam[:3, 3]
+        d = float(np.linalg.norm(c - centre))
+        if d <= best_d:
+            best, best_d = o, d
+    return best
 
 
 @functools.lru_cache(maxsize=4)

@@ -62,6 +62,8 @@ LATER_OPTIONS = {
     "camera": "ideal",
     "segmenter": "colour",
     "pre_grasp": "none",
+    "disturb": False,
+    "closed_loop": False,
 }
 """Pipeline options newer than the first records, with the value they had before."""
 

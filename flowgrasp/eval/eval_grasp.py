@@ -91,6 +91,10 @@ class EvalGraspConfig(PipelineOptions):
     overwrite: bool = False
     """Discard the records, summary, table and plot already at that place and start afresh
     (needed to rerun into it with other settings)."""
+    disturb: bool = False
+    """Push every episode's target along the table after its first estimate and plan
+    (``envs.disturb``, seeded; single scenes), and run each column open loop (the first
+    plan) and closed loop (``COLUMN+closed``: look again, track, plan again)."""
     object_set: Path | None = None
     """An object-set YAML (``envs.object_sets``): the episodes place its objects instead of
     the procedural test objects (single: episode k takes object k modulo the set's size;
@@ -133,6 +137,11 @@ class EvalGraspConfig(PipelineOptions):
                 )
         for name in [self.planner] + [spec.partition(":")[0] for spec in self.compare]:
             planner_class(name)  # an unknown name fails here
+        if self.disturb and self.scene != "single":
+            raise ValueError(
+                "--disturb pushes a single object between its plan and the grasp; use it with "
+                "--scene single"
+            )
         for col in _columns(self):
             _pipeline_config(self, col)  # a column the pipeline refuses fails here
         for name in self.categories:
@@ -150,18 +159,20 @@ class EvalGraspConfig(PipelineOptions):
         check_output_file(self.json, flag="--json")
 
 
-Column = tuple[str, str, str, str | None]
-"""(planner, estimator, perception, segmenter): the segmenter None for the run's
-(``--segmenter``), else a predicted column's own."""
+Column = tuple[str, str, str, str | None, bool]
+"""(planner, estimator, perception, segmenter, closed loop): the segmenter None for the
+run's (``--segmenter``), else a predicted column's own; closed loop only with --disturb."""
 
 
 def _columns(cfg: EvalGraspConfig) -> list[Column]:
-    cols: list[Column] = [(cfg.planner, cfg.estimator, cfg.perception, None)]
+    cols: list = [(cfg.planner, cfg.estimator, cfg.perception, None)]
     for spec in cfg.compare:
         planner, estimator, *rest = spec.split(":")
         perception = rest[0] if rest else "predicted"
         segmenter = rest[1] if len(rest) > 1 and rest[1] != cfg.segmenter else None
         cols.append((planner, estimator, perception, segmenter))
+    loops = (False, True) if cfg.disturb else (False,)
+    cols = [(*c, closed) for c in cols for closed in loops if not closed or c[1] in ("rfm", "icp")]
     if len(set(cols)) != len(cols):
         raise ValueError(f"columns must be distinct, got {[_name(c) for c in cols]}")
     return cols
@@ -169,8 +180,10 @@ def _columns(cfg: EvalGraspConfig) -> list[Column]:
 
 def _name(col: Column) -> str:
     """PLANNER:ESTIMATOR:PERCEPTION, and :SEGMENTER for a column with its own segmenter
-    (the run's columns keep the names of the records made before segmenter columns)."""
-    return ":".join(part for part in col if part is not None)
+    (the run's columns keep the names of the records made before segmenter columns), and
+    +closed for a closed-loop column."""
+    *parts, closed = col
+    return ":".join(part for part in parts if part is not None) + ("+closed" if closed else "")
 
 
 def _category_of_episode(cfg: EvalGraspConfig, k: int) -> str | None:
@@ -185,13 +198,15 @@ def _categories(cfg: EvalGraspConfig) -> tuple[str, ...]:
 
 
 def _pipeline_config(cfg: EvalGraspConfig, col: Column) -> PipelineConfig:
-    planner, estimator, perception, segmenter = col
+    planner, estimator, perception, segmenter, closed = col
     return PipelineConfig.of(
         cfg,
         planner=planner,
         estimator=estimator,
         perception=perception,
         segmenter=segmenter or cfg.segmenter,
+        disturb=cfg.disturb,
+        closed_loop=closed,
     )
 
 
@@ -335,8 +350,23 @@ def summarise(
         "outcomes": dict(Counter(a.outcome for a in attempts)),
         "knocked_off": sum(len(a.knocked_off) for a in attempts),
         "tipped": sum(len(a.tipped) for a in attempts),
+        **_loop_counts(attempts),
         "errors": [{"seed": e["seed"], "error": e["error"]} for e in episodes if is_error(e)],
         "timing_ms": timing,
+    }
+
+
+def _loop_counts(attempts: list[Attempt]) -> dict:
+    """With --disturb: picks whose target was pushed (and the median push), and the closed
+    loop's second looks and new plans; nothing for runs without."""
+    pushed = [a.pushed_cm for a in attempts if a.pushed_cm is not None]
+    if not pushed and not any(a.relooked for a in attempts):
+        return {}
+    return {
+        "pushed": len(pushed),
+        "pushed_median_cm": float(np.median(pushed)) if pushed else None,
+        "relooked": sum(a.relooked for a in attempts),
+        "replanned": sum(a.replanned for a in attempts),
     }
 
 
@@ -537,6 +567,18 @@ def grasp_table(reports: dict[str, dict], *, scene: str) -> str:
     if any(r.get("tipped") for r in reports.values()):
         rows.append(
             ["other objects knocked over"] + [str(r.get("tipped", 0)) for r in reports.values()]
+        )
+    if any("pushed" in r for r in reports.values()):
+
+        def pushes(r):
+            if not r.get("pushed"):
+                return "-"
+            return f"{r['pushed']} (median {r['pushed_median_cm']:.1f} cm)"
+
+        rows.append(["targets pushed before the grasp"] + [pushes(r) for r in reports.values()])
+        rows.append(
+            ["looked again / planned again"]
+            + [f"{r.get('relooked', 0)} / {r.get('replanned', 0)}" for r in reports.values()]
         )
     stages = [
         s

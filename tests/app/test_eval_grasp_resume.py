@@ -22,7 +22,13 @@ def _write_record(cfg: EvalGraspConfig, path, *, edit=None) -> None:
     """The record episode 0 of ``cfg`` would leave (hand-written: no physics), its
     fingerprint optionally edited (a code-level setting that has since changed)."""
     digest = fingerprint.checkpoint_sha256(cfg.checkpoint) if cfg.estimator == "rfm" else None
-    column = (cfg.planner, cfg.estimator, cfg.perception, None)  # the run's segmenter
+    column = (
+        cfg.planner,
+        cfg.estimator,
+        cfg.perception,
+        None,
+        False,
+    )  # the run's segmenter, open loop
     fp = column_fingerprint(cfg, column, digest)
     fp.update(edit or {})
     attempt = {"episode_seed": cfg.seed, "attempt": 0, "category": "mug"}
