@@ -29,10 +29,12 @@ candidates' median log-likelihood fell too far below the track's reference."""
 class TrackConfig:
     """How a frame is tracked from the previous one."""
 
-    start: float = 0.7
+    start: float = 0.8
     """Flow time the warm start begins at, in (0, 1): 0 would be estimation from scratch,
-    near 1 trusts the previous pose and corrects little."""
-    steps: int = 2
+    near 1 trusts the previous pose and corrects little. 0.8 with one step and 20
+    candidates was the best of six settings on development sequences (seeds 0-4, occluder,
+    20 frames: 5deg2cm 86.6 against 84.2 for 0.7 with two steps)."""
+    steps: int = 1
     """Euler steps from ``start`` to 1."""
     num_candidates: int = 20
     """Candidates per object each frame."""

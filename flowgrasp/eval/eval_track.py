@@ -5,9 +5,11 @@ that seed and plays ``--frames`` frames of ``--kind`` motion (``envs.sequences``
 a turntable, a camera circling them, a slide to and fro). Each frame is rendered through
 the configured camera and sensor, and perception finds the instances and categories
 (``--perception predicted``, the default, or the simulator's masks, an explicit oracle).
-Three columns then estimate the same instances:
+Four columns then estimate the same instances:
 
 - ``per_frame``: every frame from noise, at the tracker's budget (its candidates and steps);
+- ``per_frame_full``: every frame from noise at the estimator's default budget (50
+  candidates, 10 steps: what a pick does);
 - ``track``: the flow warm-started from each object's previous estimate
   (``PoseEstimator.track_batch``). Instances are associated with tracks by category and
   by the nearest tracked centre in the world frame (within ``--gate``); an instance no
@@ -45,7 +47,9 @@ from flowgrasp.options import PipelineOptions, check_output_file, check_seed
 
 __all__ = ["COLUMNS", "EvalTrackConfig", "run", "summarise"]
 
-COLUMNS = ("per_frame", "track", "icp_track")
+COLUMNS = ("per_frame", "per_frame_full", "track", "icp_track")
+BASELINES = ("per_frame", "per_frame_full")
+"""The columns the trackers are compared with, paired."""
 TRACK_SETTINGS_VERSION = 1
 """Bumped when the tracker's or the association's code-level settings change."""
 
@@ -69,9 +73,9 @@ class EvalTrackConfig(PipelineOptions):
     """Objects of a clutter scene."""
     seed: int = 0
     """Sequence k uses scene seed ``seed + k`` (published figures: 1,000,000+)."""
-    start: float = 0.7
+    start: float = 0.8
     """The tracker's warm-start time (``perception.tracking.TrackConfig.start``)."""
-    steps: int = 2
+    steps: int = 1
     """Its Euler steps from ``start`` (per_frame takes as many from noise)."""
     track_candidates: int = 20
     """Its candidates a frame (per_frame draws as many)."""
@@ -201,11 +205,12 @@ def _play(pipeline, cfg, seed, scene, bodies, motion, occluder) -> dict[str, dic
             elif not instances:
                 results[column] = []
             else:
+                # per_frame at the tracker's budget; per_frame_full at the default one.
+                own = {"num_candidates": budget.num_candidates, "steps": budget.steps}
                 out = estimator.estimate_batch(
                     [x[0] for x in instances],
                     [x[1] for x in instances],
-                    num_candidates=budget.num_candidates,
-                    steps=budget.steps,
+                    **(own if column == "per_frame" else {}),
                     generator=generator,
                 )
                 results[column] = [(e, False) for e in out]
@@ -343,16 +348,17 @@ def _table(reports: dict[str, dict]) -> str:
     row("10deg5cm (%)", lambda r: pct(r["mean"]["10deg5cm"]))
     row("mean rotation error (deg)", lambda r: num(r["mean"]["mean_rot_deg"]))
     row("mean translation error (cm)", lambda r: num(r["mean"]["mean_trans_cm"]))
-    for metric in ("5deg2cm", "10deg5cm"):
+    for base in BASELINES:
+        for metric in ("5deg2cm", "10deg5cm"):
 
-        def vs(r, metric=metric):
-            d = r.get("vs_per_frame", {}).get(metric)
-            if not d:
-                return "-"
-            lo, hi = d["ci95"]
-            return f"{d['diff']:+.1f} [{lo:+.1f}, {hi:+.1f}]"
+            def vs(r, metric=metric, base=base):
+                d = r.get(f"vs_{base}", {}).get(metric)
+                if not d:
+                    return "-"
+                lo, hi = d["ci95"]
+                return f"{d['diff']:+.1f} [{lo:+.1f}, {hi:+.1f}]"
 
-        row(f"{metric} minus per_frame (points)", vs)
+            row(f"{metric} minus {base} (points)", vs)
     row("median frame (ms)", lambda r: num(r["median_frame_ms"], "{:.1f}"))
     row("frames a second", lambda r: num(r["fps"], "{:.0f}"))
     row(
@@ -409,8 +415,10 @@ def run(cfg: EvalTrackConfig) -> int:
         mine = {r["seed"]: r for r in records if r["column"] == c}
         ordered[c] = [mine[s] for s in seeds if s in mine]
         reports[c] = summarise(ordered[c])
-    for c in COLUMNS[1:]:
-        reports[c]["vs_per_frame"] = paired(ordered[c], ordered[COLUMNS[0]])
+    for c in COLUMNS:
+        for base in BASELINES:
+            if c != base:
+                reports[c][f"vs_{base}"] = paired(ordered[c], ordered[base])
     out.write_text(json.dumps({"columns": reports, "settings": prints}, indent=2))
     table = _table(reports)
     out.with_suffix(".md").write_text(table + "\n")

@@ -45,9 +45,9 @@ def test_sequences_are_recorded_resumed_and_other_settings_refused(tmp_path):
     assert run(cfg) == 0
     records_path = out.with_suffix(".records.jsonl")
     records = [json.loads(line) for line in records_path.read_text().splitlines()]
-    assert [r["column"] for r in records] == ["per_frame", "track", "icp_track"]
+    assert [r["column"] for r in records] == ["per_frame", "per_frame_full", "track", "icp_track"]
     report = json.loads(out.read_text())["columns"]
-    for name in ("per_frame", "track", "icp_track"):
+    for name in ("per_frame", "per_frame_full", "track", "icp_track"):
         column = report[name]
         assert column["sequences"] == 1 and column["fps"] > 0
         # One object, scored where perception found it in frames 1-4 (frame 0 starts both
@@ -61,13 +61,18 @@ def test_sequences_are_recorded_resumed_and_other_settings_refused(tmp_path):
     for other in records[1:]:
         assert bodies == [[o["body"] for o in fr["objects"]] for fr in other["frames"]]
     # A column missing from a sequence's records is made again, and only it.
-    records_path.write_text("\n".join(records_path.read_text().splitlines()[:2]) + "\n")
+    records_path.write_text("\n".join(records_path.read_text().splitlines()[:3]) + "\n")
     assert run(cfg) == 0
     lines = records_path.read_text().splitlines()
-    assert [json.loads(line)["column"] for line in lines] == ["per_frame", "track", "icp_track"]
+    assert [json.loads(line)["column"] for line in lines] == [
+        "per_frame",
+        "per_frame_full",
+        "track",
+        "icp_track",
+    ]
     # A rerun resumes (nothing added); other settings are refused.
     assert run(cfg) == 0
-    assert len(records_path.read_text().splitlines()) == 3
+    assert len(records_path.read_text().splitlines()) == 4
     with pytest.raises(SystemExit, match="start"):
         run(EvalTrackConfig(sequences=1, frames=5, scene="single", seed=3, json=out, start=0.5))
 

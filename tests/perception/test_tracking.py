@@ -95,7 +95,11 @@ def shipped():
 
 
 def test_track_follows_moved_objects(shipped, synthetic_objects):
-    objs = synthetic_objects(6, 5)
+    # Cans and boxes: these analytic mugs have their handles the other way from the shipped
+    # model's, and the flow may turn one toward its own mugs.
+    objs = synthetic_objects(10, 5)
+    keep = [i for i, c in enumerate(objs["category"]) if CATEGORIES[c] != "mug"][:6]
+    objs = {k: v[keep] for k, v in objs.items()}
     names = [CATEGORIES[c] for c in objs["category"]]
     g = torch.Generator().manual_seed(0)
     first = shipped.estimate_batch(list(objs["points_cam"]), names, generator=g)
@@ -131,11 +135,18 @@ def test_a_lost_track_starts_again(shipped, synthetic_objects):
     names = [CATEGORIES[c] for c in objs["category"]]
     g = torch.Generator().manual_seed(0)
     first = shipped.estimate_batch(list(objs["points_cam"]), names, generator=g)
-    # Object 0 jumped 20 cm: the warm start is relative to the points' centroid, so its
-    # translation follows and the track holds.
+    # Object 0 jumped 20 cm. The default warm start (late, one step) cannot carry it that
+    # far: its points fall outside the tracked box, and it starts again from noise.
     jumped, T_jumped = _moved(objs, 0, 0.0, np.array([0.2, 0.0, 0.0]))
     clouds = [jumped, objs["points_cam"][1]]
-    tracks = shipped.track_batch(clouds, names, first, generator=g)
+    lost = shipped.track_batch(clouds, names, first, generator=g)
+    assert lost[0].reinitialised and lost[0].lost_reason == "points_outside"
+    assert not lost[1].reinitialised
+    assert _error(lost[0].estimate, T_jumped)[1] < 1.5
+    # An earlier start leaves the flow room: relative to the points' centroid, its
+    # translation follows the jump and the track holds.
+    early = TrackConfig(start=0.6, steps=2)
+    tracks = shipped.track_batch(clouds, names, first, config=early, generator=g)
     assert not any(t.reinitialised for t in tracks)
     assert _error(tracks[0].estimate, T_jumped)[1] < 1.5
     # A box that must hold every point exactly (surface points lie on its faces, so some
