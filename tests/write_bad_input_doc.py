@@ -20,6 +20,7 @@ MODULES = (
     "tests/envs/test_bad_input_envs.py",
     "tests/app/test_bad_input_cli.py",
     "tests/perception/test_capture.py",
+    "tests/perception/test_capture_sequence.py",
 )
 
 HEADER = """# Bad input: what each entry point answers

@@ -23,6 +23,9 @@ same under ``intrinsics`` or ``camera.intrinsics`` (Omni6DPose); optional ``dept
 an Omni6DPose ``objects`` table names the categories of the mask ids it lists. Masks: 8- or
 16-bit PNG ids, or an EXR storing id / 255 (Omni6DPose); 0 is background.
 ``categories.json``: ``{"id": "category"}``, every id present in the mask.
+
+A folder of numbered frames sharing one ``meta.json`` is a sequence, read by
+``perception.frames.capture_sequence`` with this module's per-frame reading.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ import numpy as np
 from perception.frames import capture_io
 from perception.frames.capture_io import CaptureError
 from perception.frames.capture_layout import (
+    Meta,
     capture_files,
     check_categories,
     check_rigid,
@@ -242,13 +246,20 @@ def read_capture(path: str | Path) -> Capture:
         intrinsics = Intrinsics.from_dict(fields.pop("intrinsics"), where=str(path))
         return Capture(intrinsics=intrinsics, source=str(path), **fields)
     files = capture_files(path)
-    names = {role: str(p) for role, p in files.items() if p is not None}
     meta = parse_meta(capture_io.read_json(files["meta"]), files["meta"])
+    return capture_from_files(files, meta, source=str(path))
+
+
+def capture_from_files(files: dict[str, Path | None], meta: Meta, *, source: str) -> Capture:
+    """The ``Capture`` of one frame's files (role -> file, ``capture_layout``'s lookup) read
+    as ``meta`` (its parsed ``meta.json``) says; ``source`` names it in messages. A
+    sequence's frames are read here too, each with the sequence's meta and its own pose."""
+    names = {role: str(p) for role, p in files.items() if p is not None}
     categories = meta.categories
-    if files["categories"] is not None:
+    if files.get("categories") is not None:
         categories = capture_io.read_json(files["categories"])
-    mask = read_mask(files["mask"]) if files["mask"] is not None else None
-    if files["categories"] is None and categories:
+    mask = read_mask(files["mask"]) if files.get("mask") is not None else None
+    if files.get("categories") is None and categories:
         # An Omni6DPose table may list objects the mask does not show: keep those it does.
         present = set() if mask is None else set(np.unique(mask).tolist())
         categories = {k: v for k, v in categories.items() if k in present} or None
@@ -268,7 +279,7 @@ def read_capture(path: str | Path) -> Capture:
         T_world_cam=meta.T_world_cam,
         mask=mask,
         categories=categories,
-        source=str(path),
+        source=source,
         files=names,
         depth_units=meta.depth_units
         or "no depth_scale: the file type's default (0.001 m per unit for integers, metres "
@@ -296,44 +307,61 @@ def write_capture(
         overwrite: replace the capture files already in ``directory`` instead of raising
             FileExistsError (other files are left alone).
     """
-    if depth_format not in DEPTH_FORMATS:
-        raise ValueError(f"unknown depth_format {depth_format!r}; expected one of {DEPTH_FORMATS}")
-    if not isinstance(capture, Capture):
-        raise ValueError(f"write_capture needs a Capture, got {type(capture).__name__}")
+    check_writable(capture, depth_format)
     directory = Path(directory)
     existing = [directory / n for n in _WRITTEN if (directory / n).exists()]
     if existing and not overwrite:
         names = ", ".join(p.name for p in existing)
         raise FileExistsError(f"{directory} already holds a capture ({names}); pass overwrite")
-    meta = capture.intrinsics.to_dict()
-    meta["depth_scale"] = 0.001 if depth_format == "png" else 1.0
+    meta = meta_of(capture.intrinsics, depth_format)
     if capture.T_world_cam is not None:
         meta["T_world_cam"] = np.asarray(capture.T_world_cam, dtype=float).tolist()
     clash = sorted(set(extra_meta or {}) & set(meta))
     if clash:
         raise ValueError(f"extra_meta may not redefine {clash}")
+    for path in existing:
+        path.unlink()
+    directory.mkdir(parents=True, exist_ok=True)
+    write_frame_files(directory, capture, depth_format=depth_format)
+    (directory / "meta.json").write_text(json.dumps(meta | (extra_meta or {}), indent=2))
+    if gt is not None:
+        (directory / "gt.json").write_text(json.dumps(gt, indent=2))
+    return directory
+
+
+def check_writable(capture: Capture, depth_format: str) -> None:
+    """A ValueError unless ``capture`` fits the files ``depth_format`` writes."""
+    if depth_format not in DEPTH_FORMATS:
+        raise ValueError(f"unknown depth_format {depth_format!r}; expected one of {DEPTH_FORMATS}")
+    if not isinstance(capture, Capture):
+        raise ValueError(f"write_capture needs a Capture, got {type(capture).__name__}")
     if depth_format == "png" and capture.depth.max() > 65.535:
         raise ValueError("depth beyond 65.535 m does not fit a uint16 millimetre PNG; use npy")
     if capture.mask is not None and capture.mask.max() > 65535:
         raise ValueError("instance ids above 65535 do not fit a 16-bit mask PNG")
-    for path in existing:
-        path.unlink()
-    directory.mkdir(parents=True, exist_ok=True)
-    capture_io.write_png(directory / "color.png", capture.color)
-    depth_path = directory / f"depth.{depth_format}"
+
+
+def meta_of(intrinsics: Intrinsics, depth_format: str) -> dict:
+    """``meta.json``'s intrinsics and ``depth_scale`` for depth written as ``depth_format``."""
+    return intrinsics.to_dict() | {"depth_scale": 0.001 if depth_format == "png" else 1.0}
+
+
+def write_frame_files(
+    directory: Path, capture: Capture, *, depth_format: str, prefix: str = ""
+) -> None:
+    """Write the colour, depth, mask and categories of ``capture`` (checked by
+    ``check_writable``) as ``PREFIXcolor.png``, ... into ``directory``; no ``meta.json``."""
+    capture_io.write_png(directory / f"{prefix}color.png", capture.color)
+    depth_path = directory / f"{prefix}depth.{depth_format}"
     if depth_format == "png":
         capture_io.write_png(depth_path, np.round(capture.depth * 1000.0).astype(np.uint16))
     elif depth_format == "npy":
         np.save(depth_path, capture.depth.astype(np.float32))
     else:
         capture_io.write_exr(depth_path, capture.depth)
-    (directory / "meta.json").write_text(json.dumps(meta | (extra_meta or {}), indent=2))
     if capture.mask is not None:
         dtype = np.uint8 if capture.mask.max() <= 255 else np.uint16
-        capture_io.write_png(directory / "mask.png", capture.mask.astype(dtype))
+        capture_io.write_png(directory / f"{prefix}mask.png", capture.mask.astype(dtype))
     if capture.categories:
         categories = {str(k): v for k, v in sorted(capture.categories.items())}
-        (directory / "categories.json").write_text(json.dumps(categories, indent=2))
-    if gt is not None:
-        (directory / "gt.json").write_text(json.dumps(gt, indent=2))
-    return directory
+        (directory / f"{prefix}categories.json").write_text(json.dumps(categories, indent=2))

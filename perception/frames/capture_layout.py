@@ -1,7 +1,8 @@
 """Where a capture's files are and what their numbers mean: file lookup (plain and
 ``PREFIX_`` naming), ``meta.json`` variants, depth units, mask encodings.
 
-The conventions are documented in ``perception.frames.capture`` (the only user of this module).
+The conventions are documented in ``perception.frames.capture`` and, for a folder of
+numbered frames, ``perception.frames.capture_sequence`` (the only users of this module).
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ _EXTENSIONS = {
 }
 _REQUIRED = ("color", "depth", "meta")
 _ROLE_FILE = re.compile(r"^(?:(.+)_)?(color|depth|meta|mask|categories)\.[a-z]+$")
+FRAME_FILE = re.compile(r"^(\d+)_(color|depth|meta|mask|categories)\.[A-Za-z]+$")
+"""A sequence's frame file: (number, role)."""
 FAR_SENTINEL_M = 1000.0
 """Depth beyond this is a rendered background, not a reading (GenPose++ reads it so)."""
 MAX_MEDIAN_M = 20.0
@@ -78,7 +81,9 @@ def capture_files(path: Path) -> dict[str, Path | None]:
     raise CaptureError(f"{path}: no such capture folder, DIR/PREFIX or .npz file")
 
 
-def _files(directory: Path, prefix: str) -> dict[str, Path | None]:
+def _files(
+    directory: Path, prefix: str, required: tuple[str, ...] = _REQUIRED
+) -> dict[str, Path | None]:
     files: dict[str, Path | None] = {}
     for role, extensions in _EXTENSIONS.items():
         found = [directory / f"{prefix}{role}{e}" for e in extensions]
@@ -89,15 +94,98 @@ def _files(directory: Path, prefix: str) -> dict[str, Path | None]:
                 "keep one"
             )
         files[role] = found[0] if found else None
-    missing = [r for r in _REQUIRED if files[r] is None]
+    missing = [r for r in required if files[r] is None]
     if missing:
         wanted = "; ".join(
             f"{r}: {' or '.join(prefix + r + e for e in _EXTENSIONS[r])}" for r in missing
         )
-        listing = sorted(p.name for p in directory.iterdir())
+        listing = sorted(p.name for p in directory.iterdir() if p.name.startswith(prefix))
         shown = ", ".join(listing[:12]) + (", ..." if len(listing) > 12 else "") or "nothing"
         raise CaptureError(f"{directory}: missing {wanted} (found: {shown})")
     return files
+
+
+def sequence_files(path: Path) -> tuple[Path, list[tuple[int, dict[str, Path | None]]]]:
+    """(the one ``meta.json``, [(frame number, role -> file)] in frame order) of the capture
+    sequence folder ``path``: frames ``NNNNNN_color`` and ``NNNNNN_depth`` (optional
+    ``NNNNNN_mask``, ``NNNNNN_categories``), numbered consecutively."""
+    if not path.is_dir():
+        if path.exists():
+            raise CaptureError(
+                f"{path}: not a folder; a capture sequence is a folder of NNNNNN_color.png, "
+                "NNNNNN_depth.png, ... and one meta.json"
+            )
+        raise CaptureError(f"{path}: no such capture sequence folder")
+    spelled: dict[int, set[str]] = {}
+    for entry in sorted(path.iterdir()):
+        match = FRAME_FILE.match(entry.name)
+        if match is None:
+            continue
+        if match.group(2) == "meta":
+            raise CaptureError(
+                f"{entry}: a sequence's frames share one meta.json; write the intrinsics "
+                "there (and each frame's pose under camera_poses), not per frame"
+            )
+        spelled.setdefault(int(match.group(1)), set()).add(match.group(1))
+    if not spelled:
+        listing = sorted(p.name for p in path.iterdir())
+        shown = ", ".join(listing[:12]) + (", ..." if len(listing) > 12 else "") or "nothing"
+        raise CaptureError(
+            f"{path}: no frames; a sequence holds 000000_color.png, 000000_depth.png, "
+            f"000001_color.png, ... and one meta.json (found: {shown})"
+        )
+    twice = {n: sorted(s) for n, s in spelled.items() if len(s) > 1}
+    if twice:
+        number, names = next(iter(sorted(twice.items())))
+        raise CaptureError(
+            f"{path}: frame {number} is numbered both {' and '.join(names)}; give every file "
+            "of a frame the same number, zero-padded alike"
+        )
+    numbers = sorted(spelled)
+    gaps = sorted(set(range(numbers[0], numbers[-1] + 1)) - set(numbers))
+    if gaps:
+        shown = ", ".join(str(n) for n in gaps[:8]) + (", ..." if len(gaps) > 8 else "")
+        raise CaptureError(
+            f"{path}: frames {numbers[0]} to {numbers[-1]} lack {len(gaps)} number(s) "
+            f"({shown}); number the frames consecutively"
+        )
+    meta = path / "meta.json"
+    if not meta.is_file():
+        raise CaptureError(
+            f"{path}: missing meta.json (the intrinsics and depth scale every frame shares)"
+        )
+    frames = [(n, _files(path, f"{next(iter(spelled[n]))}_", ("color", "depth"))) for n in numbers]
+    return meta, frames
+
+
+def camera_poses(data: dict, path: Path, numbers: list[int]) -> dict[int, np.ndarray | None]:
+    """Frame number -> (4, 4) ``T_world_cam`` (None: not known) of a sequence's parsed
+    ``meta.json`` ``data``: ``camera_poses`` (frame number -> 4 x 4, every frame named),
+    or one ``T_world_cam`` for every frame (a camera that stays), or neither."""
+    poses = data.get("camera_poses")
+    if poses is None:
+        fixed = data.get("T_world_cam")
+        pose = None if fixed is None else check_rigid(fixed, f"{path}: T_world_cam")
+        return dict.fromkeys(numbers, pose)
+    if "T_world_cam" in data:
+        raise CaptureError(
+            f"{path}: holds both T_world_cam (one camera pose for every frame) and "
+            "camera_poses (one per frame); keep one"
+        )
+    if not isinstance(poses, dict):
+        raise CaptureError(
+            f'{path}: camera_poses must map frame numbers to 4x4 poses ({{"000000": [[...]]}})'
+        )
+    out: dict[int, np.ndarray] = {}
+    for key, T in poses.items():
+        if not (isinstance(key, str) and key.isdigit()):
+            raise CaptureError(f"{path}: camera_poses key {key!r} is not a frame number")
+        out[int(key)] = check_rigid(T, f"{path}: camera_poses[{key}]")
+    missing, extra = sorted(set(numbers) - set(out)), sorted(set(out) - set(numbers))
+    if missing or extra:
+        what = f"lack frames {missing[:8]}" if missing else f"name frames {extra[:8]} not held"
+        raise CaptureError(f"{path}: camera_poses {what}; give one pose per frame")
+    return {n: out[n] for n in numbers}
 
 
 def parse_meta(data, path: Path) -> Meta:
