@@ -7,6 +7,13 @@ the depth, ``meta.json`` (intrinsics, ``T_world_cam``, ``depth_scale``), ``mask.
 schema of an estimate,
 ``{"objects": [{"id", "category", "symmetry", "T_cam_obj", "size", "num_points",
 "body_id"}]}`` (``symmetry``: the object's own group, ``Symmetry.to_dict``; score with it).
+
+``flowgrasp export-capture --sequence N`` plays a scripted sequence (``envs.sequences``) and
+writes its frames with ``export_sequence``: a capture sequence
+(``perception.frames.capture_sequence``: ``000000_color.png``, ..., one ``meta.json`` with
+every frame's camera pose) whose masks give each object one id in every frame, and
+``gt.json`` ``{"mask_kind", "frames": [{"frame", "objects": [...]}]}``, each frame's objects
+in the single frame's schema (an object out of sight in a frame is absent from it).
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ import numpy as np
 from envs.camera import RGBD
 from geometry.rigid import invert
 from perception.frames.capture import Capture, Intrinsics, write_capture
+from perception.frames.capture_sequence import write_capture_sequence
 
 if TYPE_CHECKING:
     from envs.scene import TabletopScene
@@ -27,11 +35,14 @@ MASK_KIND = "ground_truth"
 """``mask_kind`` in meta.json and gt.json: the mask is the simulator's, not a segmentation."""
 
 
-def capture_of(rgbd: RGBD, scene: TabletopScene) -> tuple[Capture, dict]:
+def capture_of(
+    rgbd: RGBD, scene: TabletopScene, *, ids: dict[int, int] | None = None
+) -> tuple[Capture, dict]:
     """The ``Capture`` of frame ``rgbd`` of ``scene`` and its ground truth (gt.json's dict).
 
     Every scene object with at least one pixel in the frame gets an instance id, 1..K in
-    scene order; ``num_points`` counts its pixels with a depth reading.
+    scene order, or ``ids[body_id]`` when ``ids`` is given (a sequence's ids, the same in
+    every frame); ``num_points`` counts its pixels with a depth reading.
     """
     k = rgbd.intrinsics
     intrinsics = Intrinsics(fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy, width=k.width, height=k.height)
@@ -42,7 +53,7 @@ def capture_of(rgbd: RGBD, scene: TabletopScene) -> tuple[Capture, dict]:
         pixels = rgbd.seg == obj.body_id
         if not pixels.any():
             continue
-        instance_id = len(objects) + 1
+        instance_id = len(objects) + 1 if ids is None else ids[obj.body_id]
         mask[pixels] = instance_id
         categories[instance_id] = obj.category
         objects.append(
@@ -87,4 +98,36 @@ def export_frame(
     extra = {"mask_kind": MASK_KIND} | ({"provenance": provenance} if provenance else {})
     return write_capture(
         out_dir, capture, depth_format=depth_format, gt=gt, extra_meta=extra, overwrite=True
+    )
+
+
+def export_sequence(
+    frames: list[tuple[Capture, dict]],
+    *,
+    out_dir: str | Path,
+    depth_format: str = "png",
+    overwrite: bool = False,
+    provenance: dict | None = None,
+) -> Path:
+    """Write a sequence's frames, each ``capture_of``'s (capture, truth) made with the
+    sequence's ``ids``, as a capture sequence in ``out_dir`` numbered from 0 (see the module
+    docstring); returns the folder. FileExistsError if it is not empty, unless
+    ``overwrite``."""
+    out_dir = Path(out_dir)
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not overwrite:
+        raise FileExistsError(f"{out_dir} is not empty; pass --overwrite to replace its sequence")
+    gt = {
+        "mask_kind": MASK_KIND,
+        "frames": [
+            {"frame": f, "objects": truth["objects"]} for f, (_, truth) in enumerate(frames)
+        ],
+    }
+    extra = {"mask_kind": MASK_KIND} | ({"provenance": provenance} if provenance else {})
+    return write_capture_sequence(
+        out_dir,
+        [capture for capture, _ in frames],
+        depth_format=depth_format,
+        gt=gt,
+        extra_meta=extra,
+        overwrite=True,
     )

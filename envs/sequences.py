@@ -25,11 +25,11 @@ from typing import Literal, get_args
 import numpy as np
 import pybullet as p
 
-from envs.scene import TABLE_TOP_Z
+from envs.scene import TABLE_TOP_Z, TabletopScene
 from envs.transforms import pos_quat_xyzw_from_T
 from geometry.rigid import rot_z
 
-__all__ = ["SEQUENCE_KINDS", "Motion", "Occluder", "SequenceKind"]
+__all__ = ["SEQUENCE_KINDS", "Motion", "Occluder", "SequenceKind", "set_frame"]
 
 SequenceKind = Literal["turntable", "orbit", "slide", "occluder"]
 SEQUENCE_KINDS: tuple[str, ...] = get_args(SequenceKind)
@@ -173,3 +173,20 @@ class Occluder:
 
     def remove(self) -> None:
         p.removeBody(self.body, physicsClientId=self.client)
+
+
+def set_frame(
+    motion: Motion,
+    scene: TabletopScene,
+    frame: int,
+    frames: int,
+    occluder: Occluder | None = None,
+) -> np.ndarray:
+    """Move ``scene``'s objects (and ``occluder``, if any) to frame ``frame`` of a sequence
+    of ``frames``; returns the camera's (4, 4) ``T_world_cam`` there. eval-track and
+    export-capture play a sequence with it, so both show the same frames."""
+    for body, T in motion.poses(frame).items():
+        scene.set_pose(body, T)
+    if occluder is not None:
+        occluder.place(motion, frame, frames)
+    return motion.camera(frame)

@@ -84,7 +84,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "export-capture": (
         "flowgrasp.export_capture",
         "ExportCaptureConfig",
-        "Write a simulated frame as a capture (with its truth).",
+        "Write a simulated frame or sequence as captures (with the truth).",
     ),
     "view": ("flowgrasp.view", "ViewConfig", "Serve the viser web UI on a ready scene."),
     "soak": (

@@ -1,4 +1,5 @@
-"""`flowgrasp export-capture`: a seeded simulated frame written as an RGB-D capture on disk.
+"""`flowgrasp export-capture`: a seeded simulated frame, or a sequence of them, written as
+RGB-D captures on disk.
 
 ``flowgrasp export-capture --seed S --out DIR [--kind clutter --num-objects 4]``
 
@@ -6,6 +7,11 @@ The scene, the view and the depth noise are the pick pipeline's for episode ``se
 view: a clutter of N objects is exactly what ``flowgrasp pick --seed S --objects N`` sees
 first (``--kind single``: ``--objects 1``). The files are written by
 ``envs.scene_capture.export_frame`` (capture, ground-truth mask, ``gt.json``).
+
+``--sequence N [--sequence-kind turntable|orbit|slide|occluder] [--rate R]`` writes N frames
+of a scripted sequence instead (``envs.sequences``), played from that first view as
+``flowgrasp eval-track`` plays its sequence of seed ``S`` (the same motion and noise draws),
+as a capture sequence with each frame's truth (``envs.scene_capture.export_sequence``).
 """
 
 from __future__ import annotations
@@ -20,8 +26,9 @@ import numpy as np
 from envs.appearance import CameraName
 from envs.categories import get_category
 from envs.scene import OffTableError
-from envs.scene_capture import export_frame
+from envs.scene_capture import capture_of, export_frame, export_sequence
 from envs.sensor import DEFAULT_SENSOR, SensorName, make_depth_model, sensor_fingerprint
+from envs.sequences import SEQUENCE_KINDS, Motion, Occluder, SequenceKind, set_frame
 from flowgrasp.options import check_seed
 from flowgrasp.pipeline import Pipeline, PipelineConfig
 from perception.frames.capture import DEPTH_FORMATS
@@ -53,6 +60,16 @@ class ExportCaptureConfig:
     """'png' (uint16 millimetres), 'npy' or 'exr' (float32 metres, needs OpenEXR)."""
     overwrite: bool = False
     """Replace the capture files of a non-empty ``out``."""
+    sequence: int | None = None
+    """Write this many frames of a scripted sequence (a capture sequence: 000000_color.png,
+    ..., one meta.json, gt.json with every frame's truth) instead of one frame."""
+    sequence_kind: SequenceKind = "turntable"
+    """The sequence's motion (``envs.sequences``): 'turntable' (the objects turn), 'orbit'
+    (the camera circles them), 'slide' (they slide to and fro) or 'occluder' (the turntable
+    with a board passing in front)."""
+    rate: float = 3.0
+    """The sequence's speed: degrees a frame (turntable, orbit, occluder) or centimetres a
+    frame (slide)."""
 
     def __post_init__(self) -> None:
         check_seed(self.seed)
@@ -67,11 +84,25 @@ class ExportCaptureConfig:
             raise ValueError(
                 f"unknown depth_format {self.depth_format!r}; expected one of {DEPTH_FORMATS}"
             )
+        frames = self.sequence
+        if frames is not None and (
+            isinstance(frames, bool) or not isinstance(frames, int) or not 1 <= frames <= 1000
+        ):
+            raise ValueError(f"--sequence must be 1 to 1000 frames, got {frames!r}")
+        if self.sequence_kind not in SEQUENCE_KINDS:
+            raise ValueError(
+                f"unknown sequence_kind {self.sequence_kind!r}; expected one of {SEQUENCE_KINDS}"
+            )
+        rate = self.rate
+        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0 < rate <= 45:
+            raise ValueError(
+                f"--rate must be a number in (0, 45] (degrees or centimetres a frame), got {rate!r}"
+            )
 
 
 def run(cfg: ExportCaptureConfig) -> int:
-    """Build episode ``cfg.seed``'s scene as the pipeline does, export its first view;
-    returns 0."""
+    """Build episode ``cfg.seed``'s scene as the pipeline does, export its first view (or
+    the sequence played from it); returns 0."""
     out = Path(cfg.out)
     if out.is_dir() and any(out.iterdir()) and not cfg.overwrite:
         raise FileExistsError(f"{out} is not empty; pass --overwrite to replace its capture")
@@ -89,9 +120,6 @@ def run(cfg: ExportCaptureConfig) -> int:
     try:
         for body in scene.off_table():
             scene.remove_object(body)
-        # The first attempt's frame: run_episode draws its rng as [seed, 13, attempt].
-        rng = np.random.default_rng([cfg.seed, 13, 0])
-        rgbd = pipeline.observe(scene, pipeline.camera_pose(cfg.seed, 0), rng)
         provenance = {
             "generator": "flowgrasp export-capture",
             "seed": cfg.seed,
@@ -102,16 +130,58 @@ def run(cfg: ExportCaptureConfig) -> int:
             "sensor": sensor_fingerprint(cfg.sensor) if cfg.depth_noise else None,
             "camera": cfg.camera,
         }
-        path = export_frame(
-            rgbd,
-            scene=scene,
-            out_dir=out,
-            depth_format=cfg.depth_format,
-            overwrite=cfg.overwrite,
-            provenance=provenance,
-        )
-        seen = len(json.loads((path / "gt.json").read_text())["objects"])
+        if cfg.sequence is not None:
+            provenance |= {"sequence_kind": cfg.sequence_kind, "rate": cfg.rate}
+            path = _export_sequence(cfg, pipeline, scene, out, provenance)
+            gt = json.loads((path / "gt.json").read_text())
+            seen = len({o["id"] for frame in gt["frames"] for o in frame["objects"]})
+            what = f"a {cfg.sequence}-frame {cfg.sequence_kind} sequence"
+        else:
+            # The first attempt's frame: run_episode draws its rng as [seed, 13, attempt].
+            rng = np.random.default_rng([cfg.seed, 13, 0])
+            rgbd = pipeline.observe(scene, pipeline.camera_pose(cfg.seed, 0), rng)
+            path = export_frame(
+                rgbd,
+                scene=scene,
+                out_dir=out,
+                depth_format=cfg.depth_format,
+                overwrite=cfg.overwrite,
+                provenance=provenance,
+            )
+            seen = len(json.loads((path / "gt.json").read_text())["objects"])
+            what = "a capture"
     finally:
         scene.close()
-    print(f"wrote a capture of {seen} visible objects to {path}")
+    print(f"wrote {what} of {seen} visible objects to {path}")
     return 0
+
+
+def _export_sequence(cfg: ExportCaptureConfig, pipeline, scene, out: Path, provenance) -> Path:
+    """Play ``cfg.sequence`` frames of ``scene`` as eval-track plays sequence ``cfg.seed``
+    (its motion's and its frames' random draws) and write them."""
+    bodies = [o.body_id for o in scene.objects]
+    motion = Motion.start(
+        cfg.sequence_kind,
+        cfg.rate,
+        pipeline.camera_pose(cfg.seed, 0),
+        {b: scene.T_world_obj(b) for b in bodies},
+        np.random.default_rng([cfg.seed, 18]),
+    )
+    occluder = Occluder(scene.client) if cfg.sequence_kind == "occluder" else None
+    ids = {b: k + 1 for k, b in enumerate(bodies)}  # one id per object in every frame
+    frames = []
+    try:
+        for f in range(cfg.sequence):
+            T_world_cam = set_frame(motion, scene, f, cfg.sequence, occluder)
+            rgbd = pipeline.observe(scene, T_world_cam, np.random.default_rng([cfg.seed, 18, f]))
+            frames.append(capture_of(rgbd, scene, ids=ids))
+    finally:
+        if occluder is not None:
+            occluder.remove()
+    return export_sequence(
+        frames,
+        out_dir=out,
+        depth_format=cfg.depth_format,
+        overwrite=cfg.overwrite,
+        provenance=provenance,
+    )

@@ -165,6 +165,7 @@ def run_sequence(pipeline, cfg: EvalTrackConfig, seed: int) -> dict[str, dict]:
 def _play(pipeline, cfg, seed, scene, bodies, motion, occluder) -> dict[str, dict]:
     import torch
 
+    from envs.sequences import set_frame
     from flowgrasp.eval import truth
     from flowgrasp.pipeline import MIN_POINTS, PerceivedObject, _load_estimator
 
@@ -181,11 +182,7 @@ def _play(pipeline, cfg, seed, scene, bodies, motion, occluder) -> dict[str, dic
     frames = {c: [] for c in COLUMNS}
     budget = cfg.track_config()
     for f in range(cfg.frames):
-        for body, T in motion.poses(f).items():
-            scene.set_pose(body, T)
-        if occluder is not None:
-            occluder.place(motion, f, cfg.frames)
-        T_world_cam = motion.camera(f)
+        T_world_cam = set_frame(motion, scene, f, cfg.frames, occluder)
         rgbd = pipeline.observe(scene, T_world_cam, np.random.default_rng([seed, 18, f]))
         found = pipeline.perception.find(rgbd, scene, generator=torch.Generator().manual_seed(f))
         known = [

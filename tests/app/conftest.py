@@ -25,3 +25,17 @@ def tiny_split(tmp_path_factory):
         )
     )
     return out
+
+
+@pytest.fixture(scope="module")
+def capture_sequence(tmp_path_factory):
+    """``flowgrasp export-capture --sequence``: 4 frames of two cups and a box on a
+    turntable turning 8 degrees a frame (its settings are in its meta.json's provenance),
+    once per module."""
+    from flowgrasp import cli
+
+    out = tmp_path_factory.mktemp("sequence") / "seq"
+    argv = f"export-capture --seed 4 --num-objects 3 --out {out}"
+    argv += " --sequence 4 --sequence-kind turntable --rate 8"
+    assert cli.main(argv.split()) == 0
+    return out

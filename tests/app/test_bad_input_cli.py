@@ -1009,6 +1009,20 @@ EXPORT_CAPTURE = _prefixed(
             "num_objects must be 1 to 6",
             _c("export-capture --out {tmp}/c --num-objects 0"),
         ),
+        Cell(
+            "sequence-0",
+            "a sequence of no frames",
+            ONE_LINE,
+            "--sequence must be 1 to 1000 frames, got 0",
+            _c("export-capture --out {tmp}/c --sequence 0"),
+        ),
+        Cell(
+            "rate-0",
+            "a sequence that does not move",
+            ONE_LINE,
+            "--rate must be a number in (0, 45] (degrees or centimetres a frame), got 0.0",
+            _c("export-capture --out {tmp}/c --sequence 4 --rate 0"),
+        ),
     ],
 )
 
