@@ -81,6 +81,11 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
         "EstimateConfig",
         "Objects and poses of an RGB-D capture from files.",
     ),
+    "track": (
+        "flowgrasp.track",
+        "TrackCaptureConfig",
+        "Track every object of an RGB-D capture sequence from files.",
+    ),
     "export-capture": (
         "flowgrasp.export_capture",
         "ExportCaptureConfig",

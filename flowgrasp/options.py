@@ -7,8 +7,10 @@ every command that estimates), ``FrameOptions`` (+ how a frame is segmented: est
 ``SceneOptions`` (+ how a simulated scene is rendered, and ``CacheOptions``: where its
 meshes are kept; eval-perception) and ``PipelineOptions`` (+ perception, pose estimator,
 planner and the execution's stop: pick, eval-grasp and view, whose pipeline
-``flowgrasp.pipeline.PipelineConfig.of`` builds from it); and ``DeviceOptions`` (where the
-networks run: train, estimate, eval-pose and bench), declared in ``perception.device``
+``flowgrasp.pipeline.PipelineConfig.of`` builds from it); ``TrackOptions`` (the learned
+tracker's warm start and budget and the tracks' gate: eval-track and track); and
+``DeviceOptions`` (where the networks run: train, estimate, track, eval-pose and bench),
+declared in ``perception.device``
 because train's config lives in perception, and taken from there. A config's ``__post_init__``
 runs the checks, so a bad value stops the command with one line naming the flag and its
 range, before any work starts. Nothing here loads model or simulation code (the names
@@ -41,6 +43,7 @@ __all__ = [
     "PreGraspName",
     "SceneOptions",
     "SegmenterName",
+    "TrackOptions",
     "MAX_OBJECTS",
     "MAX_SEED",
     "PerceptionName",
@@ -274,3 +277,39 @@ class PipelineOptions(SceneOptions):
         force = self.contact_force
         if isinstance(force, bool) or not (isinstance(force, (int, float)) and force > 0):
             raise ValueError(f"contact_force must be a positive force in N, got {force}")
+
+
+@dataclass(frozen=True)
+class TrackOptions:
+    """How a sequence is tracked: the learned tracker's warm start and budget
+    (``perception.tracking.TrackConfig``) and how far an instance may be from a track to
+    continue it (``perception.multi_track``). The configs that take it call
+    ``check_tracking`` from their ``__post_init__``."""
+
+    start: float = 0.8
+    """The tracker's warm-start time (``perception.tracking.TrackConfig.start``; the
+    defaults here are TrackConfig's, a test holds them equal)."""
+    steps: int = 1
+    """Its Euler steps from ``start``."""
+    track_candidates: int = 20
+    """Its candidates a frame."""
+    gate: float = 0.08
+    """Farthest an instance's centroid may be from a track's centre to continue it, m."""
+
+    def check_tracking(self) -> None:
+        """A ValueError naming the flag unless every tracking option is in range."""
+        for name in ("steps", "track_candidates"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(
+                    f"--{name.replace('_', '-')} must be an integer >= 1, got {value!r}"
+                )
+        if not self.gate > 0:
+            raise ValueError(f"--gate must be > 0 m, got {self.gate}")
+        self.track_config()  # its own checks (start in (0, 1))
+
+    def track_config(self):
+        """The ``perception.tracking.TrackConfig`` of these options."""
+        from perception.tracking import TrackConfig  # here: the options load no model code
+
+        return TrackConfig(start=self.start, steps=self.steps, num_candidates=self.track_candidates)

@@ -43,7 +43,7 @@ import numpy as np
 from flowgrasp.eval import fingerprint
 from flowgrasp.eval.reports import append_records, read_records
 from flowgrasp.eval.stats import paired_rate_difference
-from flowgrasp.options import PipelineOptions, check_output_file, check_seed
+from flowgrasp.options import PipelineOptions, TrackOptions, check_output_file, check_seed
 
 __all__ = ["COLUMNS", "EvalTrackConfig", "run", "summarise"]
 
@@ -55,9 +55,11 @@ TRACK_SETTINGS_VERSION = 1
 
 
 @dataclass(frozen=True)
-class EvalTrackConfig(PipelineOptions):
+class EvalTrackConfig(PipelineOptions, TrackOptions):
     """Options of `flowgrasp eval-track`: the pipeline's (``flowgrasp.options.PipelineOptions``:
-    perception, segmenter, camera, checkpoint) and these."""
+    perception, segmenter, camera, checkpoint), the tracker's (``TrackOptions``: warm start,
+    steps, candidates, gate; per_frame takes as many steps and candidates from noise) and
+    these."""
 
     sequences: int = 5
     """Sequences, each its own scene seed."""
@@ -73,14 +75,6 @@ class EvalTrackConfig(PipelineOptions):
     """Objects of a clutter scene."""
     seed: int = 0
     """Sequence k uses scene seed ``seed + k`` (published figures: 1,000,000+)."""
-    start: float = 0.8
-    """The tracker's warm-start time (``perception.tracking.TrackConfig.start``)."""
-    steps: int = 1
-    """Its Euler steps from ``start`` (per_frame takes as many from noise)."""
-    track_candidates: int = 20
-    """Its candidates a frame (per_frame draws as many)."""
-    gate: float = 0.08
-    """Farthest an instance's centroid may be from a track's centre to continue it, m."""
     json: Path | None = None
     """Summary file; default runs/eval_track/track.json (records and table beside it)."""
     overwrite: bool = False
@@ -92,7 +86,7 @@ class EvalTrackConfig(PipelineOptions):
             raise ValueError(
                 f"eval-track tracks the learned estimator ('rfm'), not {self.estimator!r}"
             )
-        for name in ("sequences", "frames", "objects", "steps", "track_candidates"):
+        for name in ("sequences", "frames", "objects"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(
@@ -100,18 +94,11 @@ class EvalTrackConfig(PipelineOptions):
                 )
         if not self.rate > 0:
             raise ValueError(f"--rate must be > 0, got {self.rate}")
-        if not self.gate > 0:
-            raise ValueError(f"--gate must be > 0 m, got {self.gate}")
+        self.check_tracking()
         check_seed(self.seed, span=self.sequences)
-        self.track_config()  # its own checks (start in (0, 1))
         if self.json is not None and Path(self.json).is_dir():
             raise ValueError(f"--json {self.json} is a directory; name the summary file")
         check_output_file(self.json, flag="--json")
-
-    def track_config(self):
-        from perception.tracking import TrackConfig
-
-        return TrackConfig(start=self.start, steps=self.steps, num_candidates=self.track_candidates)
 
 
 def column_fingerprint(cfg: EvalTrackConfig, column: str, checkpoint_sha256: str) -> dict:

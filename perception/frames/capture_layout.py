@@ -128,6 +128,11 @@ def sequence_files(path: Path) -> tuple[Path, list[tuple[int, dict[str, Path | N
             )
         spelled.setdefault(int(match.group(1)), set()).add(match.group(1))
     if not spelled:
+        if any((path / f"color{ext}").is_file() for ext in _EXTENSIONS["color"]):
+            raise CaptureError(
+                f"{path}: holds one capture (color, depth, meta.json), not a sequence; name "
+                "a sequence's frames 000000_color.png, 000000_depth.png, 000001_color.png, ..."
+            )
         listing = sorted(p.name for p in path.iterdir())
         shown = ", ".join(listing[:12]) + (", ..." if len(listing) > 12 else "") or "nothing"
         raise CaptureError(

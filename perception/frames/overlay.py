@@ -3,8 +3,10 @@
 ``draw_overlay(capture, objects)`` returns a new (H, W, 3) uint8 RGB image; ``save_png`` writes
 one. An object is anything with ``T_cam_obj`` ((4, 4), object frame -> OpenCV camera frame)
 and ``size`` ((3,) box extents, metres, box centred at the object frame's origin), and
-optionally ``id``, ``category`` and ``category_confidence``: a mapping with those keys or an
-object with those attributes (an estimate, a ``gt.json`` entry). Whatever lies closer than
+optionally ``id``, ``category``, ``category_confidence`` and ``label`` (the text drawn, in
+place of id, category and confidence: a track's name): a mapping with those keys or an
+object with those attributes (an estimate, a ``gt.json`` entry). ``image_strip`` tiles
+several such images (a sequence's frames) into one. Whatever lies closer than
 ``near`` to the camera (behind it included) is clipped away, never projected.
 """
 
@@ -74,7 +76,7 @@ def draw_overlay(
     K = capture.intrinsics.K
     thickness = max(1, round(h / 240))
     for index, obj in enumerate(objects):
-        instance_id, category, confidence, T_cam_obj, size = _fields(obj, index)
+        instance_id, text, T_cam_obj, size = _fields(obj, index)
         colour = colour_of(instance_id)
         signs = np.array([[(c >> i) & 1 for i in range(3)] for c in range(8)]) - 0.5
         corners = (signs * size) @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3]
@@ -87,11 +89,7 @@ def draw_overlay(
         ahead = corners[corners[:, 2] > near]
         if len(ahead):
             uv = _project(K, ahead)
-            top = uv[np.argmin(uv[:, 1])]
-            text = f"{instance_id} {category}".strip()
-            if confidence is not None:
-                text += f" {float(confidence):.2f}"
-            _label(image, text, top, colour)
+            _label(image, text, uv[np.argmin(uv[:, 1])], colour)
     return image
 
 
@@ -109,7 +107,12 @@ def _fields(obj, index: int):
         raise ValueError(f"object {index}: size must be 3 extents >= 0 (metres)")
     instance_id = get("id")
     instance_id = index + 1 if instance_id is None else int(instance_id)
-    return instance_id, get("category") or "", get("category_confidence"), T, size
+    text = get("label")
+    if text is None:
+        text = f"{instance_id} {get('category') or ''}".strip()
+        if get("category_confidence") is not None:
+            text += f" {float(get('category_confidence')):.2f}"
+    return instance_id, str(text), T, size
 
 
 def _project(K: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -140,6 +143,30 @@ def _label(image: np.ndarray, text: str, anchor: np.ndarray, colour) -> None:
     v = int(np.clip(anchor[1] - 4, th + 2, h - base - 1))
     cv2.rectangle(image, (u, v - th - 2), (u + tw + 2, v + base), (20, 20, 20), cv2.FILLED)
     cv2.putText(image, text, (u + 1, v), cv2.FONT_HERSHEY_SIMPLEX, scale, colour, 1, cv2.LINE_AA)
+
+
+def image_strip(
+    images, *, columns: int = 4, titles: list[str] | None = None, gap: int = 4
+) -> np.ndarray:
+    """(H', W', 3) uint8 RGB: ``images`` ((H, W, 3) uint8 RGB, all one size) tiled left to
+    right in rows of ``columns``, ``gap`` pixels apart on black, each with its title (if
+    ``titles``) in its top-left corner."""
+    images = [np.asarray(image) for image in images]
+    if not images:
+        raise ValueError("image_strip needs at least one image")
+    h, w = images[0].shape[:2]
+    if any(image.shape != (h, w, 3) or image.dtype != np.uint8 for image in images):
+        raise ValueError(f"image_strip needs ({h}, {w}, 3) uint8 RGB images, all one size")
+    columns = max(1, min(int(columns), len(images)))
+    rows = -(-len(images) // columns)
+    strip = np.zeros((rows * h + (rows - 1) * gap, columns * w + (columns - 1) * gap, 3), np.uint8)
+    for k, image in enumerate(images):
+        top, left = (k // columns) * (h + gap), (k % columns) * (w + gap)
+        tile = image.copy()
+        if titles is not None:
+            _label(tile, titles[k], np.array([0.0, 0.0]), (255, 255, 255))
+        strip[top : top + h, left : left + w] = tile
+    return strip
 
 
 def save_png(path: str | Path, image: np.ndarray) -> Path:

@@ -1026,6 +1026,94 @@ EXPORT_CAPTURE = _prefixed(
     ],
 )
 
+_FRAME = {"seq/meta.json": "{}", "seq/000000_color.png": b"", "seq/000000_depth.png": b""}
+"""A sequence's first frame (its files' contents are not read before the check fails)."""
+
+TRACK = _prefixed(
+    "track",
+    [
+        Cell(
+            "missing",
+            "--capture-seq names nothing",
+            ONE_LINE,
+            "no such capture sequence folder",
+            _c("track --capture-seq {tmp}/nope"),
+        ),
+        Cell(
+            "device-cuda",
+            "--device cuda on a machine without a CUDA GPU",
+            ONE_LINE,
+            "--device cuda: this machine has no CUDA GPU",
+            _c("track --capture-seq {tmp}/nope --device cuda", env=NO_GPU),
+        ),
+        Cell(
+            "empty",
+            "a folder without frames",
+            ONE_LINE,
+            "no frames; a sequence holds 000000_color.png, 000000_depth.png",
+            _c("track --capture-seq {tmp}/empty", files={"empty/readme.txt": "notes"}),
+        ),
+        Cell(
+            "single-capture",
+            "a single capture's folder (color.png, depth.png, meta.json)",
+            ONE_LINE,
+            "holds one capture (color, depth, meta.json), not a sequence",
+            _c(
+                "track --capture-seq {tmp}/one",
+                files={"one/color.png": b"", "one/depth.png": b"", "one/meta.json": "{}"},
+            ),
+        ),
+        Cell(
+            "no-depth",
+            "a frame without its depth",
+            ONE_LINE,
+            "missing depth: 000001_depth.png or 000001_depth.npy or 000001_depth.exr",
+            _c("track --capture-seq {tmp}/seq", files=_FRAME | {"seq/000001_color.png": b""}),
+        ),
+        Cell(
+            "gap",
+            "frames 000000 and 000002 without 000001",
+            ONE_LINE,
+            "frames 0 to 2 lack 1 number(s) (1); number the frames consecutively",
+            _c(
+                "track --capture-seq {tmp}/seq",
+                files=_FRAME | {"seq/000002_color.png": b"", "seq/000002_depth.png": b""},
+            ),
+        ),
+        Cell(
+            "no-meta",
+            "frames without meta.json",
+            ONE_LINE,
+            "missing meta.json (the intrinsics and depth scale every frame shares)",
+            _c(
+                "track --capture-seq {tmp}/seq",
+                files={k: v for k, v in _FRAME.items() if "meta" not in k},
+            ),
+        ),
+        Cell(
+            "candidates-0",
+            "--track-candidates 0",
+            ONE_LINE,
+            "--track-candidates must be an integer >= 1, got 0",
+            _c("track --capture-seq {tmp} --track-candidates 0"),
+        ),
+        Cell(
+            "json-dir",
+            "a directory as --json",
+            ONE_LINE,
+            "is a directory; give a file name",
+            _c("track --capture-seq {tmp} --json {tmp}"),
+        ),
+        Cell(
+            "overlay-file",
+            "a file as --overlay, which names a folder",
+            ONE_LINE,
+            "is a file; give a folder for the images",
+            _c("track --capture-seq {tmp} --overlay {tmp}/f.png", files={"f.png": b""}),
+        ),
+    ],
+)
+
 EVAL_PERCEPTION = _prefixed(
     "eval-perception",
     [
@@ -1300,6 +1388,7 @@ MATRIX = [
     ("flowgrasp view", "test_cli", VIEW),
     ("flowgrasp estimate", "test_cli", CAPTURE_CLI),
     ("flowgrasp export-capture", "test_cli", EXPORT_CAPTURE),
+    ("flowgrasp track", "test_cli", TRACK),
     ("flowgrasp eval-perception", "test_cli", EVAL_PERCEPTION),
     ("flowgrasp train-category", "test_cli", TRAIN_CATEGORY),
     ("flowgrasp train-boundary", "test_cli", TRAIN_BOUNDARY),

@@ -186,3 +186,19 @@ def test_the_device_option_is_declared_once_and_taken_by_its_commands():
         assert issubclass(cls, DeviceOptions), cls.__name__
         assert "device" not in cls.__dict__.get("__annotations__", {}), cls.__name__
         assert {f.name: f.default for f in dataclasses.fields(cls)}["device"] == "cpu"
+
+
+def test_the_tracking_options_are_declared_once_and_taken_by_both_tracking_commands():
+    from flowgrasp.eval.eval_track import EvalTrackConfig
+    from flowgrasp.options import TrackOptions
+    from flowgrasp.track import TrackCaptureConfig
+
+    shared = {f.name: f.default for f in dataclasses.fields(TrackOptions)}
+    assert set(shared) == {"start", "steps", "track_candidates", "gate"}
+    for cls in (EvalTrackConfig, TrackCaptureConfig):
+        assert issubclass(cls, TrackOptions), cls.__name__
+        assert not set(cls.__dict__.get("__annotations__", {})) & set(shared), cls.__name__
+        assert {f.name: f.default for f in dataclasses.fields(cls)}.items() >= shared.items()
+    assert TrackOptions().track_config() == TrackCaptureConfig(capture_seq=Path(".")).track_config()
+    with pytest.raises(ValueError, match="--steps must be an integer >= 1, got 0"):
+        TrackCaptureConfig(capture_seq=Path("."), steps=0)

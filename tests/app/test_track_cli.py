@@ -1,0 +1,87 @@
+"""`flowgrasp track --capture-seq DIR`: every object of an exported sequence keeps one track,
+whose poses follow the truth; and the options it refuses."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from flowgrasp import cli
+from flowgrasp.track import TrackCaptureConfig
+from perception.evaluation.metrics import rotation_error
+from perception.frames.capture_sequence import read_capture_sequence
+from perception.symmetry import Symmetry
+
+OBJECTS, FRAMES = 3, 4
+"""The ``capture_sequence`` fixture's: two cups and a box."""
+
+
+def _errors(result: dict, gt: dict) -> list[tuple[int, int, float, float]]:
+    """(true object id, its track, rotation error deg, translation error cm) per object and
+    frame: each true object matched to the nearest tracked centre."""
+    out = []
+    for frame, truth in zip(result["frames"], gt["frames"], strict=True):
+        for o in truth["objects"]:
+            T = np.asarray(o["T_cam_obj"])
+            nearest = min(
+                frame["objects"],
+                key=lambda e: np.linalg.norm(np.asarray(e["T_cam_obj"])[:3, 3] - T[:3, 3]),
+            )
+            E = np.asarray(nearest["T_cam_obj"])
+            rot = rotation_error(T[:3, :3], E[:3, :3], Symmetry.from_dict(o["symmetry"]))
+            trans = 100 * np.linalg.norm(E[:3, 3] - T[:3, 3])
+            out.append((o["id"], nearest["track_id"], float(np.degrees(rot)), float(trans)))
+    return out
+
+
+def test_track_follows_every_object_of_the_sequence(capture_sequence, tmp_path, capsys):
+    out, overlay = tmp_path / "track.json", tmp_path / "overlay"
+    argv = ["track", "--capture-seq", str(capture_sequence), "--json", str(out)]
+    assert cli.main([*argv, "--overlay", str(overlay)]) == 0
+    assert "3 track(s) started, 0 restart(s)" in capsys.readouterr().out
+    result = json.loads(out.read_text())
+    gt = json.loads((capture_sequence / "gt.json").read_text())
+    summary = result["summary"]
+    assert summary["frames"] == FRAMES and summary["tracks_started"] == OBJECTS
+    assert summary["restarts"] == 0 and summary["objects_per_frame"] == OBJECTS
+    assert summary["fps"] > 0 and summary["median_track_ms"] > 0
+    assert result["camera_poses"] == "given" and result["instances"] == "segmented (creases)"
+    first, *rest = result["frames"]
+    assert all(o["started"] for o in first["objects"])
+    assert not any(o["started"] or o["restarted"] for f in rest for o in f["objects"])
+    assert set(first["timing_ms"]) == {"segment", "classify", "track", "total"}
+    errors = _errors(result, gt)
+    # Each object keeps one track of its own through the sequence.
+    tracks = {i: {t for j, t, _, _ in errors if j == i} for i in (1, 2, 3)}
+    assert all(len(t) == 1 for t in tracks.values()) and len(set.union(*tracks.values())) == 3
+    # Measured: at most 2.1 degrees and 1.0 cm. The objects move farther than these bounds
+    # over the sequence, so a tracker that kept its first poses would fail them.
+    rot, trans = np.array([e[2] for e in errors]), np.array([e[3] for e in errors])
+    assert rot.max() < 10.0 and trans.max() < 2.0, errors
+    assert np.median(rot) < 5.0 and np.median(trans) < 1.0, errors
+    moved = [
+        np.linalg.norm(np.subtract(a["T_cam_obj"], b["T_cam_obj"])[:3, 3]) * 100
+        for a, b in zip(gt["frames"][0]["objects"], gt["frames"][-1]["objects"], strict=True)
+    ]
+    assert max(moved) > 2.0, moved
+    T = np.asarray(rest[-1]["objects"][0]["T_world_obj"])
+    T_world_cam = read_capture_sequence(capture_sequence)[FRAMES - 1].T_world_cam
+    np.testing.assert_allclose(T, T_world_cam @ np.asarray(rest[-1]["objects"][0]["T_cam_obj"]))
+    written = sorted(p.name for p in overlay.iterdir())
+    assert written == [f"{f:06d}.png" for f in range(FRAMES)] + ["strip.png"]
+
+
+@pytest.mark.parametrize(
+    ("fields", "message"),
+    [
+        ({"track_candidates": 0}, "--track-candidates must be an integer >= 1, got 0"),
+        ({"gate": 0.0}, "--gate must be > 0 m, got 0.0"),
+        ({"start": 1.0}, r"start must be in \(0, 1\), got 1.0"),
+        ({"seed": -1}, "--seed must be an integer in 0-"),
+    ],
+)
+def test_track_refuses(fields, message, tmp_path):
+    with pytest.raises(ValueError, match=message):
+        TrackCaptureConfig(capture_seq=tmp_path, **fields)
