@@ -99,8 +99,7 @@ def track_sequence(cfg: TrackCaptureConfig):
 
 def _track_frame(cfg, estimator, tracker, number: int, frame, generator):
     """(one frame's record (see the module docstring), its pixels' track id + 1)."""
-    from perception.category.head import UNKNOWN
-    from perception.frame import MIN_POINTS, find_instances
+    from perception.frame import FrameObject, estimable, find_instances, no_pose_reason
     from perception.frames.segmentation import SegmentationConfig
 
     start = time.perf_counter()
@@ -112,19 +111,18 @@ def _track_frame(cfg, estimator, tracker, number: int, frame, generator):
     )
     known, untracked = [], []
     for i, mask, points, category, confidence in found:
-        if category != UNKNOWN and category in estimator.categories and len(points) >= MIN_POINTS:
+        obj = FrameObject(i, category, confidence, len(points), None)
+        if estimable(obj, estimator):
             known.append((i, mask, points, category, confidence))
-            continue
-        reason = (
-            f"only {len(points)} valid depth point(s); a pose needs {MIN_POINTS}"
-            if len(points) < MIN_POINTS
-            else "the category head recognised no known category in it"
-            if category == UNKNOWN
-            else f"this model has no pose for category {category!r}"
-        )
-        untracked.append(
-            {"id": i, "category": category, "num_points": len(points), "reason": reason}
-        )
+        else:
+            untracked.append(
+                {
+                    "id": i,
+                    "category": category,
+                    "num_points": len(points),
+                    "reason": no_pose_reason(obj),
+                }
+            )
     tick = time.perf_counter()
     tracked = tracker.step(
         [(points, category) for _, _, points, category, _ in known],

@@ -233,7 +233,7 @@ def estimate_frame(
             )
         )
     tick = time.perf_counter()
-    known = [(o, p) for o, (_, _, p, _, _) in zip(objects, found) if _estimable(o, estimator)]
+    known = [(o, p) for o, (_, _, p, _, _) in zip(objects, found) if estimable(o, estimator)]
     if known:
         estimates = estimator.estimate_batch(
             [p for _, p in known],
@@ -245,7 +245,7 @@ def estimate_frame(
             o.estimate = e
     for o in objects:
         if o.estimate is None:
-            o.reason = _no_pose_reason(o)
+            o.reason = no_pose_reason(o)
     timing["estimate"] = 1e3 * (time.perf_counter() - tick)
     timing["total"] = 1e3 * (time.perf_counter() - start)
     reason = "" if objects else (seg.reason if seg is not None else "the mask holds no instance")
@@ -258,7 +258,8 @@ def estimate_frame(
     )
 
 
-def _no_pose_reason(obj: FrameObject) -> str:
+def no_pose_reason(obj: FrameObject) -> str:
+    """Why ``obj`` (one ``estimable`` refuses) gets no pose, in words."""
     if obj.num_points < MIN_POINTS:
         return (
             f"only {obj.num_points} valid depth point(s); a pose needs {MIN_POINTS} (too small, "
@@ -271,7 +272,8 @@ def _no_pose_reason(obj: FrameObject) -> str:
     return f"this model has no pose for category {obj.category!r}"
 
 
-def _estimable(obj: FrameObject, estimator: PoseEstimator) -> bool:
+def estimable(obj: FrameObject, estimator: PoseEstimator) -> bool:
+    """Whether ``obj`` gets a pose: a category ``estimator`` knows, enough points."""
     return (
         obj.category != UNKNOWN
         and obj.category in estimator.categories

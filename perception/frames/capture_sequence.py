@@ -13,7 +13,8 @@ number (``000000``, ``000001``, ...; zero-padded alike):
   named: a moving camera), or one ``T_world_cam`` (a camera that stays), or neither (its
   pose unknown); other keys (provenance) are ignored, and so is a ``gt.json`` beside it.
 
-Every frame must be the intrinsics' size. A frame file of an unknown role, a frame without
+The reader holds every frame in memory (a 640 x 480 frame: about 2 MB). Every frame must be
+the intrinsics' size. A frame file of an unknown role, a frame without
 its colour or depth, a number missing in the run or spelled two ways, and a per-frame
 ``meta.json`` are refused with a ``CaptureError`` that names the file or the numbers.
 """

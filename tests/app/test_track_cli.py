@@ -85,3 +85,24 @@ def test_track_follows_every_object_of_the_sequence(capture_sequence, tmp_path, 
 def test_track_refuses(fields, message, tmp_path):
     with pytest.raises(ValueError, match=message):
         TrackCaptureConfig(capture_seq=tmp_path, **fields)
+
+
+def test_a_camera_circling_still_objects_keeps_their_tracks_still_in_the_world(tmp_path):
+    seq, out = tmp_path / "orbit", tmp_path / "orbit.json"
+    argv = f"export-capture --seed 4 --num-objects 3 --out {seq} --sequence 4"
+    assert cli.main([*argv.split(), "--sequence-kind", "orbit", "--rate", "8"]) == 0
+    assert cli.main(["track", "--capture-seq", str(seq), "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["summary"]["tracks_started"] == OBJECTS and result["summary"]["restarts"] == 0
+    # The camera moves 8 degrees about the objects a frame (several cm at their distance);
+    # the objects do not, and neither do their tracked centres in the world frame.
+    centres = {}
+    for frame in result["frames"]:
+        for o in frame["objects"]:
+            centres.setdefault(o["track_id"], []).append(np.asarray(o["T_world_obj"])[:3, 3])
+    assert sorted(centres) == [0, 1, 2] and all(len(c) == FRAMES for c in centres.values())
+    for track, c in centres.items():
+        spread = 100 * np.linalg.norm(np.asarray(c) - c[0], axis=1).max()
+        assert spread < 1.5, (track, spread)
+    camera = [np.asarray(f.T_world_cam)[:3, 3] for f in read_capture_sequence(seq)]
+    assert 100 * np.linalg.norm(camera[-1] - camera[0]) > 10.0
