@@ -47,8 +47,9 @@ STRIP_FRAMES = 8
 @dataclass(frozen=True)
 class TrackCaptureConfig(FrameOptions, TrackOptions, DeviceOptions):
     """Options of `flowgrasp track`: the estimator's and the segmenter's
-    (``flowgrasp.options.FrameOptions``), the tracker's (``TrackOptions``), where the
-    networks run (``DeviceOptions``) and these."""
+    (``flowgrasp.options.FrameOptions``; its ``--num-candidates`` are those of a track's
+    start from noise, when it begins or is lost), the tracker's (``TrackOptions``), where
+    the networks run (``DeviceOptions``) and these."""
 
     capture_seq: Path = field(kw_only=True)
     """Capture sequence folder: 000000_color.png, 000000_depth.png (or .npy / .exr), ...,
@@ -87,7 +88,8 @@ def track_sequence(cfg: TrackCaptureConfig):
     device = resolve_device(cfg.device)
     sequence = read_capture_sequence(cfg.capture_seq)
     estimator = PoseEstimator.from_checkpoint(cfg.checkpoint, device=device)
-    tracker = MultiTracker.learned(estimator, cfg.track_config(), gate=cfg.gate)
+    config = replace(cfg.track_config(), reinit_candidates=cfg.num_candidates)
+    tracker = MultiTracker.learned(estimator, config, gate=cfg.gate)
     generator = torch.Generator().manual_seed(cfg.seed)
     records, labels = [], []
     for number, frame in zip(sequence.numbers, sequence, strict=True):

@@ -4,6 +4,7 @@ whose poses follow the truth; and the options it refuses."""
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -106,3 +107,21 @@ def test_a_camera_circling_still_objects_keeps_their_tracks_still_in_the_world(t
         assert spread < 1.5, (track, spread)
     camera = [np.asarray(f.T_world_cam)[:3, 3] for f in read_capture_sequence(seq)]
     assert 100 * np.linalg.norm(camera[-1] - camera[0]) > 10.0
+
+
+def test_a_sequence_without_camera_poses_is_tracked_in_the_cameras_frame(
+    capture_sequence, tmp_path
+):
+    # The turntable's camera stays: without its poses the tracks are the same objects.
+    seq, out = tmp_path / "seq", tmp_path / "track.json"
+    shutil.copytree(capture_sequence, seq)
+    meta = json.loads((seq / "meta.json").read_text())
+    del meta["camera_poses"]
+    (seq / "meta.json").write_text(json.dumps(meta))
+    assert cli.main(["track", "--capture-seq", str(seq), "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["camera_poses"] == "unknown"
+    assert result["summary"]["tracks_started"] == OBJECTS and result["summary"]["restarts"] == 0
+    assert not any("T_world_obj" in o for f in result["frames"] for o in f["objects"])
+    errors = _errors(result, json.loads((seq / "gt.json").read_text()))
+    assert max(e[2] for e in errors) < 10.0 and max(e[3] for e in errors) < 2.0, errors
