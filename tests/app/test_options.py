@@ -200,5 +200,14 @@ def test_the_tracking_options_are_declared_once_and_taken_by_both_tracking_comma
         assert not set(cls.__dict__.get("__annotations__", {})) & set(shared), cls.__name__
         assert {f.name: f.default for f in dataclasses.fields(cls)}.items() >= shared.items()
     assert TrackOptions().track_config() == TrackCaptureConfig(capture_seq=Path(".")).track_config()
+    # The flags' defaults are the tracker's own (a change of either shows here).
+    from perception.tracking import DEFAULT_TRACK
+
+    config = TrackOptions().track_config()
+    assert (config.start, config.steps, config.num_candidates) == (
+        DEFAULT_TRACK.start,
+        DEFAULT_TRACK.steps,
+        DEFAULT_TRACK.num_candidates,
+    )
     with pytest.raises(ValueError, match="--steps must be an integer >= 1, got 0"):
         TrackCaptureConfig(capture_seq=Path("."), steps=0)
