@@ -169,11 +169,9 @@ def run(cfg: EvalPlaceConfig) -> int:
 
     from flowgrasp.place import pick_and_place, place_target
 
-    out = Path(cfg.json or "runs/eval_place/place.json")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    records_path = out.with_suffix(".records.jsonl")
-    if cfg.overwrite:
-        fingerprint.discard(records_path, out, out.with_suffix(".md"))
+    out, records_path = fingerprint.output_paths(
+        cfg.json, "runs/eval_place/place.json", overwrite=cfg.overwrite
+    )
     records = read_records(records_path)
     learned = cfg.estimator == "rfm"
     digest = fingerprint.checkpoint_sha256(cfg.checkpoint) if learned else None

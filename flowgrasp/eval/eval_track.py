@@ -363,11 +363,9 @@ def run(cfg: EvalTrackConfig) -> int:
 
     from flowgrasp.pipeline import Pipeline, PipelineConfig
 
-    out = Path(cfg.json or "runs/eval_track/track.json")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    records_path = out.with_suffix(".records.jsonl")
-    if cfg.overwrite:
-        fingerprint.discard(records_path, out, out.with_suffix(".md"))
+    out, records_path = fingerprint.output_paths(
+        cfg.json, "runs/eval_track/track.json", overwrite=cfg.overwrite
+    )
     records = read_records(records_path)
     digest = fingerprint.checkpoint_sha256(cfg.checkpoint)
     prints = {c: column_fingerprint(cfg, c, digest) for c in COLUMNS}

@@ -110,6 +110,20 @@ def check_resume(
         )
 
 
+def output_paths(
+    json: Path | None, default: str, *, overwrite: bool, beside: tuple[str, ...] = (".md",)
+) -> tuple[Path, Path]:
+    """An evaluation's summary file (``json``, or ``default`` when None; its folder made)
+    and its records file beside it (``.records.jsonl``). With ``overwrite`` the records,
+    the summary and the files of the ``beside`` suffixes are discarded first."""
+    out = Path(json or default)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    records = out.with_suffix(".records.jsonl")
+    if overwrite:
+        discard(records, out, *(out.with_suffix(suffix) for suffix in beside))
+    return out, records
+
+
 def discard(*paths: Path) -> None:
     """Delete the files that exist among ``paths`` (what ``--overwrite`` throws away)."""
     for path in paths:

@@ -163,11 +163,7 @@ class _Killer:
 
 def run(cfg: SoakConfig) -> int:
     _check(cfg)
-    out = cfg.json
-    out.parent.mkdir(parents=True, exist_ok=True)
-    records_path = out.with_suffix(".records.jsonl")
-    if cfg.overwrite:
-        fingerprint.discard(records_path, out)
+    out, records_path = fingerprint.output_paths(cfg.json, "", overwrite=cfg.overwrite, beside=())
     pipeline = PipelineConfig(
         estimator="rfm",
         planner="robust",

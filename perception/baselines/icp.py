@@ -151,24 +151,11 @@ class IcpEstimator:
         ``-cost / (2 noise_std^2)``, up to a constant.
         """
         start = time.perf_counter()
-        if category not in self.templates:
-            raise KeyError(f"no template for category {category!r}")
         if num_candidates < 1:
             raise ValueError(f"num_candidates must be >= 1, got {num_candidates}")
         cfg = self.config
-        pts = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
-        # The same input contract as the learned estimator, so benchmarks skip the same objects.
-        if len(pts) < MIN_POINTS:
-            raise ValueError(f"{len(pts)} points; at least {MIN_POINTS} are needed")
-        if not np.all(np.isfinite(pts)):
-            raise ValueError("points_cam contains NaN or infinite coordinates")
-        # Every point serves as a target of the visible template: a sparser target set
-        # would pull the template's outline inwards by about half its spacing.
-        obs_tree = cKDTree(pts)
-        if len(pts) > cfg.num_points:
-            rng = np.random.default_rng(cfg.seed)
-            pts = pts[rng.choice(len(pts), cfg.num_points, replace=False)]
-        ctx = _Context(pts, obs_tree, self.templates[category], self._trees[category])
+        ctx = self._context(points_cam, category)
+        pts = ctx.pts
         E = principal_axes(pts)
         fits = [self._initial_fit(ctx, E @ Q) for Q in self._hypotheses[category]]
         for fit in fits:
@@ -225,24 +212,13 @@ class IcpEstimator:
         the same residual score as :meth:`estimate`'s.
         """
         start = time.perf_counter()
-        if category not in self.templates:
-            raise KeyError(f"no template for category {category!r}")
         if not isinstance(previous, PoseEstimate) or previous.frame != "cam":
             raise ValueError("previous must be a camera-frame PoseEstimate")
         if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
             raise ValueError(f"iterations must be an integer >= 1, got {iterations!r}")
         cfg = self.config
-        pts = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
-        if len(pts) < MIN_POINTS:
-            raise ValueError(f"{len(pts)} points; at least {MIN_POINTS} are needed")
-        if not np.all(np.isfinite(pts)):
-            raise ValueError("points_cam contains NaN or infinite coordinates")
-        obs_tree = cKDTree(pts)
-        if len(pts) > cfg.num_points:
-            rng = np.random.default_rng(cfg.seed)
-            pts = pts[rng.choice(len(pts), cfg.num_points, replace=False)]
-        tpl = self.templates[category]
-        ctx = _Context(pts, obs_tree, tpl, self._trees[category])
+        ctx = self._context(points_cam, category)
+        tpl = ctx.tpl
         scale = np.clip(np.asarray(previous.size) / tpl.size, *cfg.scale_bounds)
         T = previous.T_cam_obj
         fit = _Fit(R=T[:3, :3].copy(), t=T[:3, 3].copy(), scale=scale)
@@ -259,6 +235,25 @@ class IcpEstimator:
             frame="cam",
             timing_ms={"total": 1e3 * (time.perf_counter() - start)},
         )
+
+    def _context(self, points_cam: np.ndarray, category: str) -> _Context:
+        """One object's checked points (subsampled to ``num_points``), the tree over all
+        of them and its category's template."""
+        if category not in self.templates:
+            raise KeyError(f"no template for category {category!r}")
+        pts = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
+        # The same input contract as the learned estimator, so benchmarks skip the same objects.
+        if len(pts) < MIN_POINTS:
+            raise ValueError(f"{len(pts)} points; at least {MIN_POINTS} are needed")
+        if not np.all(np.isfinite(pts)):
+            raise ValueError("points_cam contains NaN or infinite coordinates")
+        # Every point serves as a target of the visible template: a sparser target set
+        # would pull the template's outline inwards by about half its spacing.
+        obs_tree = cKDTree(pts)
+        if len(pts) > self.config.num_points:
+            rng = np.random.default_rng(self.config.seed)
+            pts = pts[rng.choice(len(pts), self.config.num_points, replace=False)]
+        return _Context(pts, obs_tree, self.templates[category], self._trees[category])
 
     def _initial_fit(self, ctx: _Context, R: np.ndarray) -> _Fit:
         """Start a candidate at rotation R: uniform scale and centre from the visible part."""
