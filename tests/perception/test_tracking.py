@@ -213,3 +213,56 @@ def test_track_bad_input(shipped, synthetic_objects, tiny_estimator):
     tiny_est = tiny_estimator.estimate(points, name, num_candidates=4, steps=2)
     with pytest.raises(ValueError, match="no warm start"):
         euclid.track(points, name, tiny_est)
+
+
+def test_a_static_object_tracked_over_30_frames_stays_below_per_frame_error(
+    shipped, synthetic_objects
+):
+    # A can seen 30 times with fresh sensor noise and sampling each frame: the tracker
+    # carries its estimate, per-frame estimation at the same budget starts from noise.
+    objs = synthetic_objects(6, 2)
+    index = next(i for i, c in enumerate(objs["category"]) if CATEGORIES[c] == "can")
+    T_true = objs["T_cam_obj"][index].astype(np.float64)
+    surface = objs["points_cam"][index].astype(np.float64)
+    rng = np.random.default_rng(0)
+    g = torch.Generator().manual_seed(0)
+    config = TrackConfig()
+
+    def frame():
+        drawn = surface[rng.integers(0, len(surface), len(surface))]
+        return drawn + rng.normal(0.0, 0.0015, drawn.shape)
+
+    previous = shipped.estimate(frame(), "can", generator=g)
+    tracked, per_frame = [], []
+    for _ in range(30):
+        points = frame()
+        previous = shipped.track(points, "can", previous, config=config, generator=g)
+        scratch = shipped.estimate(
+            points, "can", num_candidates=config.num_candidates, steps=config.steps, generator=g
+        )
+        tracked.append(_error(previous.estimate, T_true)[0])
+        per_frame.append(_error(scratch, T_true)[0])
+    assert not previous.reinitialised
+    assert np.mean(tracked) < np.mean(per_frame), (np.mean(tracked), np.mean(per_frame))
+    assert max(tracked) < 8.0, tracked
+
+
+def test_a_90_degree_jump_is_lost_and_recovered(shipped, synthetic_objects):
+    # A box turned 90 degrees about the camera's axis between two frames (in the image
+    # plane, so the same side stays in view): beyond the warm start's reach, its points
+    # leave the tracked box; the track starts again from noise and finds the new pose.
+    objs = synthetic_objects(6, 5)
+    index = next(i for i, c in enumerate(objs["category"]) if CATEGORIES[c] == "box")
+    T = objs["T_cam_obj"][index].astype(np.float64)
+    points = objs["points_cam"][index].astype(np.float64)
+    g = torch.Generator().manual_seed(0)
+    first = shipped.estimate(points, "box", generator=g)
+    turn = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    centre = T[:3, 3]
+    turned = (points - centre) @ turn.T + centre
+    T_turned = T.copy()
+    T_turned[:3, :3] = turn @ T[:3, :3]
+    track = shipped.track(turned, "box", first, generator=g)
+    assert track.reinitialised and track.lost_reason == "points_outside"
+    rot, trans = _error(track.estimate, T_turned)
+    assert rot < 5.0 and trans < 1.5, (rot, trans)
