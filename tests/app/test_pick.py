@@ -123,3 +123,15 @@ def test_run_pick_rejects_an_unknown_category():
     assert proc.returncode == 2
     assert "unknown category 'teapot'" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.slow
+def test_run_pick_task_place_sets_an_object_down(tmp_path):
+    # The main job's script runs the place task too: the same seed as flowgrasp place's test.
+    out = tmp_path / "place.json"
+    proc = _run_pick("--task", "place", "--seed", "9", "--json", str(out))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    result = json.loads(out.read_text())
+    assert result["pick"]["outcome"] == "SUCCESS" and result["place"]["outcome"] == "PLACED"
+    bad = _run_pick("--task", "stack")
+    assert bad.returncode != 0 and "--task must be one of pick, place" in bad.stderr
