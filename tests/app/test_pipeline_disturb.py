@@ -46,3 +46,41 @@ def test_the_closed_loop_needs_a_tracker_and_disturb_a_single_object():
         "robust:rfm:predicted+closed",
         "robust:oracle:oracle",
     ]
+
+
+@pytest.mark.slow
+def test_the_closed_loop_reads_no_truth_of_its_second_look(monkeypatch):
+    # The second look's instances lose their match to the scene's bodies (evaluation's
+    # truth): a closed loop that continued the target, tracked or planned with them would
+    # now act otherwise. It plans the same grasp.
+    from flowgrasp import pipeline as pipeline_module
+
+    def plan_of(blind: bool):
+        looks = []
+        real = pipeline_module.truth.match_objects
+
+        def match(scene, rgbd, labels, objects):
+            real(scene, rgbd, labels, objects)
+            looks.append(objects)
+            if blind and len(looks) > 1:  # the first look's match picks what is pushed
+                for o in objects:
+                    o.body_id, o.T_cam_obj_true = None, None
+
+        monkeypatch.setattr(pipeline_module.truth, "match_objects", match)
+        planned = []
+        pipeline = Pipeline(PipelineConfig(disturb=True, closed_loop=True))
+        real_execute = pipeline.execute
+        pipeline.execute = lambda scene, perceived, plan, target, **kw: (
+            planned.append(plan) or real_execute(scene, perceived, plan, target, **kw)
+        )
+        try:
+            pipeline.run_episode(1, kind="single", num_objects=1, category="bowl")
+        finally:
+            pipeline.scene.close()
+        assert len(looks) >= 2
+        return planned[0]
+
+    seen, blind = plan_of(False), plan_of(True)
+    import numpy as np
+
+    np.testing.assert_allclose(blind.T_world_grasp, seen.T_world_grasp, atol=1e-9)
