@@ -346,7 +346,7 @@ def summarise(
         "objects_placed": placed,
         "objects_not_placed": sum(len(e.get("not_placed", ())) for e in episodes),
         "per_category": per_category,
-        "failures": dict(Counter(a.outcome for a in attempts if not a.success)),
+        "failures": dict(Counter(_failure(a) for a in attempts if not a.success)),
         "outcomes": dict(Counter(a.outcome for a in attempts)),
         "knocked_off": sum(len(a.knocked_off) for a in attempts),
         "tipped": sum(len(a.tipped) for a in attempts),
@@ -354,6 +354,13 @@ def summarise(
         "errors": [{"seed": e["seed"], "error": e["error"]} for e in episodes if is_error(e)],
         "timing_ms": timing,
     }
+
+
+def _failure(attempt: Attempt) -> str:
+    """The failure-table row of a failed pick: its outcome, and for a pick that slid its
+    object first, 'after a slide' (a refusal then is a pick that moved the object: tried,
+    not refused as it lay)."""
+    return f"{attempt.outcome} after a slide" if attempt.slides else attempt.outcome
 
 
 def _loop_counts(attempts: list[Attempt]) -> dict:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from flowgrasp.eval.eval_grasp import EvalGraspConfig, _error_check, run, summarise
+from flowgrasp.eval.eval_grasp import EvalGraspConfig, _error_check, grasp_table, run, summarise
 from flowgrasp.eval.reports import write_grasp_plot, write_plots_or_warn
 from flowgrasp.eval.stats import wilson
 
@@ -332,3 +332,38 @@ def test_a_column_may_segment_with_its_own_segmenter():
     # Same pipeline twice is refused, however it is spelled.
     with pytest.raises(ValueError, match="columns must be distinct"):
         EvalGraspConfig(compare=("robust:rfm:predicted:creases",))
+
+
+def test_a_refusal_after_a_slide_has_its_own_failure_row():
+    # A box slid to the edge and then found no grasp moved before it was refused: it was
+    # tried (counted in GSR) and its row says so, apart from boxes refused as they lay.
+    def attempt(k, outcome, slides=0):
+        return {
+            "episode_seed": k,
+            "attempt": 0,
+            "category": "box",
+            "outcome": outcome,
+            "reason": "",
+            "slides": slides,
+        }
+
+    episodes = [
+        {"episode": k, "seed": k, "placed": 1, "attempts": [a]}
+        for k, a in enumerate(
+            [
+                attempt(0, "NOT_GRASPABLE_AS_PLACED"),
+                attempt(1, "NO_GRASP_FOUND", slides=2),
+                attempt(2, "SUCCESS", slides=1),
+            ]
+        )
+    ]
+    report = summarise(
+        episodes, scene="single", planner="robust", estimator="rfm", perception="predicted"
+    )
+    assert report["failures"] == {
+        "NOT_GRASPABLE_AS_PLACED": 1,
+        "NO_GRASP_FOUND after a slide": 1,
+    }
+    assert report["executed"] == 2 and report["refusals"] == 1
+    table = grasp_table({"robust:rfm:predicted": report}, scene="single")
+    assert "| failures: NO_GRASP_FOUND after a slide | 1 |" in table
