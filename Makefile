@@ -1,5 +1,6 @@
 # One-command set-up: `make pick` runs the main job, `make test` runs the test suite.
-# Both create .venv on first use (CPU torch first, so nothing pulls a CUDA build).
+# Both create .venv on first use (CPU torch first, so nothing pulls a CUDA build), with the
+# optional Ray extra, so the tests cover --backend ray too.
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
@@ -11,7 +12,7 @@ $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e ".[dev]"
+	$(PY) -m pip install -q -e ".[dev,ray]"
 	touch $(STAMP)
 
 pick: $(STAMP)
