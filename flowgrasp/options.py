@@ -8,10 +8,11 @@ every command that estimates), ``FrameOptions`` (+ how a frame is segmented: est
 meshes are kept; eval-perception) and ``PipelineOptions`` (+ perception, pose estimator,
 planner and the execution's stop: pick, eval-grasp and view, whose pipeline
 ``flowgrasp.pipeline.PipelineConfig.of`` builds from it); ``TrackOptions`` (the learned
-tracker's warm start and budget and the tracks' gate: eval-track and track); and
-``DeviceOptions`` (where the networks run: train, estimate, track, eval-pose and bench),
-declared in ``perception.device``
-because train's config lives in perception, and taken from there. A config's ``__post_init__``
+tracker's warm start and budget and the tracks' gate: eval-track and track);
+``BackendOptions`` (where a command's episodes run: the local process pool or a Ray
+cluster; eval-grasp); and ``DeviceOptions`` (where the networks run: train, estimate,
+track, eval-pose and bench), declared in ``perception.device`` because train's config lives
+in perception, and taken from there. A config's ``__post_init__``
 runs the checks, so a bad value stops the command with one line naming the flag and its
 range, before any work starts. Nothing here loads model or simulation code (the names
 below that mirror the simulation's are spelled out and a test holds them equal).
@@ -19,6 +20,7 @@ below that mirror the simulation's are spelled out and a test holds them equal).
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import socket
 import tempfile
@@ -31,6 +33,8 @@ from perception.shipped import SHIPPED_CHECKPOINT
 
 __all__ = [
     "CONTACT_FORCE",
+    "BackendName",
+    "BackendOptions",
     "CacheOptions",
     "DEFAULT_CANDIDATES",
     "CameraName",
@@ -51,6 +55,7 @@ __all__ = [
     "check_host",
     "check_output_file",
     "check_port",
+    "check_ray_address",
     "check_scene_options",
     "check_seed",
 ]
@@ -75,6 +80,9 @@ SegmenterName = Literal["colour", "creases", "boundary", "votes"]
 """``perception.frames.segmentation.Grouping``, spelled out likewise."""
 PreGraspName = Literal["none", "slide"]
 """What a pick does with an object refused as it lies (``flowgrasp.pre_grasp``)."""
+BackendName = Literal["local", "ray"]
+"""Where a command's jobs run: 'local' (``flowgrasp.eval.workers``, processes on this
+machine) or 'ray' (``flowgrasp.eval.ray_pool``, actors on a Ray cluster)."""
 CONTACT_FORCE = 20.0
 """``envs.execute.ExecutionConfig.contact_force``, N, spelled out likewise."""
 
@@ -313,3 +321,49 @@ class TrackOptions:
         from perception.tracking import TrackConfig  # here: the options load no model code
 
         return TrackConfig(start=self.start, steps=self.steps, num_candidates=self.track_candidates)
+
+
+@dataclass(frozen=True)
+class BackendOptions:
+    """Where the jobs run: this machine's process pool or a Ray cluster's actors. The
+    configs that take it call ``check_backend`` from their ``__post_init__``."""
+
+    backend: BackendName = "local"
+    """'local' (worker processes on this machine) or 'ray' (one actor per worker on a Ray
+    cluster, each keeping its simulation between jobs; needs the optional extra:
+    pip install -e ".[ray]")."""
+    ray_address: str | None = None
+    """The Ray cluster of --backend ray: 'auto' (the one started on this machine by
+    `ray start --head`) or HOST:PORT (its head); default: a Ray instance started for the
+    run on this machine."""
+
+    def check_backend(self) -> None:
+        """A ValueError naming the flag unless the backend can run: a known name, Ray
+        installed for 'ray', and an address that is 'auto' or a HOST:PORT that answers."""
+        if self.backend not in get_args(BackendName):
+            raise ValueError(f"unknown backend {self.backend!r}; expected {get_args(BackendName)}")
+        if self.backend != "ray":
+            if self.ray_address is not None:
+                raise ValueError("--ray-address names a Ray cluster; it needs --backend ray")
+            return
+        if self.ray_address not in (None, "auto"):
+            check_ray_address(self.ray_address)
+        if importlib.util.find_spec("ray") is None:
+            raise ValueError('--backend ray needs Ray, an optional extra: pip install -e ".[ray]"')
+
+
+def check_ray_address(address: str) -> None:
+    """A ValueError unless ``address`` is HOST:PORT and something listens there (a Ray
+    head). Ray itself retries an address nobody answers at for minutes."""
+    host, _, port = str(address).rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"--ray-address must be 'auto' or HOST:PORT, got {address!r}")
+    check_port(int(port), name="--ray-address's port")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=5.0):
+            pass
+    except OSError as err:
+        raise ValueError(
+            f"no Ray cluster answers at --ray-address {address} ({err.strerror or err}); "
+            "start one with `ray start --head` and give the address it prints"
+        ) from None

@@ -22,10 +22,15 @@ seed base and the pipeline's code-level settings); a rerun whose settings differ
 records' refuses and names the difference (``--overwrite`` starts afresh). An episode that
 raises, or whose worker dies twice, is recorded with an ``ERROR`` outcome and the run goes
 on (``flowgrasp.eval.workers``).
+
+``--backend ray [--ray-address auto|HOST:PORT]`` runs the episodes on the actors of a Ray
+cluster instead (``flowgrasp.eval.ray_pool``), into the same records: the same seeds give
+the same records on either backend.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import sys
@@ -52,6 +57,7 @@ from flowgrasp.eval.reports import append_records, read_records
 from flowgrasp.eval.stats import paired_rate_difference, wilson
 from flowgrasp.eval.workers import WorkerPool
 from flowgrasp.options import (
+    BackendOptions,
     EstimatorName,
     PipelineOptions,
     SegmenterName,
@@ -64,9 +70,10 @@ STAGES = ("render", "segment", "classify", "estimate", "plan", "execute")
 
 
 @dataclass(frozen=True)
-class EvalGraspConfig(PipelineOptions):
+class EvalGraspConfig(PipelineOptions, BackendOptions):
     """Options of `flowgrasp eval-grasp`: the pipeline's (``flowgrasp.options.PipelineOptions``;
-    its planner, estimator and perception are the first column's) and these."""
+    its planner, estimator and perception are the first column's), where the episodes run
+    (``flowgrasp.options.BackendOptions``) and these."""
 
     scene: SceneKind = "single"
     """'single' (one object an episode), or rounds of ``objects`` objects: 'clutter' (well
@@ -85,7 +92,8 @@ class EvalGraspConfig(PipelineOptions):
     seed: int = 0
     """Episode k uses scene seed ``seed + k``."""
     workers: int = 2
-    """Worker processes (one PyBullet client and one estimator each)."""
+    """Worker processes, or Ray actors with --backend ray (one PyBullet client and one
+    estimator each)."""
     json: Path | None = None
     """Summary file; default runs/eval_grasp/SCENE.json (records, table, plot beside it)."""
     overwrite: bool = False
@@ -110,6 +118,7 @@ class EvalGraspConfig(PipelineOptions):
         if self.episodes < 1 or self.workers < 1:
             raise ValueError("--episodes and --workers must be at least 1")
         check_seed(self.seed, span=self.episodes)
+        self.check_backend()
         if self.scene not in SCENE_KINDS:
             raise ValueError(f"unknown scene {self.scene!r}; expected one of {SCENE_KINDS}")
         if not 1 <= self.objects <= MAX_OBJECTS:
@@ -445,6 +454,16 @@ def _error_check(reports: dict[str, dict]) -> int:
     return status
 
 
+def _pool(cfg: EvalGraspConfig, jobs: int):
+    """The pool of ``cfg``'s backend for ``jobs`` episodes (no more workers than those)."""
+    workers = min(cfg.workers, max(jobs, 1))
+    if cfg.backend == "ray":
+        from flowgrasp.eval.ray_pool import RayPool
+
+        return RayPool(run_job, workers=workers, describe=EpisodeJob.describe)
+    return WorkerPool(run_job, workers=workers, describe=EpisodeJob.describe)
+
+
 def run(cfg: EvalGraspConfig) -> int:
     from flowgrasp.eval.reports import write_grasp_plot, write_plots_or_warn
 
@@ -474,18 +493,21 @@ def run(cfg: EvalGraspConfig) -> int:
     # After the resume check (a changed model is named as that), before anything is
     # discarded: a model that cannot load costs the user no records.
     _load_models(cfg)
-    if cfg.overwrite:
-        fingerprint.discard(*outputs)
-    with append_records(records_path) as sink:
+    with contextlib.ExitStack() as stack:
+        if cfg.backend == "ray":  # connected before anything is discarded
+            from flowgrasp.eval import ray_pool
+
+            stack.enter_context(ray_pool.session(cfg.ray_address))
+        if cfg.overwrite:
+            fingerprint.discard(*outputs)
+        sink = stack.enter_context(append_records(records_path))
         for col in columns:
             done = {r["seed"] for r in records if r["column"] == _name(col)}
             jobs = _jobs(cfg, col, prints[col], done, instances)
             bar = tqdm(
                 total=cfg.episodes, initial=cfg.episodes - len(jobs), desc=_name(col), unit="ep"
             )
-            with WorkerPool(
-                run_job, workers=min(cfg.workers, max(len(jobs), 1)), describe=EpisodeJob.describe
-            ) as pool:
+            with _pool(cfg, len(jobs)) as pool:
                 record_results(pool, jobs, records, sink, bar)
             bar.close()
     reports, per_column = {}, {}

@@ -43,6 +43,8 @@ class Case(NamedTuple):
     starts workers, i.e. if the input was not refused up front."""
     env: dict[str, str] = {}
     """Environment variables set for the command (the launcher's, a machine without a GPU)."""
+    hide: tuple[str, ...] = ()
+    """Modules the command cannot import (an optional extra not installed)."""
 
 
 def _prefixed(prefix: str, cells: list[Cell]) -> list[Cell]:
@@ -51,9 +53,13 @@ def _prefixed(prefix: str, cells: list[Cell]) -> list[Cell]:
 
 
 def _c(
-    argv: str, files: dict | None = None, stop: str | None = None, env: dict | None = None
+    argv: str,
+    files: dict | None = None,
+    stop: str | None = None,
+    env: dict | None = None,
+    hide: tuple[str, ...] = (),
 ) -> Case:
-    return Case(argv, files or {}, stop, env or {})
+    return Case(argv, files or {}, stop, env or {}, hide)
 
 
 NO_GPU = {"CUDA_VISIBLE_DEVICES": ""}
@@ -654,6 +660,37 @@ EVAL_GRASP = _prefixed(
             "--seed must be an integer in 0-9223372036854775758 (its 50 runs use seeds seed + 0 "
             ".. 49), got -1",
             _c("eval-grasp --seed -1 --json {tmp}/g.json", stop="spawn"),
+        ),
+        Cell(
+            "backend-ray-missing",
+            "--backend ray where Ray is not installed",
+            ONE_LINE,
+            '--backend ray needs Ray, an optional extra: pip install -e ".[ray]"',
+            _c("eval-grasp --backend ray --json {tmp}/g.json", stop="spawn", hide=("ray",)),
+        ),
+        Cell(
+            "ray-address-local",
+            "--ray-address with the local backend",
+            ONE_LINE,
+            "--ray-address names a Ray cluster; it needs --backend ray",
+            _c("eval-grasp --ray-address auto --json {tmp}/g.json", stop="spawn"),
+        ),
+        Cell(
+            "ray-address-malformed",
+            "--ray-address that is neither 'auto' nor HOST:PORT",
+            ONE_LINE,
+            "--ray-address must be 'auto' or HOST:PORT, got 'head'",
+            _c("eval-grasp --backend ray --ray-address head --json {tmp}/g.json", stop="spawn"),
+        ),
+        Cell(
+            "ray-address-unreachable",
+            "--ray-address where no cluster listens (Ray retried it for minutes)",
+            ONE_LINE,
+            "no Ray cluster answers at --ray-address 127.0.0.1:1",
+            _c(
+                "eval-grasp --backend ray --ray-address 127.0.0.1:1 --json {tmp}/g.json",
+                stop="spawn",
+            ),
         ),
     ],
 )
@@ -1451,6 +1488,8 @@ def _prepare(cell: Cell, tmp: Path, split: Path, monkeypatch) -> list[str]:
         pytest.skip("CUDA started in this process: hiding the GPU no longer takes effect")
     for name, value in cell.case.env.items():
         monkeypatch.setenv(name, value)
+    for name in cell.case.hide:
+        monkeypatch.setitem(sys.modules, name, None)
     bad_ckpt = tmp / "bad.safetensors"
     bad_ckpt.write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{trunc")
     (tmp / "bad.json").write_text(SHIPPED_JSON.read_text())

@@ -1,15 +1,19 @@
-"""The Ray backend (``flowgrasp.eval.ray_pool``) on a local 2-CPU Ray instance: an actor
-that dies turned into a rerun, then an error result."""
+"""The Ray backend (``flowgrasp.eval.ray_pool``) on a local 2-CPU Ray instance: the same
+records as the local process pool for the same seeds, resumption that reruns nothing, and
+an actor that dies turned into a rerun, then an error result."""
 
 from __future__ import annotations
 
+import json
 import os
 import sys
+from dataclasses import replace
 
 import pytest
 
 ray = pytest.importorskip("ray")
 
+from flowgrasp.eval.eval_grasp import EvalGraspConfig, run  # noqa: E402
 from flowgrasp.eval.ray_pool import RayPool  # noqa: E402
 
 
@@ -21,6 +25,37 @@ def cluster():
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield
     ray.shutdown()
+
+
+def _records(path) -> list[dict]:
+    """The records file's episodes by seed, wall times left out (they differ run to run)."""
+    records = [json.loads(line) for line in path.read_text().splitlines()]
+    for record in records:
+        for attempt in record["attempts"]:
+            attempt.pop("timing_ms")
+    return sorted(records, key=lambda r: (r["column"], r["seed"]))
+
+
+@pytest.mark.slow
+def test_ray_and_local_backends_give_identical_records(tmp_path, cluster):
+    cfg = EvalGraspConfig(
+        scene="single",
+        planner="oracle",
+        estimator="oracle",
+        perception="oracle",
+        episodes=3,
+    )
+    # One local worker against two actors: the records depend on the seeds alone, not on
+    # the backend, the worker count or which worker ran which episode.
+    assert run(replace(cfg, workers=1, json=tmp_path / "local.json")) == 0
+    on_ray = replace(cfg, workers=2, backend="ray", json=tmp_path / "ray.json")
+    assert run(on_ray) == 0
+    local = _records(tmp_path / "local.records.jsonl")
+    assert len(local) == 3 and local == _records(tmp_path / "ray.records.jsonl")
+    # A rerun resumes: nothing is run again, nothing added.
+    lines = (tmp_path / "ray.records.jsonl").read_text()
+    assert run(on_ray) == 0
+    assert (tmp_path / "ray.records.jsonl").read_text() == lines
 
 
 def _job(n: int) -> int:
