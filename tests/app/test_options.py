@@ -211,3 +211,17 @@ def test_the_tracking_options_are_declared_once_and_taken_by_both_tracking_comma
     )
     with pytest.raises(ValueError, match="--steps must be an integer >= 1, got 0"):
         TrackCaptureConfig(capture_seq=Path("."), steps=0)
+
+
+def test_the_backend_options_are_declared_once_and_default_to_the_local_pool():
+    from flowgrasp.eval.eval_grasp import EvalGraspConfig
+    from flowgrasp.options import BackendOptions
+
+    shared = {f.name for f in dataclasses.fields(BackendOptions)}
+    assert shared == {"backend", "ray_address"}
+    declared = _lines(r"^\s*(backend|ray_address)\s*:")
+    assert len(declared) == 2, declared
+    assert all(line.startswith("flowgrasp/options.py:") for line in declared), declared
+    assert issubclass(EvalGraspConfig, BackendOptions)
+    cfg = EvalGraspConfig()
+    assert (cfg.backend, cfg.ray_address) == ("local", None)
