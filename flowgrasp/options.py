@@ -47,6 +47,7 @@ __all__ = [
     "PreGraspName",
     "SceneOptions",
     "SegmenterName",
+    "SequenceKindName",
     "TrackOptions",
     "MAX_OBJECTS",
     "MAX_SEED",
@@ -78,6 +79,9 @@ CameraName = Literal["ideal", "realistic"]
 """``envs.appearance.CameraName``, spelled out so the options load no simulation code."""
 SegmenterName = Literal["colour", "creases", "boundary", "votes"]
 """``perception.frames.segmentation.Grouping``, spelled out likewise."""
+SequenceKindName = Literal["turntable", "orbit", "slide", "occluder"]
+"""``envs.sequences.SequenceKind``, the scripted motions of a tracking sequence, spelled
+out likewise."""
 PreGraspName = Literal["none", "slide"]
 """What a pick does with an object refused as it lies (``flowgrasp.pre_grasp``)."""
 BackendName = Literal["local", "ray"]

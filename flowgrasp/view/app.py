@@ -4,6 +4,9 @@ Controller calls run one at a time in the viewer's own worker thread, not in a b
 callback, and every drawing call goes to the server's scene, which viser broadcasts to
 all connected browsers. So any number of browsers can watch, and one that closes
 mid-pick changes nothing for the run or the others.
+
+A tracked sequence is tracked whole in the worker; then the frame slider (or the play
+button, one frame every 1 / PLAY_FPS seconds) only chooses which of its frames is drawn.
 """
 
 from __future__ import annotations
@@ -23,15 +26,18 @@ from flowgrasp.options import check_host
 from flowgrasp.view import stage
 from flowgrasp.view.config import ViewConfig, free_port
 from flowgrasp.view.controller import ViewController
-from flowgrasp.view.gui import ANY_CATEGORY, NO_OBJECT, Controls, build_controls
+from flowgrasp.view.gui import ANY_CATEGORY, NO_OBJECT, PAUSE, PLAY, Controls, build_controls
 from flowgrasp.view.layers import SceneLayers
 from flowgrasp.view.panel import render_panel
 from flowgrasp.view.snapshot import Snapshot
+from flowgrasp.view.tracked import TrackedFrame, TrackedSequence, track_lines
 
 _log = logging.getLogger(__name__)
 
 STREAM_HZ = 30.0
 """Most execution snapshots drawn per second; the pipeline may step faster."""
+PLAY_FPS = 4.0
+"""Frames of a tracked sequence the play button shows a second."""
 
 
 class ViewerApp:
@@ -78,6 +84,11 @@ class ViewerApp:
         self._last_error: BaseException | None = None
         self._last_stream_draw = 0.0
         self._snapshot = Snapshot()
+        self._sequence: TrackedSequence | None = None
+        self._frame: TrackedFrame | None = None
+        self._playing = threading.Event()
+        self._player: threading.Thread | None = None
+        self._play_round = 0
         self._selection_basis: tuple[tuple[str, ...], str | None] = ((), None)
         self._status = "idle"
         self._layers = SceneLayers(self.server)
@@ -98,23 +109,90 @@ class ViewerApp:
 
     @property
     def snapshot(self) -> Snapshot:
-        """The snapshot on screen."""
+        """The snapshot on screen (a tracked frame's scene, when one is shown)."""
         return self._snapshot
 
-    def show(self, snapshot: Snapshot, *, status: str | None = None) -> None:
-        """Draw ``snapshot`` for every browser (thread-safe)."""
+    @property
+    def sequence(self) -> TrackedSequence | None:
+        """The tracked sequence whose frames the slider shows, if any."""
+        return self._sequence
+
+    @property
+    def frame(self) -> TrackedFrame | None:
+        """The tracked frame on screen, if one is."""
+        return self._frame
+
+    def show(self, snapshot: Snapshot | TrackedFrame, *, status: str | None = None) -> None:
+        """Draw ``snapshot`` for every browser (thread-safe). A plain snapshot (a new
+        scene, estimate, plan or step) ends the sequence on screen; a tracked frame is one
+        of it."""
+        frame = snapshot if isinstance(snapshot, TrackedFrame) else None
+        if frame is not None:
+            snapshot = frame.snapshot
         if not isinstance(snapshot, Snapshot):
-            raise TypeError(f"expected a Snapshot, got {type(snapshot).__name__}")
+            raise TypeError(f"expected a Snapshot or a TrackedFrame, got {type(snapshot).__name__}")
         with self._lock:
-            self._snapshot = snapshot
+            if frame is None and self._sequence is not None:
+                self._end_sequence()
+            self._snapshot, self._frame = snapshot, frame
             if status is not None:
                 self._status = status
             if not self._camera_aimed and snapshot.objects:
                 stage.aim_at_objects(self.server, snapshot)
                 self._camera_aimed = True
             self._sync_selection(snapshot)
-            self._layers.draw(snapshot, selected=self.controls.selected.value)
+            self._layers.draw(
+                snapshot,
+                selected=self.controls.selected.value,
+                tracks=() if frame is None else frame.tracks,
+            )
             self._refresh_panel()
+
+    def load_sequence(self, sequence: TrackedSequence) -> TrackedFrame:
+        """Put ``sequence`` behind the frame slider and return its first frame (drawn by
+        whoever shows it: the worker, for a submitted call)."""
+        if not isinstance(sequence, TrackedSequence):
+            raise TypeError(f"expected a TrackedSequence, got {type(sequence).__name__}")
+        with self._lock:
+            self._stop_playing()
+            self._sequence = sequence
+            slider, count = self.controls.frame, len(sequence.frames)
+            slider.max = max(count - 1, 1)  # a slider needs a range: one frame still has 0-1
+            slider.value = 0
+            slider.disabled = False
+            self.controls.play.disabled = count < 2
+        return sequence.frames[0]
+
+    def show_frame(self, index: int) -> None:
+        """Draw frame ``index`` of the loaded sequence (clamped to its frames)."""
+        with self._lock:
+            if self._sequence is None:
+                return
+            frames = self._sequence.frames
+            self.show(frames[min(max(int(index), 0), len(frames) - 1)])
+
+    def play(self, playing: bool = True) -> None:
+        """Start (or stop) stepping through the loaded sequence's frames, round and round."""
+        with self._lock:
+            if not playing or self._sequence is None or len(self._sequence.frames) < 2:
+                self._stop_playing()
+                return
+            if self._playing.is_set():
+                return
+            self._playing.set()
+            self._play_round += 1  # a player of an earlier round stops at its next frame
+            self.controls.play.label, self.controls.play.icon = PAUSE, viser.Icon.PLAYER_PAUSE
+            self._player = threading.Thread(
+                target=self._play_loop,
+                args=(self._play_round,),
+                name="flowgrasp-view-play",
+                daemon=True,
+            )
+            self._player.start()
+
+    @property
+    def playing(self) -> bool:
+        return self._playing.is_set()
 
     def submit(self, label: str, call: Callable[[], Snapshot]) -> Future | None:
         """Run ``call`` in the worker and draw the snapshot it returns.
@@ -137,10 +215,14 @@ class ViewerApp:
             raise RuntimeError("prepare() needs a controller")
         cfg = self._cfg
 
-        def ready() -> Snapshot:
+        def ready() -> Snapshot | TrackedFrame:
             self.show(self._new_scene(cfg.seed, cfg.category, cfg.objects, cfg.scene))
             self.show(self._controller.run_perception(num_candidates=cfg.num_candidates))
-            return self._controller.plan()
+            planned = self._controller.plan()
+            if cfg.sequence_kind is None:
+                return planned
+            self.show(planned)
+            return self._track(cfg.sequence_kind, cfg.frames)
 
         return self.submit("ready scene", ready)
 
@@ -180,6 +262,10 @@ class ViewerApp:
 
     def close(self) -> None:
         """Let a running call finish, then stop the server."""
+        with self._lock:
+            self._stop_playing()
+        if self._player is not None:
+            self._player.join(timeout=5.0)
         self._worker.shutdown(wait=True)
         self._closed = True
         self.server.stop()
@@ -196,6 +282,32 @@ class ViewerApp:
         return self._controller.new_scene(
             seed=int(seed), category=category, num_objects=int(num_objects), kind=kind
         )
+
+    def _track(self, kind: str, frames: int) -> TrackedFrame:
+        return self.load_sequence(self._controller.track_sequence(kind=kind, frames=int(frames)))
+
+    def _end_sequence(self) -> None:
+        self._stop_playing()
+        self._sequence = None
+        self.controls.frame.disabled = True
+        self.controls.play.disabled = True
+
+    def _stop_playing(self) -> None:
+        if self._playing.is_set():
+            self._playing.clear()
+            self.controls.play.label, self.controls.play.icon = PLAY, viser.Icon.PLAYER_PLAY
+
+    def _play_loop(self, round_: int) -> None:
+        while True:
+            time.sleep(1.0 / PLAY_FPS)
+            with self._lock:
+                if not self._playing.is_set() or self._play_round != round_ or self._closed:
+                    return
+                if self._sequence is None:
+                    return
+                slider = self.controls.frame
+                # Its callback draws the frame, here as for a browser's move.
+                slider.value = (int(slider.value) + 1) % len(self._sequence.frames)
 
     def _run(self, label: str, call: Callable[[], Snapshot]) -> None:
         start = time.perf_counter()
@@ -258,6 +370,11 @@ class ViewerApp:
         def _(_: viser.GuiEvent) -> None:
             self.submit("execute", lambda: controller.execute(on_step=self._on_step))
 
+        @controls.track_sequence.on_click
+        def _(_: viser.GuiEvent) -> None:
+            kind, frames = controls.sequence_kind.value, controls.frames.value
+            self.submit("sequence", lambda: self._track(kind, frames))
+
         self._wire_view(controls)
 
     def _wire_view(self, controls: Controls) -> None:
@@ -273,8 +390,17 @@ class ViewerApp:
         @controls.selected.on_update
         def _(_: viser.GuiEvent) -> None:
             with self._lock:
-                self._layers.draw(self._snapshot, selected=controls.selected.value)
+                tracks = () if self._frame is None else self._frame.tracks
+                self._layers.draw(self._snapshot, selected=controls.selected.value, tracks=tracks)
                 self._refresh_panel()
+
+        @controls.frame.on_update
+        def _(_: viser.GuiEvent) -> None:
+            self.show_frame(controls.frame.value)
+
+        @controls.play.on_click
+        def _(_: viser.GuiEvent) -> None:
+            self.play(not self._playing.is_set())
 
         for key, checkbox in controls.layers.items():
             checkbox.on_update(
@@ -308,6 +434,11 @@ class ViewerApp:
                 port=self.port,
                 status=self._status,
                 num_clients=len(self.server.get_clients()),
+                sequence_lines=(
+                    ()
+                    if self._frame is None or self._sequence is None
+                    else track_lines(self._frame, self._sequence)
+                ),
             )
             # Streamed steps mostly leave the text as it was: send it only when it changes.
             if content != self.controls.panel.content:

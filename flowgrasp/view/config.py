@@ -5,13 +5,25 @@ from __future__ import annotations
 import socket
 from dataclasses import dataclass
 from pathlib import Path
+from typing import get_args
 
-from flowgrasp.options import PipelineOptions, check_port, check_scene_options, check_seed
+from flowgrasp.options import (
+    PipelineOptions,
+    SequenceKindName,
+    TrackOptions,
+    check_port,
+    check_scene_options,
+    check_seed,
+)
 
 SCENE_KINDS = ("single", "clutter", "packed", "pile")
 """``envs.placement.SCENE_KINDS``, spelled out so the options load no simulation code."""
 UI_MAX_CANDIDATES = 200
 """The top of the web UI's candidates slider."""
+SEQUENCE_KINDS: tuple[str, ...] = get_args(SequenceKindName)
+"""The motions a tracking sequence plays (``envs.sequences``)."""
+UI_MAX_FRAMES = 200
+"""The most frames of a sequence the web UI tracks (all of them before the first is shown)."""
 AUTO_KIND = "auto"
 """Scene kind from the object count: single for one object, clutter for more."""
 
@@ -50,10 +62,11 @@ def free_port(host: str, port: int) -> int:
 
 
 @dataclass(frozen=True)
-class ViewConfig(PipelineOptions):
+class ViewConfig(PipelineOptions, TrackOptions):
     """Serve the viser web UI on a ready scene (perception and grasp planning already run),
     with the pipeline's options (``flowgrasp.options.PipelineOptions``; the panel's
-    candidates slider starts at ``num_candidates``) and these."""
+    candidates slider starts at ``num_candidates``), the tracker's (``TrackOptions``: what
+    the panel's "Track sequence" runs with) and these."""
 
     host: str = "127.0.0.1"
     """Interface to bind: this computer only by default; 0.0.0.0 opens the UI to the network."""
@@ -74,6 +87,15 @@ class ViewConfig(PipelineOptions):
     """Folder where the page's Export button writes standalone HTML files."""
     serve: bool = True
     """Serve until interrupted; --no-serve exits once the scene is ready (and exported)."""
+    sequence_kind: SequenceKindName | None = None
+    """If set, the ready scene then plays and tracks a sequence of this motion
+    (``envs.sequences``: 'turntable', 'orbit', 'slide' or 'occluder'), as eval-track plays
+    its seed's, shown frame by frame; the panel's "Track sequence" starts from it too."""
+    frames: int = 10
+    """Frames of a sequence."""
+    rate: float = 3.0
+    """A sequence's speed: degrees a frame (turntable, orbit, occluder) or centimetres a
+    frame (slide)."""
     object_set: Path | None = None
     """An object-set YAML (``envs.object_sets``): scenes hold ``objects`` of its objects
     (of ``category``, if given), drawn by the seed (all of them when it holds no more),
@@ -90,6 +112,24 @@ class ViewConfig(PipelineOptions):
             )
         check_scene_options(self.objects, self.num_candidates)
         scene_kind(self.scene, self.objects)
+        self.check_tracking()
+        frames = self.frames
+        if (
+            isinstance(frames, bool)
+            or not isinstance(frames, int)
+            or not 1 <= frames <= UI_MAX_FRAMES
+        ):
+            raise ValueError(f"--frames must be an integer in 1-{UI_MAX_FRAMES}, got {frames!r}")
+        if self.sequence_kind is not None and self.sequence_kind not in SEQUENCE_KINDS:
+            raise ValueError(
+                f"unknown sequence_kind {self.sequence_kind!r}; expected one of {SEQUENCE_KINDS}"
+            )
+        if not self.rate > 0:
+            raise ValueError(f"--rate must be > 0, got {self.rate}")
+        if self.sequence_kind is not None and self.estimator != "rfm":
+            raise ValueError(
+                f"a sequence is tracked by the learned estimator ('rfm'), not {self.estimator!r}"
+            )
         if self.export is not None and Path(self.export).is_dir():
             raise ValueError(f"export {self.export} is a directory; give an .html file name")
         if Path(self.export_dir).is_file():

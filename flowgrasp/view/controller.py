@@ -11,6 +11,7 @@ from collections.abc import Callable, Sequence
 from typing import Protocol, runtime_checkable
 
 from flowgrasp.view.snapshot import Snapshot
+from flowgrasp.view.tracked import TrackedSequence
 
 
 @runtime_checkable
@@ -40,4 +41,10 @@ class ViewController(Protocol):
 
         Returns the final snapshot, with the outcome in its panel.
         """
+        ...
+
+    def track_sequence(self, *, kind: str, frames: int) -> TrackedSequence:
+        """Play ``frames`` frames of motion ``kind`` on the current scene (from its first
+        view) and track every object through them, every frame before the first is shown;
+        the scene is left as it was at frame 0."""
         ...

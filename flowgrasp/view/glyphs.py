@@ -72,6 +72,12 @@ def instance_color(instance_id: int) -> tuple[int, int, int]:
     return INSTANCE_PALETTE[(int(instance_id) - 1) % len(INSTANCE_PALETTE)]
 
 
+def track_color(track_id: int) -> tuple[int, int, int]:
+    """The colour of track ``track_id`` (0, 1, ...): the instance palette, as the track
+    overlays colour track k like instance k + 1."""
+    return instance_color(int(track_id) + 1)
+
+
 def box_edges(size: np.ndarray) -> np.ndarray:
     """(3,) extents -> (12, 2, 3) edges of the box centred on the origin."""
     half = 0.5 * np.asarray(size, dtype=np.float64)

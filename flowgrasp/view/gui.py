@@ -8,13 +8,22 @@ from dataclasses import dataclass
 import viser
 
 from flowgrasp.options import MAX_OBJECTS
-from flowgrasp.view.config import AUTO_KIND, SCENE_KINDS, UI_MAX_CANDIDATES, ViewConfig
+from flowgrasp.view.config import (
+    AUTO_KIND,
+    SCENE_KINDS,
+    SEQUENCE_KINDS,
+    UI_MAX_CANDIDATES,
+    UI_MAX_FRAMES,
+    ViewConfig,
+)
 from flowgrasp.view.layers import LAYERS
 
 ANY_CATEGORY = "any"
 """Category dropdown entry that mixes categories (``category=None``)."""
 NO_OBJECT = "(none)"
 """Object dropdown entry while no object has a pose distribution."""
+PLAY, PAUSE = "Play", "Pause"
+"""The labels of the sequence's play button, stopped and playing."""
 
 
 @dataclass(frozen=True)
@@ -31,6 +40,11 @@ class Controls:
     run_perception: viser.GuiButtonHandle
     plan: viser.GuiButtonHandle
     execute: viser.GuiButtonHandle
+    sequence_kind: viser.GuiDropdownHandle[str]
+    frames: viser.GuiNumberHandle[int]
+    track_sequence: viser.GuiButtonHandle
+    frame: viser.GuiSliderHandle[int]
+    play: viser.GuiButtonHandle
     selected: viser.GuiDropdownHandle[str]
     layers: dict[str, viser.GuiCheckboxHandle]
     export: viser.GuiButtonHandle
@@ -38,7 +52,13 @@ class Controls:
     @property
     def actions(self) -> tuple[viser.GuiButtonHandle, ...]:
         """The buttons that start a pipeline call (disabled while one runs)."""
-        return (self.new_scene, self.run_perception, self.plan, self.execute)
+        return (
+            self.new_scene,
+            self.run_perception,
+            self.plan,
+            self.execute,
+            self.track_sequence,
+        )
 
 
 def build_controls(gui: viser.GuiApi, *, cfg: ViewConfig, categories: Sequence[str]) -> Controls:
@@ -74,6 +94,26 @@ def build_controls(gui: viser.GuiApi, *, cfg: ViewConfig, categories: Sequence[s
         run_perception = gui.add_button("Run perception", icon=viser.Icon.EYE)
         plan = gui.add_button("Plan", icon=viser.Icon.ROUTE)
         execute = gui.add_button("Execute", icon=viser.Icon.PLAYER_PLAY)
+    with gui.add_folder("Sequence"):
+        sequence_kind = gui.add_dropdown(
+            "Motion",
+            options=SEQUENCE_KINDS,
+            initial_value=cfg.sequence_kind or SEQUENCE_KINDS[0],
+            hint="turntable: the objects turn; orbit: the camera circles them; slide: they "
+            "slide to and fro; occluder: they turn while a board passes in front",
+        )
+        frames = gui.add_number(
+            "Frames", initial_value=int(cfg.frames), min=1, max=UI_MAX_FRAMES, step=1
+        )
+        track_sequence = gui.add_button(
+            "Track sequence",
+            icon=viser.Icon.MOVIE,
+            hint="Play the motion on this scene and track every object through it",
+        )
+        frame = gui.add_slider(
+            "Frame", min=0, max=1, step=1, initial_value=0, disabled=True, hint="Frame shown"
+        )
+        play = gui.add_button(PLAY, icon=viser.Icon.PLAYER_PLAY, disabled=True)
     with gui.add_folder("Layers"):
         selected = gui.add_dropdown(
             "Candidates of", options=(NO_OBJECT,), hint="Object whose pose candidates are shown"
@@ -99,6 +139,11 @@ def build_controls(gui: viser.GuiApi, *, cfg: ViewConfig, categories: Sequence[s
         run_perception=run_perception,
         plan=plan,
         execute=execute,
+        sequence_kind=sequence_kind,
+        frames=frames,
+        track_sequence=track_sequence,
+        frame=frame,
+        play=play,
         selected=selected,
         layers=layers,
         export=export,

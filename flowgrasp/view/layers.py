@@ -20,6 +20,8 @@ from flowgrasp.view.masks import InstanceMasks, label_anchor
 from flowgrasp.view.panel import instance_label, outcome_text
 from flowgrasp.view.robot import load_panda, panda_configuration
 from flowgrasp.view.snapshot import ObjectView, Snapshot
+from flowgrasp.view.tracked import TrackView
+from flowgrasp.view.tracks import TrackGlyphs
 
 
 @dataclass(frozen=True)
@@ -42,6 +44,7 @@ LAYERS: tuple[Layer, ...] = (
     Layer("candidates", "Pose candidates"),
     Layer("fused", "Fused pose"),
     Layer("truth", "Ground truth"),
+    Layer("tracks", "Tracks"),
     Layer("grasps", "Grasp candidates"),
     Layer("chosen", "Chosen grasp"),
     Layer("outcome", "Outcome"),
@@ -86,12 +89,16 @@ class SceneLayers:
         self._drawn: dict[str, bytes] = {}
         self._objects: dict[str, tuple[bytes, viser.MeshHandle]] = {}
         self._instances = InstanceMasks(self._scene)
+        self._tracks = TrackGlyphs(self._scene)
 
     def set_visible(self, key: str, visible: bool) -> None:
         self.frames[key].visible = visible
 
-    def draw(self, snapshot: Snapshot, *, selected: str | None) -> None:
-        """Bring the scene up to ``snapshot``, showing the candidates of object ``selected``."""
+    def draw(
+        self, snapshot: Snapshot, *, selected: str | None, tracks: tuple[TrackView, ...] = ()
+    ) -> None:
+        """Bring the scene up to ``snapshot``, showing the candidates of object ``selected``
+        and, for a tracked frame, its ``tracks``."""
         self._draw_table(snapshot)
         self._draw_objects(snapshot.objects)
         self._draw_robot(snapshot)
@@ -101,6 +108,7 @@ class SceneLayers:
         self._draw_poses(snapshot, selected)
         self._draw_grasps(snapshot)
         self._draw_outcome(snapshot)
+        self._draw_tracks(tracks)
 
     def _changed(self, key: str, *parts: object) -> bool:
         fingerprint = _fingerprint(*parts)
@@ -258,6 +266,14 @@ class SceneLayers:
                 colors=glyphs.TRUE_POSE_RGB,
                 thickness=0.002,
             )
+
+    def _draw_tracks(self, tracks: tuple[TrackView, ...]) -> None:
+        key = [
+            (t.label, t.samples_T_world_obj, t.T_world_fused, t.size, t.color, t.T_world_true)
+            for t in tracks
+        ]
+        if self._changed("tracks", *(part for parts in key for part in parts)):
+            self._tracks.draw(tracks)
 
     def _draw_grasps(self, snapshot: Snapshot) -> None:
         grasps = snapshot.grasps

@@ -3,6 +3,8 @@ as markdown; and the label text of an instance."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from flowgrasp.view.snapshot import UNKNOWN_CATEGORY, InstanceView, Panel, Snapshot
@@ -37,15 +39,24 @@ def outcome_text(panel: Panel) -> str | None:
 
 
 def render_panel(
-    snapshot: Snapshot, *, selected: str | None, url: str, port: int, status: str, num_clients: int
+    snapshot: Snapshot,
+    *,
+    selected: str | None,
+    url: str,
+    port: int,
+    status: str,
+    num_clients: int,
+    sequence_lines: Sequence[str] = (),
 ) -> str:
-    """Markdown for the panel: where the page is served, then one block per pipeline stage."""
+    """Markdown for the panel: where the page is served, then one block per pipeline stage
+    (and, for a tracked frame, ``sequence_lines``: the frame and its tracks)."""
     panel = snapshot.panel
     plural = "s" if num_clients != 1 else ""
     blocks = [
         [f"Serving on **{url}** (port {port}) to {num_clients} browser{plural}."],
         [f"**Status:** {status}" + (f" · stage: {panel.stage}" if panel.stage else "")],
         _scene_lines(snapshot),
+        list(sequence_lines),
         _instance_lines(snapshot),
         _pose_lines(snapshot, selected),
         _grasp_lines(snapshot),

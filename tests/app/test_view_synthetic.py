@@ -3,8 +3,9 @@
 ``SyntheticController`` is a stand-in pipeline for the UI's tests and for a look at the UI
 (``python tests/app/test_view_synthetic.py`` serves it): ground-truth-like snapshots of
 trimesh primitives with perturbed pose candidates and top-down grasps, and on request the
-instances a perception found (one right, one wrong, one unknown category, in turn). It is
-not the pick pipeline and nothing in the package uses it.
+instances a perception found (one right, one wrong, one unknown category, in turn), and a
+tracked sequence of the objects turning on a turntable. It is not the pick pipeline and
+nothing in the package uses it.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from flowgrasp.view.snapshot import (
     Snapshot,
     TableView,
 )
+from flowgrasp.view.tracked import TrackedFrame, TrackedSequence, TrackView
 
 TARGET_POINTS_RGB = (255, 140, 0)
 """Colour of the target's observed points (orange: far from viridis and magenta)."""
@@ -40,6 +42,8 @@ OTHER_POINTS_RGB = (0, 150, 160)
 HOME_Q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.04, 0.04])
 CAMERA_POSITION_WORLD = np.array([1.05, 0.0, 0.55])
 TABLE_TOP_Z = 0.0
+TURN_DEG = 10.0
+"""How far the synthetic sequence's turntable turns the objects a frame."""
 CONFIDENCES = (0.93, 0.62, 0.41)
 """Category confidence of instance 1, 2, 3, ...: right, wrong, unknown, in turn."""
 
@@ -241,6 +245,49 @@ class SyntheticController:
             panel=dataclasses.replace(panel, stage="done", outcome="success", success=True)
         )
         return self._snapshot
+
+    def track_sequence(self, *, kind: str, frames: int) -> TrackedSequence:
+        """The objects turn TURN_DEG a frame about their mean position (whatever ``kind``);
+        track k follows object k, its candidates scattered about the truth."""
+        self.calls.append("track_sequence")
+        start = self._snapshot
+        pivot = np.mean([o.T_world_obj[:3, 3] for o in start.objects], axis=0)
+        shown = []
+        for f in range(frames):
+            turn = np.eye(4)
+            turn[:3, :3] = _rotation([0, 0, 1], np.deg2rad(TURN_DEG * f))
+            turn[:3, 3] = pivot - turn[:3, :3] @ pivot
+            objects = tuple(
+                dataclasses.replace(o, T_world_obj=turn @ o.T_world_obj) for o in start.objects
+            )
+            tracks = []
+            for k, (obj, mesh) in enumerate(zip(objects, self._meshes)):
+                samples = np.repeat(obj.T_world_obj[None], 6, axis=0)
+                samples[:, :3, 3] += self._rng.normal(0.0, 0.005, (6, 3))
+                tracks.append(
+                    TrackView(
+                        track_id=k,
+                        category=obj.category,
+                        samples_T_world_obj=samples,
+                        T_world_fused=samples[0],
+                        size=mesh.extents,
+                        color=glyphs.track_color(k),
+                        started=f == 0,
+                        object_name=obj.name,
+                        T_world_true=obj.T_world_obj,
+                    )
+                )
+            snapshot = dataclasses.replace(
+                start,
+                objects=objects,
+                instances=(),
+                poses=(),
+                grasps=None,
+                target=None,
+                panel=Panel(stage="sequence"),
+            )
+            shown.append(TrackedFrame(f, snapshot, tuple(tracks)))
+        return TrackedSequence(tuple(shown), kind, notes={"motion": f"{kind} (synthetic)"})
 
     def _observe(self, objects: list[ObjectView]) -> PointCloud:
         points, colors = [], []
