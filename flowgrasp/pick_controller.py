@@ -1,7 +1,8 @@
 """The pick pipeline behind the web UI: snapshots of the real scene, estimates and grasps.
 
-``make_controller(cfg)`` gives the ``ViewController`` that `flowgrasp view`'s buttons drive;
-``live_viewer(pipeline)`` shows a `flowgrasp pick --view` run as it happens.
+``make_controller(cfg)`` gives the ``ViewController`` that `flowgrasp view`'s buttons drive
+(its "Track sequence" plays ``flowgrasp.sequence_play`` on the scene); ``live_viewer(pipeline)``
+shows a `flowgrasp pick --view` run as it happens.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from flowgrasp.pipeline import (
     best_target,
     nothing_to_pick,
 )
+from flowgrasp.sequence_play import PlayedFrame, play_tracked
 from flowgrasp.view import glyphs
 from flowgrasp.view.config import scene_kind
 from flowgrasp.view.snapshot import (
@@ -39,7 +41,9 @@ from flowgrasp.view.snapshot import (
     Snapshot,
     TableView,
 )
+from flowgrasp.view.tracked import TrackedFrame, TrackedSequence, TrackView
 from grasping.plan_types import GraspPlan, PlanFailure
+from perception.tracking import DEFAULT_TRACK, TrackConfig
 
 MAX_CLOUD_POINTS = 20_000
 """The point cloud sent to browsers is thinned to at most this many points."""
@@ -161,6 +165,48 @@ def perception_parts(pipeline: Pipeline, scene: TabletopScene, perceived: Percei
     }
 
 
+def tracked_frame(pipeline: Pipeline, scene: TabletopScene, played: PlayedFrame) -> TrackedFrame:
+    """A played frame as the UI draws it, while ``scene`` is at that frame: the objects
+    there, the camera and the observed points, and each track in its colour with the
+    truth of the object it is (where known) and its error against it."""
+    perceived = played.perceived
+    parts = perception_parts(pipeline, scene, perceived)
+    names = {v.id: v.object_name for v in parts["instances"]}
+    T_world_cam = perceived.T_world_cam
+    tracks, errors = [], {}
+    for o, t in played.tracked:
+        world = t.estimate.transformed(T_world_cam)
+        name = names[o.id]
+        tracks.append(
+            TrackView(
+                track_id=t.track_id,
+                category=o.category,
+                samples_T_world_obj=world.samples_T_world_obj,
+                T_world_fused=world.T_world_obj,
+                size=world.size,
+                color=glyphs.track_color(t.track_id),
+                started=t.started,
+                restarted=t.restarted,
+                object_name=name,
+                T_world_true=None if name is None else T_world_cam @ o.T_cam_obj_true,
+            )
+        )
+        if name is not None:
+            symmetry = scene.object(o.body_id).symmetry
+            rot, trans = pose_error(t.estimate, o.T_cam_obj_true, symmetry)
+            errors[name] = PoseError(rotation_deg=rot, translation_cm=trans)
+    panel = Panel(
+        stage="sequence",
+        pose_errors=errors,
+        timings_ms=perceived.timing_ms,
+        perception=perceived.perception,
+    )
+    snapshot = scene_snapshot(
+        scene, camera=parts["camera"], point_cloud=parts["point_cloud"], panel=panel
+    )
+    return TrackedFrame(played.index, snapshot, tuple(tracks))
+
+
 def grasp_parts(plan: GraspPlan | PlanFailure) -> tuple[GraspCandidates | None, dict]:
     """The scored grasp candidates (chosen one marked) and panel notes of a plan."""
     cands = plan.candidates
@@ -195,13 +241,24 @@ class PickController:
 
     With ``instances`` (an object set's objects) every new scene holds some of them
     (``set_scene``) instead of generated test objects, and the category list is theirs.
+    A sequence is tracked with ``track`` and ``gate`` (``flowgrasp.options.TrackOptions``)
+    and moves ``rate`` degrees (or centimetres) a frame.
     """
 
     categories = CATEGORY_NAMES
 
-    def __init__(self, pipeline: Pipeline, *, instances: list | None = None) -> None:
+    def __init__(
+        self,
+        pipeline: Pipeline,
+        *,
+        instances: list | None = None,
+        track: TrackConfig = DEFAULT_TRACK,
+        gate: float = 0.08,
+        rate: float = 3.0,
+    ) -> None:
         self.pipeline = pipeline
         self.instances = instances
+        self.track, self.gate, self.rate = track, gate, rate
         if instances:
             self.categories = tuple(
                 c for c in CATEGORY_NAMES if c in {i.category for i in instances}
@@ -320,6 +377,28 @@ class PickController:
         )
         return self._snapshot()
 
+    def track_sequence(self, *, kind: str, frames: int) -> TrackedSequence:
+        scene = self.scene
+        played = play_tracked(
+            self.pipeline,
+            self.seed,
+            kind=kind,
+            frames=frames,
+            rate=self.rate,
+            config=self.track,
+            gate=self.gate,
+        )
+        shown = tuple(tracked_frame(self.pipeline, scene, p) for p in played)
+        unit = "cm" if kind == "slide" else "deg"
+        started = len({t.track_id for f in shown for t in f.tracks})
+        restarts = sum(t.restarted for f in shown for t in f.tracks)
+        notes = {
+            "seed": str(self.seed),
+            "motion": f"{kind}, {self.rate:g} {unit} a frame",
+            "tracks": f"{started} started, {restarts} restart(s)",
+        }
+        return TrackedSequence(shown, kind, notes=notes)
+
 
 def set_scene(instances: list, *, seed: int, category: str | None, count: int) -> list:
     """The objects of an object set a view's scene holds: ``count`` of those of
@@ -346,7 +425,13 @@ def make_controller(cfg) -> PickController:
         instances = load_object_set(cfg.object_set, cache_dir=cfg.cache_dir)
         # The first scene's choice is checked now, not after the server is up.
         set_scene(instances, seed=cfg.seed, category=cfg.category, count=cfg.objects)
-    return PickController(Pipeline(config), instances=instances)
+    return PickController(
+        Pipeline(config),
+        instances=instances,
+        track=cfg.track_config(),
+        gate=cfg.gate,
+        rate=cfg.rate,
+    )
 
 
 class LiveViewer:

@@ -1,5 +1,5 @@
-"""A tracked sequence in the UI: its snapshot types and the viewer's frame slider and play
-button over them."""
+"""A tracked sequence in the UI: its snapshot types, the pick controller's tracks of a short
+simulated sequence, and the viewer's frame slider and play button over them."""
 
 from __future__ import annotations
 
@@ -88,6 +88,71 @@ def test_the_panel_lines_name_the_frame_and_each_track():
     assert lines[1].startswith("#0 can · can_0") and lines[2].startswith("#1 box · box_1")
     assert "motion: orbit (synthetic)" in lines
     assert "(started)" in track_lines(sequence.frames[0], sequence)[1]
+
+
+@pytest.fixture(scope="module")
+def played():
+    """A 3-frame turntable sequence of three objects on the pick controller (predicted
+    perception, the shipped model, few candidates), once per module."""
+    from flowgrasp.pick_controller import make_controller
+
+    cfg = ViewConfig(seed=4, objects=3, num_candidates=10, track_candidates=8, rate=6.0)
+    controller = make_controller(cfg)
+    start = controller.new_scene(seed=4, category=None, num_objects=3)
+    sequence = controller.track_sequence(kind="turntable", frames=FRAMES)
+    return controller, start, sequence
+
+
+def test_the_pick_controller_tracks_every_object_through_the_sequence(played):
+    controller, start, sequence = played
+    assert [f.index for f in sequence.frames] == list(range(FRAMES))
+    names = [o.name for o in start.objects]
+    for frame in sequence.frames:
+        # One track per object, each the object's own all along (the truth for display).
+        assert sorted(t.object_name for t in frame.tracks) == sorted(names)
+        assert sorted(t.track_id for t in frame.tracks) == list(range(len(names)))
+        for track in frame.tracks:
+            assert track.T_world_true is not None
+            assert track.color == glyphs.track_color(track.track_id)
+            truth = frame.snapshot.objects[names.index(track.object_name)].T_world_obj
+            assert np.allclose(track.T_world_true, truth)
+            assert np.linalg.norm(track.T_world_fused[:3, 3] - truth[:3, 3]) < 0.03
+            error = frame.snapshot.panel.pose_errors[track.object_name]
+            assert error.translation_cm < 3.0
+        assert frame.snapshot.camera is not None and frame.snapshot.point_cloud is not None
+        assert frame.snapshot.instances == () and frame.snapshot.poses == ()
+    first, last = sequence.frames[0], sequence.frames[-1]
+    assert all(t.started for t in first.tracks) and not any(t.started for t in last.tracks)
+    # A track's first frame is drawn from noise at the start's budget, then warm-started.
+    assert {len(t.samples_T_world_obj) for t in last.tracks} == {8}
+    for name in names:
+        before, after = (_object(f, name).T_world_obj for f in (first, last))
+        cos = (np.trace(before[:3, :3].T @ after[:3, :3]) - 1) / 2
+        assert np.degrees(np.arccos(np.clip(cos, -1, 1))) == pytest.approx(6.0 * (FRAMES - 1))
+        fused = [_track_of(f, name).T_world_fused for f in (first, last)]
+        assert not np.allclose(fused[0], fused[1])  # the track moved with its object
+    # The scene is left at frame 0, as it was.
+    for obj, before in zip(controller.scene.objects, start.objects):
+        assert np.allclose(controller.scene.T_world_obj(obj.body_id), before.T_world_obj, atol=1e-6)
+    assert sequence.notes["tracks"] == "3 started, 0 restart(s)"
+
+
+def test_the_ui_tracks_are_eval_tracks(played):
+    # The same sequence, perception draws and tracker generators: the errors of eval-track's
+    # track column, frame by frame.
+    from flowgrasp.eval.eval_track import EvalTrackConfig, run_sequence
+
+    controller, _, sequence = played
+    cfg = EvalTrackConfig(frames=FRAMES, kind="turntable", rate=6.0, track_candidates=8, seed=4)
+    record = run_sequence(controller.pipeline, cfg, 4)["track"]
+    for frame, scored in zip(sequence.frames, record["frames"], strict=True):
+        ours = sorted(
+            (name.rsplit("_", 1)[0], e.rotation_deg, e.translation_cm)
+            for name, e in frame.snapshot.panel.pose_errors.items()
+        )
+        theirs = sorted((o["category"], o["rot_deg"], o["trans_cm"]) for o in scored["objects"])
+        assert [x[0] for x in ours] == [x[0] for x in theirs]
+        assert np.allclose([x[1:] for x in ours], [x[1:] for x in theirs], atol=1e-3)
 
 
 @pytest.fixture
