@@ -3,7 +3,9 @@
 ``flowgrasp view`` builds the configured scene, runs perception and grasp planning, and
 serves the result; the page's buttons run the pipeline again through a
 :class:`~flowgrasp.view.controller.ViewController`. The pipeline fills
-:mod:`flowgrasp.view.snapshot` types; :class:`~flowgrasp.view.app.ViewerApp` draws them.
+:mod:`flowgrasp.view.snapshot` types (and, for a tracked sequence, :mod:`flowgrasp.view.
+tracked` ones: each frame's scene and tracks); :class:`~flowgrasp.view.app.ViewerApp`
+draws them.
 
 Light on import: viser loads when :func:`run` (or ``flowgrasp.view.app``) is used.
 """

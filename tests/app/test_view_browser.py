@@ -2,7 +2,8 @@
 
 The viewer's camera is placed by the test, so every check knows where a thing projects on
 screen and looks for its colour there: the target's orange point cloud, the chosen
-grasp's magenta glyph, each instance's mask colour. Screenshots land in ``test-artifacts/``.
+grasp's magenta glyph, each instance's mask colour, each track's colour in a played
+sequence. Screenshots land in ``test-artifacts/``.
 """
 
 from __future__ import annotations
@@ -389,3 +390,77 @@ def test_real_pipeline_in_the_browser(browser):
         page.close()
     finally:
         app.close()
+
+
+TRACK_LAYERS = ("Pose candidates", "Fused pose")
+"""The layers of a track's coloured boxes (its label and truth are in others)."""
+
+
+def _track_region(track) -> tuple[slice, slice]:
+    poses = np.concatenate([track.samples_T_world_obj, track.T_world_fused[None]])
+    return _region(posed_segments(poses, box_edges(track.size)))
+
+
+def _tracks_drawn(frame) -> Callable[[np.ndarray], bool]:
+    """Whether pixels near each track's colour (lines are drawn lit, a little off it) show
+    where its boxes project."""
+
+    def ok(image: np.ndarray) -> bool:
+        return all(_near(image, t.color, 90)[_track_region(t)].sum() >= 30 for t in frame.tracks)
+
+    return ok
+
+
+def _assert_tracks_drawn(page, frame, name: str) -> None:
+    """Each track's boxes are on screen where they project, in its own colour: the pixels
+    that change when their layers are turned off lie in the tracks' regions, and those of
+    each region are nearest its track's colour."""
+    regions = {t.track_id: _track_region(t) for t in frame.tracks}
+    for label in TRACK_LAYERS:  # the panel scrolls to a checkbox it clicks: before, not between
+        page.get_by_role("checkbox", name=label, exact=True).scroll_into_view_if_needed()
+    shown = _wait_for(page, f"{name}.png", _tracks_drawn(frame))
+    for label in TRACK_LAYERS:
+        _toggle_layer(page, label)
+
+    def changed(image: np.ndarray) -> np.ndarray:
+        return np.abs(image.astype(int) - shown.astype(int)).sum(-1) > 60
+
+    def gone(image: np.ndarray) -> bool:
+        return all(changed(image)[r].sum() >= 30 for r in regions.values())
+
+    hidden = _wait_for(page, f"{name}_off.png", gone)
+    for label in TRACK_LAYERS:
+        _toggle_layer(page, label)
+    mask = changed(hidden)
+    union = np.zeros_like(mask)
+    for r in regions.values():
+        union[r] = True
+    assert (mask & union).sum() >= 0.9 * mask.sum(), "track glyphs drawn outside their regions"
+    colors = np.array([t.color for t in frame.tracks], dtype=int)
+    for k, track in enumerate(frame.tracks):
+        pixels = shown[regions[track.track_id]][mask[regions[track.track_id]]].astype(int)
+        # Each drawn pixel near a track colour counts for the nearest (the regions overlap,
+        # and the fused pose's axes are red, green and blue).
+        distance = np.abs(pixels[:, None, :] - colors[None]).sum(-1)
+        votes = distance.argmin(1)[distance.min(1) < 150]
+        own = int((votes == k).sum())
+        assert own >= 30 and own > 0.5 * len(votes), f"{track.label}: {own} of {len(votes)}"
+
+
+def test_a_tracked_sequence_plays_with_each_track_in_its_colour(page, viewer):
+    frames = viewer.controls.frames.value
+    page.get_by_role("button", name="Track sequence").click()
+    page.get_by_text(f"1 of {frames} (turntable): 2 tracks").wait_for(timeout=30_000)
+    assert viewer.last_error is None and viewer.frame is viewer.sequence.frames[0]
+    _assert_tracks_drawn(page, viewer.frame, "view_sequence_first")
+    assert "#0 can" in page.inner_text("body")
+
+    page.get_by_role("button", name="Play").click()
+    page.get_by_text(f"2 of {frames} (turntable)").wait_for(timeout=30_000)
+    page.get_by_role("button", name="Pause").click()
+    page.get_by_role("button", name="Play", exact=True).wait_for(timeout=10_000)
+    assert not viewer.playing
+    # Play goes round and round: whichever frame it stopped at is the one on the page.
+    shown = viewer.frame
+    page.get_by_text(f"{shown.index + 1} of {frames} (turntable)").wait_for(timeout=10_000)
+    assert _tracks_drawn(shown)(_wait_for(page, "view_sequence_played.png", _tracks_drawn(shown)))
