@@ -195,12 +195,7 @@ def tracked_frame(pipeline: Pipeline, scene: TabletopScene, played: PlayedFrame)
             symmetry = scene.object(o.body_id).symmetry
             rot, trans = pose_error(t.estimate, o.T_cam_obj_true, symmetry)
             errors[name] = PoseError(rotation_deg=rot, translation_cm=trans)
-    panel = Panel(
-        stage="sequence",
-        pose_errors=errors,
-        timings_ms=perceived.timing_ms,
-        perception=perceived.perception,
-    )
+    panel = Panel(stage="sequence", pose_errors=errors, timings_ms=perceived.timing_ms)
     snapshot = scene_snapshot(
         scene, camera=parts["camera"], point_cloud=parts["point_cloud"], panel=panel
     )
@@ -396,6 +391,7 @@ class PickController:
             "seed": str(self.seed),
             "motion": f"{kind}, {self.rate:g} {unit} a frame",
             "tracks": f"{started} started, {restarts} restart(s)",
+            "perception": self.pipeline.config.perception,
         }
         return TrackedSequence(shown, kind, notes=notes)
 

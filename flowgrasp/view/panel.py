@@ -12,7 +12,8 @@ from flowgrasp.view.snapshot import UNKNOWN_CATEGORY, InstanceView, Panel, Snaps
 LEGEND = (
     "Colours: candidates and grasps by log-likelihood / robustness, dark purple (low) to "
     "yellow (high); fused pose red, ground truth black, chosen grasp magenta; instances in "
-    "their mask colours, a dark red ball over a category the truth contradicts."
+    "their mask colours, a dark red ball over a category the truth contradicts; in a "
+    "tracked sequence, each track's boxes in its own colour."
 )
 RIGHT_MARK = "\u2713"
 WRONG_MARK = "\u2717"
@@ -48,19 +49,24 @@ def render_panel(
     num_clients: int,
     sequence_lines: Sequence[str] = (),
 ) -> str:
-    """Markdown for the panel: where the page is served, then one block per pipeline stage
-    (and, for a tracked frame, ``sequence_lines``: the frame and its tracks)."""
+    """Markdown for the panel: where the page is served, then one block per pipeline stage;
+    for a tracked frame, ``sequence_lines`` (the frame and its tracks) in place of the
+    instances, pose and grasps."""
     panel = snapshot.panel
     plural = "s" if num_clients != 1 else ""
     blocks = [
         [f"Serving on **{url}** (port {port}) to {num_clients} browser{plural}."],
         [f"**Status:** {status}" + (f" · stage: {panel.stage}" if panel.stage else "")],
         _scene_lines(snapshot),
-        list(sequence_lines),
-        _instance_lines(snapshot),
-        _pose_lines(snapshot, selected),
-        _grasp_lines(snapshot),
     ]
+    if sequence_lines:
+        blocks.append(list(sequence_lines))
+    else:
+        blocks += [
+            _instance_lines(snapshot),
+            _pose_lines(snapshot, selected),
+            _grasp_lines(snapshot),
+        ]
     if panel.timings_ms:
         blocks.append(
             ["**Timings:** " + ", ".join(f"{k} {v:.0f} ms" for k, v in panel.timings_ms.items())]

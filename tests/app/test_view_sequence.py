@@ -208,6 +208,8 @@ def test_the_viewer_draws_each_tracks_pose_candidates_label_and_truth(app):
         panel = app.controls.panel.content
         assert f"**Frame** {index + 1} of {FRAMES} (slide)" in panel
         assert "#0 can · can_0" in panel
+        # A frame's poses are its tracks': no stale estimate, plan or instances beside them.
+        assert "**Pose:**" not in panel and "**Grasps:**" not in panel
     for drawn in seen.values():  # the slider moved every track's truth
         assert not np.allclose(drawn[0], drawn[-1])
     turned = np.deg2rad(TURN_DEG * (FRAMES - 1))
