@@ -194,7 +194,7 @@ class ViewerApp:
     def playing(self) -> bool:
         return self._playing.is_set()
 
-    def submit(self, label: str, call: Callable[[], Snapshot]) -> Future | None:
+    def submit(self, label: str, call: Callable[[], Snapshot | TrackedFrame]) -> Future | None:
         """Run ``call`` in the worker and draw the snapshot it returns.
 
         Returns the call's future, or None (and tells the browsers) if another call runs.
@@ -309,7 +309,7 @@ class ViewerApp:
                 # Its callback draws the frame, here as for a browser's move.
                 slider.value = (int(slider.value) + 1) % len(self._sequence.frames)
 
-    def _run(self, label: str, call: Callable[[], Snapshot]) -> None:
+    def _run(self, label: str, call: Callable[[], Snapshot | TrackedFrame]) -> None:
         start = time.perf_counter()
         self._last_error = None
         try:
