@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import statistics
 import time
 from collections.abc import Sequence
@@ -153,14 +155,18 @@ def bench_tracking(
     """Median wall time of a frame's ``track_batch`` for each count of objects, side by side
     with estimation from noise at the same budget (the tracker's candidates and steps) and
     at the default one (50 candidates, 10 steps), on the same clouds. The tracker starts
-    each timed call from the same previous estimate. Returns ``{N: {"track_ms",
-    "per_frame_ms", "default_ms", "track_fps", "restarts", "track_samples"}}`` (``restarts``:
-    the last timed call's tracks judged lost, which it timed as estimation from noise;
+    each timed call from the same previous estimate; its lost tests run but cannot fire
+    (the stand-in clouds fit no category, and a restart would time estimation from noise).
+    Returns ``{N: {"track_ms", "per_frame_ms", "default_ms", "track_fps", "restarts",
+    "track_samples"}}`` (``restarts``: the last timed call's tracks judged lost, 0 here;
     ``track_samples``: its candidates per object) plus the settings."""
     rng = np.random.default_rng(seed)
     generator = torch.Generator().manual_seed(seed)
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(num_threads)
+    # The stand-in clouds are no category's shape, so the lost tests are set never to fire
+    # (they still run, and are timed): what is timed is a frame of tracks that hold.
+    config = dataclasses.replace(config, min_inlier_share=0.0, max_likelihood_drop=math.inf)
     out: dict = {"start": config.start, "steps": config.steps, "candidates": config.num_candidates}
     try:
         for count in objects:
