@@ -147,7 +147,8 @@ def warm_start(
 
     Each candidate picks one of the J previous poses at random and takes the path point a
     fresh prior draw would reach at ``start`` on its way there: ``R_s = R0 Exp(s Log(R0^T
-    R_j))``, ``t_s = (1 - s) t0 + s t_j``. That is the training path's marginal with the
+    R_j))`` (drawn as ``R_j Exp((1 - s) w)`` with w Haar in exponential coordinates, the
+    same law), ``t_s = (1 - s) t0 + s t_j``. That is the training path's marginal with the
     previous pose as the data point, so the flow from ``start`` to 1 only has to correct for
     how the object moved (a tracker's warm start, GenPose's re-noising at a partial time).
 
@@ -156,14 +157,24 @@ def warm_start(
     """
     B, J = t_prev.shape[:2]
     shape = (B, num_candidates)
-    R0, t0 = sample_prior(shape, sigma=sigma, generator=generator, dtype=t_prev.dtype)
+    dtype = t_prev.dtype
+    # Along the geodesic, R_j^T R_s = Exp((1 - s) Log(R_j^T R0)), and R_j^T R0 is Haar
+    # when R0 is: its rotation vector is drawn directly, from a uniform unit quaternion
+    # (angle 2 atan2(|v|, |w|), axis v / |v|), with no matrix logarithm. The draws are
+    # made in sample_prior's order (quaternion, then translation).
+    q = torch.randn((*shape, 4), generator=generator, dtype=dtype)
+    t0 = sigma * torch.randn((*shape, 3), generator=generator, dtype=dtype)
     pick = torch.randint(0, J, shape, generator=generator)
+    v = q[..., 1:] * torch.where(q[..., :1] < 0, -1.0, 1.0)
+    norm = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
+    angle = 2.0 * torch.atan2(norm, q[..., :1].abs())
+    omega = angle * v / norm.clamp_min(1e-12)
     R_j = torch.gather(R_prev, 1, pick[..., None, None].expand(*shape, 3, 3))
     t_j = torch.gather(t_prev, 1, pick[..., None].expand(*shape, 3))
-    s = torch.full(shape, start, dtype=t_prev.dtype)
-    path = sample_path(R0, t0, R_j, t_j, s)
-    log_q = warm_start_log_density(path.R_s, path.t_s, R_prev, t_prev, start=start, sigma=sigma)
-    return path.R_s, path.t_s, log_q
+    R_s = R_j @ Exp((1.0 - start) * omega)
+    t_s = (1.0 - start) * t0 + start * t_j
+    log_q = warm_start_log_density(R_s, t_s, R_prev, t_prev, start=start, sigma=sigma)
+    return R_s, t_s, log_q
 
 
 def _angle(Q: torch.Tensor) -> torch.Tensor:

@@ -266,3 +266,35 @@ def test_a_90_degree_jump_is_lost_and_recovered(shipped, synthetic_objects):
     assert track.reinitialised and track.lost_reason == "points_outside"
     rot, trans = _error(track.estimate, T_turned)
     assert rot < 5.0 and trans < 1.5, (rot, trans)
+
+
+def test_warm_start_draws_follow_the_training_paths_law():
+    # The warm start draws R_j Exp((1 - s) w), w Haar in exponential coordinates; the path
+    # construction R0 Exp(s Log(R0^T R_j)) from a Haar R0 has the same law: their angles to
+    # the anchor agree in distribution (quantiles), and so do their axes' spread.
+    from perception.methods.flow import sample_path
+
+    g = torch.Generator().manual_seed(3)
+    R_prev = random_rotation((1, 1), generator=g, dtype=torch.float64)
+    t_prev = torch.zeros((1, 1, 3), dtype=torch.float64)
+    n, start = 40_000, 0.6
+    R_s, _, _ = warm_start(R_prev, t_prev, num_candidates=n, start=start, sigma=1.0, generator=g)
+    R0 = random_rotation((1, n), generator=g, dtype=torch.float64)
+    path = sample_path(
+        R0,
+        torch.zeros((1, n, 3), dtype=torch.float64),
+        R_prev.expand(1, n, 3, 3),
+        t_prev.expand(1, n, 3),
+        torch.full((1, n), start, dtype=torch.float64),
+    )
+    a = geodesic_distance(R_prev, R_s).flatten().numpy()
+    b = geodesic_distance(R_prev, path.R_s).flatten().numpy()
+    quantiles = np.linspace(0.05, 0.95, 10)
+    np.testing.assert_allclose(np.quantile(a, quantiles), np.quantile(b, quantiles), atol=0.02)
+    # Directions of the offsets from the anchor: uniform either way (mean near zero).
+    from perception.so3 import Log
+
+    for R in (R_s, path.R_s):
+        axes = Log(R_prev.transpose(-1, -2) @ R).flatten(0, 1)
+        axes = axes / torch.linalg.vector_norm(axes, dim=-1, keepdim=True)
+        assert float(torch.linalg.vector_norm(axes.mean(0))) < 0.02
