@@ -48,6 +48,8 @@ from flowgrasp.options import PipelineOptions, TrackOptions, check_output_file, 
 __all__ = ["COLUMNS", "EvalTrackConfig", "run", "summarise"]
 
 COLUMNS = ("per_frame", "per_frame_full", "track", "icp_track")
+BOUNDS = {"5deg2cm": (5.0, 2.0), "10deg5cm": (10.0, 5.0)}
+"""Each metric's bounds: rotation (deg) and translation (cm) an object-frame must be within."""
 BASELINES = ("per_frame", "per_frame_full")
 """The columns the trackers are compared with, paired."""
 TRACK_SETTINGS_VERSION = 1
@@ -250,8 +252,10 @@ def _rates(objects: list[dict]) -> dict:
     trans = np.array([o["trans_cm"] for o in objects])
     return {
         "count": len(objects),
-        "5deg2cm": float(np.mean((rot <= 5) & (trans <= 2))) if len(objects) else None,
-        "10deg5cm": float(np.mean((rot <= 10) & (trans <= 5))) if len(objects) else None,
+        **{
+            name: float(np.mean((rot <= r) & (trans <= t))) if len(objects) else None
+            for name, (r, t) in BOUNDS.items()
+        },
         "mean_rot_deg": float(rot.mean()) if len(objects) else None,
         "mean_trans_cm": float(trans.mean()) if len(objects) else None,
     }
@@ -293,7 +297,7 @@ def summarise(records: list[dict], *, skip_first: bool = True) -> dict:
 
 def _hits(record: dict, metric: str) -> tuple[int, int]:
     """(objects within the metric's bounds, objects scored) of one sequence, frame 0 out."""
-    rot_max, trans_max = {"5deg2cm": (5, 2), "10deg5cm": (10, 5)}[metric]
+    rot_max, trans_max = BOUNDS[metric]
     objects = [o for fr in record["frames"] if fr["frame"] > 0 for o in fr["objects"]]
     hits = sum(o["rot_deg"] <= rot_max and o["trans_cm"] <= trans_max for o in objects)
     return int(hits), len(objects)
@@ -305,7 +309,7 @@ def paired(records: list[dict], baseline: list[dict]) -> dict:
     if [r["seed"] for r in records] != [r["seed"] for r in baseline] or not records:
         return {}
     out = {}
-    for metric in ("5deg2cm", "10deg5cm"):
+    for metric in BOUNDS:
         a = [_hits(r, metric) for r in records]
         b = [_hits(r, metric) for r in baseline]
         out[metric] = paired_rate_difference(
@@ -333,7 +337,7 @@ def _table(reports: dict[str, dict]) -> str:
     row("mean rotation error (deg)", lambda r: num(r["mean"]["mean_rot_deg"]))
     row("mean translation error (cm)", lambda r: num(r["mean"]["mean_trans_cm"]))
     for base in BASELINES:
-        for metric in ("5deg2cm", "10deg5cm"):
+        for metric in BOUNDS:
 
             def vs(r, metric=metric, base=base):
                 d = r.get(f"vs_{base}", {}).get(metric)

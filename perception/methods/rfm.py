@@ -84,21 +84,7 @@ class RiemannianFlowMatching:
         context = model.field.context(cond)[:, None]  # (B, 1, H), shared by the candidates
         R0, t0 = sample_prior((B, num_candidates), sigma=model.cfg.prior_sigma, generator=generator)
         R0, t0 = R0.to(cond.device), t0.to(cond.device)
-        field = ConditionedField(model.field, context)
-        if config.likelihood == "none":
-            solution = solve(field, R0, t0, steps=config.steps, method=config.solver)
-            return Candidates(R=solution.R, t=solution.t, log_likelihood=None)
-        solution, log_p = solve_with_log_likelihood(
-            field,
-            R0,
-            t0,
-            sigma=model.cfg.prior_sigma,
-            steps=config.steps,
-            method=config.solver,
-            divergence=config.likelihood,
-            generator=generator,
-        )
-        return Candidates(R=solution.R, t=solution.t, log_likelihood=log_p)
+        return _integrate(model, context, R0, t0, config, generator)
 
     def sample_near(
         self,
@@ -130,23 +116,42 @@ class RiemannianFlowMatching:
         )
         # Drawn on the CPU (its generator), integrated where the networks are.
         R_s, t_s, log_q = (x.to(cond.device) for x in (R_s, t_s, log_q))
-        field = ConditionedField(model.field, context)
-        if config.likelihood == "none":
-            solution = solve(field, R_s, t_s, steps=config.steps, method=config.solver, start=start)
-            return Candidates(R=solution.R, t=solution.t, log_likelihood=None)
-        solution, log_p = solve_with_log_likelihood(
-            field,
-            R_s,
-            t_s,
-            sigma=model.cfg.prior_sigma,
-            steps=config.steps,
-            method=config.solver,
-            divergence=config.likelihood,
-            generator=generator,
-            start=start,
-            log_density0=log_q,
+        return _integrate(
+            model, context, R_s, t_s, config, generator, start=start, log_density0=log_q
         )
-        return Candidates(R=solution.R, t=solution.t, log_likelihood=log_p)
+
+
+def _integrate(
+    model: RFMPoseModel,
+    context: torch.Tensor,
+    R: torch.Tensor,
+    t: torch.Tensor,
+    config: SamplerConfig,
+    generator: torch.Generator | None,
+    *,
+    start: float = 0.0,
+    log_density0: torch.Tensor | None = None,
+) -> Candidates:
+    """The flow from states (R, t) at time ``start`` to 1, with the end points' log
+    densities unless ``config.likelihood`` is 'none' (from the prior's at s = 0, or from
+    ``log_density0`` for a warm start)."""
+    field = ConditionedField(model.field, context)
+    if config.likelihood == "none":
+        solution = solve(field, R, t, steps=config.steps, method=config.solver, start=start)
+        return Candidates(R=solution.R, t=solution.t, log_likelihood=None)
+    solution, log_p = solve_with_log_likelihood(
+        field,
+        R,
+        t,
+        sigma=model.cfg.prior_sigma,
+        steps=config.steps,
+        method=config.solver,
+        divergence=config.likelihood,
+        generator=generator,
+        start=start,
+        log_density0=log_density0,
+    )
+    return Candidates(R=solution.R, t=solution.t, log_likelihood=log_p)
 
 
 class ConditionedField:
