@@ -109,18 +109,24 @@ def place_target(
 
 
 class _Last:
-    """Keeps what the pick's last plan was made from (the pipeline's observer hooks)."""
+    """Keeps what the pick's last plan was made from (the pipeline's observer hooks): the
+    frame, the target, the grasp and the 'world' estimate the grasp was planned with, taken
+    when it was planned (the oracle planner's truth is the object's pose then, not once it
+    is lifted in the hand)."""
 
-    def __init__(self) -> None:
+    def __init__(self, pipeline: Pipeline) -> None:
+        self.pipeline = pipeline
         self.frame: Perceived | None = None
         self.target: int | None = None
         self.plan = None
+        self.estimate_world = None
 
     def perceived(self, scene, perceived) -> None:
         self.frame = perceived
 
     def planned(self, scene, perceived, target, plan) -> None:
         self.frame, self.target, self.plan = perceived, target, plan
+        self.estimate_world = self.pipeline.world_estimate(scene, perceived, target)
 
     def finished(self, scene, record) -> None:
         pass
@@ -136,7 +142,7 @@ def place_after_pick(pipeline: Pipeline, scene, last: _Last, target_of, rng):
 
     perceived, target_id, grasp = last.frame, last.target, last.plan
     obj = perceived.object(target_id)
-    estimate_world = pipeline.world_estimate(scene, perceived, target_id)  # the grasp's own
+    estimate_world = last.estimate_world  # the grasp's own, as it was planned
     target = target_of(estimate_world.category, estimate_world.T_world_obj[:2, 3])
     plane = perceived.found.plane_world
     if plane is None:
@@ -179,7 +185,7 @@ def pick_and_place(pipeline: Pipeline, seed: int, *, category: str | None, targe
 
     scene = pipeline.new_scene(seed, kind="single", num_objects=1, category=category)
     truly = scene.objects[0].category if scene.objects else ""
-    last = _Last()
+    last = _Last(pipeline)
     rng = np.random.default_rng([seed, 13, 0])
     record: Attempt = pipeline.attempt(
         scene, seed=seed, index=0, rng=rng, observer=last, keep_held=True

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from geometry.rigid import invert, make_T, rot_z
+from grasping.gripper import FINGER_THICKNESS, MAX_OPENING
 from grasping.kinematics import PandaKinematics
 from grasping.plan_types import GraspPlan, PlanFailure, PlanFailureReason
 from perception.estimator import PoseEstimate
@@ -107,8 +108,8 @@ class PlacePlan:
     the object held ``clearance`` above its rest; below, the hand is meant to come near
     the table and the guarded descent stops at contact."""
     release_opening: float
-    """Finger opening of the release: the grasp's approach opening (a rim pinch's inner
-    finger, opened fully, would wedge against the far wall)."""
+    """Finger opening of the release (``release_opening``): as wide as the held object
+    lets the fingers go, never narrower than the grasp's approach opening."""
     confidence: float
     """Weighted share of the estimate's samples under which the object lands within the
     target's tolerance."""
@@ -120,16 +121,26 @@ def target_poses(
 ) -> np.ndarray:
     """(K, 4, 4) object poses that satisfy ``target`` equally, centre ``height`` above the
     world origin's plane: the asked yaw and those the symmetry makes equivalent while the
-    object stays upright, or ``cfg.yaws`` yaws around the circle when any yaw will do."""
+    object stays upright, or ``cfg.yaws`` yaws around the circle when any yaw will do (and
+    each of them upside down, for an object its symmetry lets be turned over: a can)."""
     if target.yaw is None or symmetry.kind == "axis":
         yaws = np.arange(cfg.yaws) * (2 * np.pi / cfg.yaws) + (target.yaw or 0.0)
         rotations = rot_z(yaws)
+        if symmetry.kind == "axis" and symmetry.flip:  # upside down is as upright (a can)
+            rotations = np.concatenate([rotations, rotations @ _half_turn(symmetry.flip_axis)])
     else:
         base = rot_z(float(target.yaw))
         group = symmetry.rotation_matrices() if symmetry.kind == "discrete" else np.eye(3)[None]
         rotations = np.stack([base @ g for g in group])
     T = np.stack([make_T(R, np.array([*target.xy, height])) for R in rotations])
     return T
+
+
+def _half_turn(axis) -> np.ndarray:
+    """(3, 3) the rotation by pi about the unit ``axis``."""
+    u = np.asarray(axis, dtype=float)
+    u = u / np.linalg.norm(u)
+    return 2.0 * np.outer(u, u) - np.eye(3)
 
 
 def landing_errors(
@@ -169,6 +180,33 @@ def _confidence(
         weights = np.exp(logw - logw.max())
         weights /= weights.sum()
     return float(weights[ok].sum())
+
+
+RELEASE_KEEP_OFF = 0.005
+"""How far a releasing finger's back stays off the far wall of an object held by its rim,
+metres."""
+CLOSE_RELEASE_KINDS = ("handle",)
+"""Grasp kinds released at their approach opening only: the fingers around a mug's handle
+opened wide would meet its body."""
+
+
+def release_opening(grasp: GraspPlan, size: np.ndarray) -> float:
+    """How wide the fingers open to let go of an object held by ``grasp`` whose estimated
+    extents are ``size``: fully, except where the object itself bounds the fingers. A rim
+    pinch's inner finger moves towards the far wall, whose inside lies about the smaller
+    horizontal extent from the hand's centre: the finger's back (``FINGER_THICKNESS``) must
+    stop ``RELEASE_KEEP_OFF`` short of it. A handle grasp opens as it approached. Never less
+    than the approach opening: at that width the fingers went round the object, and a
+    narrower release can leave both fingers pressing it (a rim pinch whose object turned in
+    the hand on landing; the retreat then lifts it)."""
+    opening = float(grasp.opening)
+    if grasp.name in CLOSE_RELEASE_KINDS:
+        return opening
+    widest = MAX_OPENING
+    if grasp.name == "rim":
+        inside = float(min(size[0], size[1]))
+        widest = 2.0 * (inside - FINGER_THICKNESS - RELEASE_KEEP_OFF)
+    return float(np.clip(widest, opening, MAX_OPENING))
 
 
 def plan_place(
@@ -229,7 +267,7 @@ def plan_place(
             q_retreat=ik.q_lift[k],
             checked_share=cfg.preplace_height
             / (cfg.preplace_height + cfg.clearance + cfg.descent_past),
-            release_opening=float(grasp.opening),
+            release_opening=release_opening(grasp, estimate_world.size),
             confidence=_confidence(estimate_world, goals[k], target),
             timing_ms=timing,
         )

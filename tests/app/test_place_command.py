@@ -45,3 +45,20 @@ def test_the_default_target_moves_the_object_and_fixes_the_yaw_that_matters():
 def test_a_target_that_is_no_target_is_one_clear_error(options, message):
     with pytest.raises(ValueError, match=message):
         PlaceTaskConfig(**options)
+
+
+@pytest.mark.parametrize(
+    ("seed", "category", "planner"),
+    [
+        (101, "bowl", "oracle"),  # placed from the pose it was planned with, not the lifted one
+        (123, "cup", "robust"),  # a rim pinch let go of as wide as the cup allows
+    ],
+)
+def test_a_place_lets_go_of_the_object_where_it_was_meant_to_land(
+    seed, category, planner, tmp_path
+):
+    out = tmp_path / "place.json"
+    assert run(PlaceTaskConfig(seed=seed, category=category, planner=planner, json=out)) == 0
+    place = json.loads(out.read_text())["place"]
+    assert place["outcome"] == "PLACED", place
+    assert place["distance_m"] <= 0.02 and place["angle_deg"] <= 10.0

@@ -3,7 +3,9 @@ stops when the table takes the weight, and a judge that rejects what is not plac
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pybullet as p
@@ -15,8 +17,18 @@ from envs.place import choose_place, execute_place, judge_place
 from envs.scene import TABLE_TOP_Z
 from envs.transforms import pos_quat_xyzw_from_T
 from geometry.rigid import invert, make_T, rot_x, rot_z
+from grasping.gripper import FINGER_THICKNESS, MAX_OPENING
 from grasping.kinematics import PandaKinematics
-from grasping.place import PlacePlan, PlaceTarget, landing_errors, plan_place
+from grasping.place import (
+    RELEASE_KEEP_OFF,
+    PlaceConfig,
+    PlacePlan,
+    PlaceTarget,
+    landing_errors,
+    plan_place,
+    release_opening,
+    target_poses,
+)
 from grasping.planners import oracle_estimate
 from perception.symmetry import Symmetry
 
@@ -50,11 +62,19 @@ def _pick(category, seed, cache_dir, kinematics):
     return scene, obj, estimate, plan, rng
 
 
-@pytest.mark.parametrize(("category", "seed", "yaw"), [("can", 3, None), ("mug", 4, 1.57)])
+@pytest.mark.parametrize(
+    ("category", "seed", "yaw", "flipped"),
+    [("can", 3, None, False), ("mug", 4, 1.57, False), ("can", 3, None, True)],
+)
 def test_a_held_object_is_set_down_where_the_target_asks(
-    category, seed, yaw, cache_dir, kinematics
+    category, seed, yaw, flipped, cache_dir, kinematics
 ):
     scene, obj, estimate, grasp, rng = _pick(category, seed, cache_dir, kinematics)
+    if flipped:  # a can estimated upside down (the same can): set down upside down
+        T = estimate.T_world_obj @ make_T(rot_x(math.pi), np.zeros(3))
+        estimate = dataclasses.replace(
+            estimate, T_frame_obj=T, samples_T_frame_obj=T[None], log_likelihoods=np.zeros(1)
+        )
     x, y = scene.T_world_obj(obj.body_id)[:2, 3]
     target = PlaceTarget(xy=(x - 0.05, y + (0.15 if y < 0 else -0.15)), yaw=yaw)
     plans = plan_place(
@@ -155,3 +175,29 @@ def test_a_way_down_through_the_table_is_refused_before_anything_moves(cache_dir
     )
     assert plan is None and "is blocked" in blocked, blocked
     np.testing.assert_array_equal(scene.panda.joint_positions(), before)
+
+
+def test_an_object_that_may_be_turned_over_is_as_well_placed_upside_down():
+    target = PlaceTarget(xy=(0.5, 0.0))
+    can = target_poses(target, Symmetry.continuous(flip=True), 0.05, PlaceConfig())
+    cup = target_poses(target, Symmetry.continuous(flip=False), 0.05, PlaceConfig())
+    assert len(can) == 2 * len(cup) == 2 * PlaceConfig().yaws
+    assert np.all(cup[:, 2, 2] > 0.999)  # upright only
+    assert np.sum(can[:, 2, 2] < -0.999) == len(cup)  # as many upside down
+
+
+def _grasp(kind, opening):
+    return SimpleNamespace(name=kind, opening=opening)
+
+
+def test_the_release_opens_as_wide_as_the_held_object_lets_the_fingers_go():
+    cup = np.array([0.06, 0.06, 0.1])
+    # A rim pinch: the inner finger's back stays off the far wall (6 cm inside).
+    rim = release_opening(_grasp("rim", 0.03), cup)
+    assert rim == pytest.approx(2 * (0.06 - FINGER_THICKNESS - RELEASE_KEEP_OFF))
+    assert 0.03 < rim < MAX_OPENING
+    # A narrow cup bounds it below the approach opening: the approach's stands.
+    assert release_opening(_grasp("rim", 0.03), np.array([0.04, 0.04, 0.1])) == 0.03
+    assert release_opening(_grasp("rim", 0.03), np.array([0.1, 0.1, 0.1])) == MAX_OPENING
+    assert release_opening(_grasp("side", 0.07), cup) == MAX_OPENING
+    assert release_opening(_grasp("handle", 0.025), cup) == 0.025
