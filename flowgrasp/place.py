@@ -15,6 +15,7 @@ for the others. Exits 0 whenever it ran (the outcome is reported, not an exit co
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import dataclass
@@ -54,6 +55,9 @@ class PlaceTaskConfig(PipelineOptions):
     seed for mugs and boxes, any yaw for the others)."""
     any_yaw: bool = False
     """Leave the yaw free whatever the category (upright at the position is enough)."""
+    in_hand_look: bool = False
+    """Look at the held object once lifted and plan the place from that estimate of it in
+    the hand (``look_in_hand``); off: from the estimate the grasp was planned with."""
     json: Path | None = None
     """Also write the pick and the place as JSON to this file."""
 
@@ -132,10 +136,51 @@ class _Last:
         pass
 
 
-def place_after_pick(pipeline: Pipeline, scene, last: _Last, target_of, rng):
+IN_HAND_GATE = 0.10
+"""The look after the lift takes the instance whose estimated centre lies nearest where the
+first estimate puts the held object now, if within this many metres."""
+
+
+def look_in_hand(pipeline: Pipeline, scene, last: _Last, camera_pose, rng):
+    """A look at the held object once lifted, for its pose in the hand: a fresh frame from
+    ``camera_pose``; the instance of the first estimate's category whose estimated centre
+    lies nearest (within ``IN_HAND_GATE``) where the first estimate and the hand's pose now
+    (forward kinematics of the joints) put it. Returns (its 'world' estimate, the grasp
+    re-expressed at the hand's pose now, a note for the record), or (None, None, the note)
+    when no such instance is seen; the first estimate then stands. The object may have
+    turned in the hand since the grasp closed (a mug pinched by its rim swings on the
+    pinch), which the first estimate cannot know."""
+    from geometry.rigid import invert
+    from perception.evaluation.metrics import rotation_error
+
+    first, grasp = last.estimate_world, last.plan
+    T_hand = pipeline.planner.kinematics.fk(scene.panda.joint_positions())
+    expected = T_hand @ invert(grasp.T_world_grasp) @ first.T_world_obj
+    perceived = pipeline.perceive(scene, camera_pose, rng)
+    best, best_distance = None, IN_HAND_GATE
+    for obj in perceived.objects:
+        if obj.estimate is None or obj.estimate.category != first.category:
+            continue
+        seen = pipeline.world_estimate(scene, perceived, obj.id)
+        if seen is None:
+            continue
+        distance = float(np.linalg.norm(seen.T_world_obj[:3, 3] - expected[:3, 3]))
+        if distance < best_distance:
+            best, best_distance = seen, distance
+    if best is None:
+        note = {"taken": True, "used": False, "why": f"no {first.category} seen in the hand"}
+        return None, None, note
+    angle = math.degrees(rotation_error(expected[:3, :3], best.T_world_obj[:3, :3], first.symmetry))
+    note = {"taken": True, "used": True, "moved_cm": 100.0 * best_distance, "turned_deg": angle}
+    return best, dataclasses.replace(grasp, T_world_grasp=T_hand), note
+
+
+def place_after_pick(pipeline: Pipeline, scene, last: _Last, target_of, rng, *, camera_pose=None):
     """Plan and run the place of the object the pick holds, to ``target_of(category,
-    xy_start)`` (a ``PlaceTarget``); returns (target, the plan, the execution's result), or
-    (target, why there is no plan: a ``PlanFailure`` or the path check's reason, None)."""
+    xy_start)`` (a ``PlaceTarget``; from the estimate the grasp was planned with), after a
+    look in the hand from ``camera_pose`` (``look_in_hand``; None: no look). Returns
+    (target, the plan, the execution's result, the look's note), or (target, why there is
+    no plan: a ``PlanFailure`` or the path check's reason, None, the look's note)."""
     from envs.place import choose_place, execute_place
     from grasping.place import plan_place
     from grasping.plan_types import PlanFailure
@@ -144,6 +189,11 @@ def place_after_pick(pipeline: Pipeline, scene, last: _Last, target_of, rng):
     obj = perceived.object(target_id)
     estimate_world = last.estimate_world  # the grasp's own, as it was planned
     target = target_of(estimate_world.category, estimate_world.T_world_obj[:2, 3])
+    look = {"taken": False}
+    if camera_pose is not None:
+        seen, regrasp, look = look_in_hand(pipeline, scene, last, camera_pose, rng)
+        if seen is not None:
+            estimate_world, grasp = seen, regrasp
     plane = perceived.found.plane_world
     if plane is None:
         table_z = float(estimate_world.T_world_obj[2, 3] - 0.5 * estimate_world.size[2])
@@ -160,7 +210,7 @@ def place_after_pick(pipeline: Pipeline, scene, last: _Last, target_of, rng):
         table_z=table_z,
     )
     if isinstance(plans, PlanFailure):
-        return target, plans, None
+        return target, plans, None, look
     plane_world = None if plane is None else (plane[:3], float(plane[3]))
     execution = pipeline.config.execution_config()
     plan, blocked = choose_place(
@@ -171,16 +221,27 @@ def place_after_pick(pipeline: Pipeline, scene, last: _Last, target_of, rng):
         execution=execution,
     )
     if plan is None:
-        return target, blocked, None
-    return target, plan, execute_place(scene, plan, held_body=obj.body_id, execution=execution)
+        return target, blocked, None, look
+    result = execute_place(scene, plan, held_body=obj.body_id, execution=execution)
+    return target, plan, result, look
 
 
-def pick_and_place(pipeline: Pipeline, seed: int, *, category: str | None, target_of) -> dict:
+def pick_and_place(
+    pipeline: Pipeline,
+    seed: int,
+    *,
+    category: str | None,
+    target_of,
+    in_hand_look: bool = False,
+) -> dict:
     """One episode: a single object of ``category`` (None: drawn from the seed) picked and
-    set down at ``target_of(category, xy_start)``. Returns {"seed", "category" (the
-    truth's), "pick" (the ``Attempt`` as a dict), "place": {"target", "outcome" (PLACED,
-    MISPLACED, COLLISION, NO_PLACE_PLAN, or NOT_PICKED), "reason", and, once set down,
-    "verdict", "distance_m", "angle_deg", "confidence", "contact"}}."""
+    set down at ``target_of(category, xy_start)``, after a look at it in the hand from the
+    pick's camera (``look_in_hand``) if ``in_hand_look``. Returns {"seed",
+    "category" (the truth's), "pick" (the ``Attempt`` as a dict), "place": {"target",
+    "outcome" (PLACED, MISPLACED, COLLISION, NO_PLACE_PLAN, or NOT_PICKED), "reason",
+    "in_hand_look" (taken, used, and how far the held object moved and turned from where
+    the first estimate put it), and, once set down, "verdict", "distance_m", "angle_deg",
+    "confidence", "contact"}}."""
     from envs.place import judge_place
 
     scene = pipeline.new_scene(seed, kind="single", num_objects=1, category=category)
@@ -194,11 +255,19 @@ def pick_and_place(pipeline: Pipeline, seed: int, *, category: str | None, targe
     if not record.success or last.plan is None:
         out["place"] = {"outcome": "NOT_PICKED", "reason": f"the pick: {record.outcome}"}
         return out
-    target, plan, result = place_after_pick(pipeline, scene, last, target_of, rng)
+    camera = pipeline.camera_pose(seed, 0, record.looks - 1) if in_hand_look else None
+    target, plan, result, look = place_after_pick(
+        pipeline, scene, last, target_of, rng, camera_pose=camera
+    )
     where = {"xy": list(target.xy), "yaw": target.yaw}
     if result is None:
         why = plan if isinstance(plan, str) else plan.detail
-        out["place"] = {"target": where, "outcome": "NO_PLACE_PLAN", "reason": why}
+        out["place"] = {
+            "target": where,
+            "outcome": "NO_PLACE_PLAN",
+            "reason": why,
+            "in_hand_look": look,
+        }
         return out
     body = last.frame.object(last.target).body_id
     verdict = judge_place(scene, body, target, scene.object(body).symmetry)
@@ -208,6 +277,7 @@ def pick_and_place(pipeline: Pipeline, seed: int, *, category: str | None, targe
         "target": where,
         "outcome": outcome,
         "reason": result.reason,
+        "in_hand_look": look,
         "verdict": verdict.reason,
         "distance_m": verdict.distance_m,
         "angle_deg": verdict.angle_deg,
@@ -238,7 +308,13 @@ def run(cfg: PlaceTaskConfig) -> int:
             any_yaw=cfg.any_yaw,
         )
 
-    out = pick_and_place(pipeline, cfg.seed, category=cfg.category, target_of=target_of)
+    out = pick_and_place(
+        pipeline,
+        cfg.seed,
+        category=cfg.category,
+        target_of=target_of,
+        in_hand_look=cfg.in_hand_look,
+    )
     print(format_attempt(Attempt(**out["pick"])), flush=True)
     place = out["place"]
     if place["outcome"] == "NOT_PICKED":

@@ -28,7 +28,7 @@ from flowgrasp.pipeline import Pipeline, PipelineConfig
 
 __all__ = ["EvalPlaceConfig", "run", "summarise"]
 
-PLACE_SETTINGS_VERSION = 1
+PLACE_SETTINGS_VERSION = 2
 """Bumped when the place planner's or executor's defaults change (records made before are
 then refused)."""
 
@@ -49,6 +49,9 @@ class EvalPlaceConfig(PipelineOptions):
     explicit oracle)."""
     any_yaw: bool = False
     """Only upright at the position counts, whatever the category."""
+    in_hand_look: bool = False
+    """Look at each held object once lifted and plan its place from that estimate
+    (``flowgrasp.place.look_in_hand``)."""
     json: Path | None = None
     """Summary file; default runs/eval_place/place.json (records and table beside it)."""
     overwrite: bool = False
@@ -88,6 +91,7 @@ def column_fingerprint(cfg: EvalPlaceConfig, planner: str, checkpoint_sha256: st
         "seed": cfg.seed,
         "categories": list(_categories(cfg)),
         "any_yaw": cfg.any_yaw,
+        **({"in_hand_look": True} if cfg.in_hand_look else {}),
         "place_settings": PLACE_SETTINGS_VERSION,
         **pipeline_fingerprint(PipelineConfig.of(cfg, planner=planner), checkpoint_sha256),
     }
@@ -198,6 +202,7 @@ def run(cfg: EvalPlaceConfig) -> int:
                         target_of=lambda cat, xy, seed=seed: place_target(
                             seed, cat, xy, any_yaw=cfg.any_yaw
                         ),
+                        in_hand_look=cfg.in_hand_look,
                     )
                     record = fingerprint.stamp({"column": c, "episode": k, **result}, prints[c])
                     records.append(record)

@@ -62,3 +62,14 @@ def test_a_place_lets_go_of_the_object_where_it_was_meant_to_land(
     place = json.loads(out.read_text())["place"]
     assert place["outcome"] == "PLACED", place
     assert place["distance_m"] <= 0.02 and place["angle_deg"] <= 10.0
+
+
+def test_a_look_in_the_hand_finds_the_held_object_and_says_how_far_it_moved(tmp_path):
+    out = tmp_path / "place.json"
+    assert run(PlaceTaskConfig(seed=106, category="mug", in_hand_look=True, json=out)) == 0
+    look = json.loads(out.read_text())["place"]["in_hand_look"]
+    assert look["taken"] and look["used"], look
+    assert 0.0 <= look["moved_cm"] < 5.0 and 0.0 <= look["turned_deg"] < 30.0, look
+    plain = tmp_path / "plain.json"
+    assert run(PlaceTaskConfig(seed=106, category="mug", json=plain)) == 0
+    assert json.loads(plain.read_text())["place"]["in_hand_look"] == {"taken": False}
