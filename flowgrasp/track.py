@@ -3,7 +3,10 @@
 No simulator: the sequence is read by ``perception.frames.capture_sequence`` (its layout and
 checks are there; every frame is read and checked before the model loads). Each frame is
 segmented and classified as `flowgrasp estimate` does a capture's (``perception.frame.
-find_instances``; the sequence's masks are not read), and its known objects are tracked
+find_instances``; the sequence's masks are not read), or with ``--use-mask`` its instances
+are each frame's own ``NNNNNN_mask.png`` (and its categories, where its
+``NNNNNN_categories.json`` names them; every frame must have a mask), and its known objects
+are tracked
 (``perception.multi_track.MultiTracker.learned``): an instance continues the track of its
 category nearest it (in the world frame when meta.json gives the camera's poses, else in
 the camera's), warm-started from that track's last estimate; any other starts a track, and
@@ -58,6 +61,10 @@ class TrackCaptureConfig(FrameOptions, TrackOptions, DeviceOptions):
     """Write the result here (default: print it)."""
     overlay: Path | None = None
     """Draw each frame's tracks into this folder (NNNNNN.png, and strip.png)."""
+    use_mask: bool = False
+    """Take each frame's instances (and the categories its categories.json names) from its
+    own NNNNNN_mask.png instead of segmenting it (an explicit choice, as `flowgrasp estimate
+    --use-mask`; every frame needs a mask, and the output says which was used)."""
     seed: int = 0
     """Seeds the classification's subsampling and the tracker's draws."""
 
@@ -87,7 +94,11 @@ def track_sequence(cfg: TrackCaptureConfig):
 
     device = resolve_device(cfg.device)
     sequence = read_capture_sequence(cfg.capture_seq)
+    if cfg.use_mask:
+        _check_masks(sequence)
     estimator = PoseEstimator.from_checkpoint(cfg.checkpoint, device=device)
+    if cfg.use_mask:
+        _check_categories(sequence, estimator)
     config = replace(cfg.track_config(), reinit_candidates=cfg.num_candidates)
     tracker = MultiTracker.learned(estimator, config, gate=cfg.gate)
     generator = torch.Generator().manual_seed(cfg.seed)
@@ -99,6 +110,41 @@ def track_sequence(cfg: TrackCaptureConfig):
     return sequence, records, labels, tracker
 
 
+def _check_masks(sequence) -> None:
+    """Refuse ``--use-mask`` on a sequence with a frame that has no mask (a CaptureError
+    naming the first such frame)."""
+    from perception.frames.capture_sequence import CaptureError, frame_prefix
+
+    missing = [n for n, f in zip(sequence.numbers, sequence, strict=True) if f.mask is None]
+    if not missing:
+        return
+    first = f"{frame_prefix(missing[0])}mask.png"
+    which = (
+        "no frame has a mask"
+        if len(missing) == len(sequence)
+        else f"{len(missing)} of {len(sequence)} frames have no mask"
+    )
+    raise CaptureError(
+        f"{sequence.source}: --use-mask, but {which} (first: {first}); give every frame its "
+        "mask, or leave out --use-mask to segment the frames"
+    )
+
+
+def _check_categories(sequence, estimator) -> None:
+    """Refuse a frame's categories.json that names a category the model does not know."""
+    from perception.category.head import UNKNOWN
+
+    for frame in sequence:
+        for i, name in (frame.categories or {}).items():
+            if name not in (*estimator.categories, UNKNOWN):
+                where = frame.files.get("categories", frame.source)
+                raise ValueError(
+                    f"{where}: instance {i} is {name!r}, a category this model does not know "
+                    f"(it knows {', '.join(estimator.categories)}); leave it out to have the "
+                    "category head classify it"
+                )
+
+
 def _track_frame(cfg, estimator, tracker, number: int, frame, generator):
     """(one frame's record (see the module docstring), its pixels' track id + 1)."""
     from perception.frame import FrameObject, estimable, find_instances, no_pose_reason
@@ -107,7 +153,7 @@ def _track_frame(cfg, estimator, tracker, number: int, frame, generator):
     start = time.perf_counter()
     _, found, timing = find_instances(
         estimator,
-        replace(frame, mask=None, categories=None),
+        frame if cfg.use_mask else replace(frame, mask=None, categories=None),
         config=SegmentationConfig(grouping=cfg.segmenter),
         generator=generator,
     )
@@ -180,15 +226,27 @@ def summary(records: list[dict], tracker) -> dict:
 
 def result_json(cfg: TrackCaptureConfig, sequence, records: list[dict], tracker) -> dict:
     """The output schema (see the module docstring)."""
+    named = sum(len(f.categories or {}) for f in sequence) if cfg.use_mask else 0
+    if not named:
+        categories = "predicted"
+    elif all(f.categories and len(f.categories) == _instances(f) for f in sequence):
+        categories = "capture"
+    else:  # some frames' categories.json name some instances, the head the rest
+        categories = "capture where named, predicted for the rest"
     return {
         "capture_seq": sequence.source,
-        "instances": f"segmented ({cfg.segmenter})",
-        "categories": "predicted",
+        "instances": "capture masks" if cfg.use_mask else f"segmented ({cfg.segmenter})",
+        "categories": categories,
         "camera_poses": "given" if sequence[0].T_world_cam is not None else "unknown",
         "depth_units": sequence[0].depth_units,
         "frames": records,
         "summary": summary(records, tracker),
     }
+
+
+def _instances(frame) -> int:
+    """How many instances a frame's mask holds (0 = background)."""
+    return int(np.count_nonzero(np.unique(frame.mask)))
 
 
 def write_overlays(folder: Path, sequence, records: list[dict], labels: list) -> list[Path]:

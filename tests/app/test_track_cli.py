@@ -125,3 +125,50 @@ def test_a_sequence_without_camera_poses_is_tracked_in_the_cameras_frame(
     assert not any("T_world_obj" in o for f in result["frames"] for o in f["objects"])
     errors = _errors(result, json.loads((seq / "gt.json").read_text()))
     assert max(e[2] for e in errors) < 10.0 and max(e[3] for e in errors) < 2.0, errors
+
+
+def _masks(seq) -> list:
+    return sorted(seq.glob("*_mask.png"))
+
+
+def test_use_mask_tracks_the_instances_of_each_frames_own_mask(capture_sequence, tmp_path):
+    from PIL import Image
+
+    # The sequence's masks with object 2 left out of every frame: tracked from the masks,
+    # it has no track (segmenting would find it); the other two keep theirs.
+    seq, out = tmp_path / "seq", tmp_path / "track.json"
+    shutil.copytree(capture_sequence, seq)
+    for path in _masks(seq):
+        mask = np.asarray(Image.open(path))
+        Image.fromarray(np.where(mask == 2, 0, mask).astype(mask.dtype)).save(path)
+        names = path.with_name(path.name.replace("mask.png", "categories.json"))
+        kept = {k: v for k, v in json.loads(names.read_text()).items() if k != "2"}
+        names.write_text(json.dumps(kept))
+    assert len(_masks(seq)) == FRAMES
+    argv = ["track", "--capture-seq", str(seq), "--json", str(out), "--use-mask"]
+    assert cli.main(argv) == 0
+    result = json.loads(out.read_text())
+    assert result["instances"] == "capture masks" and result["categories"] == "capture"
+    assert result["summary"]["tracks_started"] == 2 and result["summary"]["restarts"] == 0
+    for frame in result["frames"]:
+        assert sorted(o["id"] for o in frame["objects"]) == [1, 3]
+        assert all(o["category_confidence"] == 1.0 for o in frame["objects"])
+    gt = json.loads((seq / "gt.json").read_text())
+    for frame in gt["frames"]:
+        frame["objects"] = [o for o in frame["objects"] if o["id"] != 2]
+    errors = _errors(result, gt)
+    assert max(e[2] for e in errors) < 10.0 and max(e[3] for e in errors) < 2.0, errors
+
+
+def test_use_mask_refuses_a_frame_without_its_mask(capture_sequence, tmp_path, capsys):
+    seq = tmp_path / "seq"
+    shutil.copytree(capture_sequence, seq)
+    mask = _masks(seq)[2]
+    mask.unlink()
+    mask.with_name(mask.name.replace("mask.png", "categories.json")).unlink()
+    argv = ["track", "--capture-seq", str(seq), "--use-mask"]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "--use-mask, but 1 of 4 frames have no mask (first: 000002_mask.png)" in err, err
+    # Without --use-mask the masks are not read, so the missing one does not matter.
+    assert cli.main(["track", "--capture-seq", str(seq), "--json", str(tmp_path / "t.json")]) == 0
