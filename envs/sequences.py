@@ -11,16 +11,20 @@ A sequence starts from a settled scene and a camera view, and moves them in clos
   frame, turning back every ``period`` frames (a tray pushed to and fro);
 - ``occluder``: the turntable's motion while a board (:class:`Occluder`) passes between the
   camera and the objects in the middle half of the sequence, hiding each in turn (a hand
-  or an arm passing in front).
+  or an arm passing in front);
+- ``pushed``: the camera and the objects stay while the Panda pushes one object across the
+  table with its closed fingers, ``rate`` centimetres a frame (``envs.arm_push``).
 
-The objects are moved kinematically (``TabletopScene.set_pose``): the truth of a tracking
-sequence is the script, not physics. Directions come from the sequence's seed.
+The scripted kinds move the objects kinematically (``TabletopScene.set_pose``): their truth
+is the script, not physics. A pushed object moves by physics alone, and its truth is its
+simulated pose. Directions come from the sequence's seed. What acts in a sequence besides
+the script (the occluder's board, the pushing arm) is its actor (:func:`start_actor`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal, get_args
+from typing import TYPE_CHECKING, Literal, get_args
 
 import numpy as np
 import pybullet as p
@@ -29,10 +33,23 @@ from envs.scene import TABLE_TOP_Z, TabletopScene
 from envs.transforms import pos_quat_xyzw_from_T
 from geometry.rigid import rot_z
 
-__all__ = ["SEQUENCE_KINDS", "Motion", "Occluder", "SequenceKind", "set_frame"]
+if TYPE_CHECKING:
+    from envs.arm_push import ArmPush
 
-SequenceKind = Literal["turntable", "orbit", "slide", "occluder"]
+__all__ = [
+    "PHYSICAL_KINDS",
+    "SEQUENCE_KINDS",
+    "Motion",
+    "Occluder",
+    "SequenceKind",
+    "set_frame",
+    "start_actor",
+]
+
+SequenceKind = Literal["turntable", "orbit", "slide", "occluder", "pushed"]
 SEQUENCE_KINDS: tuple[str, ...] = get_args(SequenceKind)
+PHYSICAL_KINDS = ("pushed",)
+"""The kinds whose objects the robot moves under physics: the script leaves them alone."""
 
 
 @dataclass(frozen=True)
@@ -42,7 +59,8 @@ class Motion:
 
     kind: SequenceKind
     rate: float
-    """Degrees a frame (turntable, orbit) or centimetres a frame (slide)."""
+    """Degrees a frame (turntable, orbit, occluder) or centimetres a frame (slide, and the
+    fingers' of a push)."""
     T_world_cam0: np.ndarray
     """(4, 4) the camera at frame 0."""
     poses0: dict[int, np.ndarray]
@@ -106,7 +124,10 @@ class Motion:
         return self.T_world_cam0.copy()
 
     def poses(self, frame: int) -> dict[int, np.ndarray]:
-        """Body id -> (4, 4) ``T_world_obj`` at frame ``frame``."""
+        """Body id -> (4, 4) ``T_world_obj`` at frame ``frame``; none for a physical kind
+        (its objects are where the physics takes them)."""
+        if self.kind in PHYSICAL_KINDS:
+            return {}
         if self.kind in ("turntable", "occluder"):
             move = self._turn(frame)
         elif self.kind == "slide":
@@ -175,18 +196,32 @@ class Occluder:
         p.removeBody(self.body, physicsClientId=self.client)
 
 
+def start_actor(motion: Motion, scene: TabletopScene) -> Occluder | ArmPush | None:
+    """What acts in ``motion``'s sequence besides the script, staged in ``scene``: the
+    occluder's board, the pushing arm (brought to its start), or None. Each has
+    ``place(motion, frame, frames)`` and ``remove()`` (which puts back what it moved)."""
+    if motion.kind == "occluder":
+        return Occluder(scene.client)
+    if motion.kind == "pushed":
+        from envs.arm_push import ArmPush
+
+        return ArmPush.start(scene, motion)
+    return None
+
+
 def set_frame(
     motion: Motion,
     scene: TabletopScene,
     frame: int,
     frames: int,
-    occluder: Occluder | None = None,
+    actor: Occluder | ArmPush | None = None,
 ) -> np.ndarray:
-    """Move ``scene``'s objects (and ``occluder``, if any) to frame ``frame`` of a sequence
-    of ``frames``; returns the camera's (4, 4) ``T_world_cam`` there. eval-track and
-    export-capture play a sequence with it, so both show the same frames."""
+    """Move ``scene``'s objects (and ``actor``, if any: ``start_actor``'s) to frame
+    ``frame`` of a sequence of ``frames``; returns the camera's (4, 4) ``T_world_cam``
+    there. eval-track and export-capture play a sequence with it, so both show the same
+    frames. A physical kind's frames must be played in order (the physics runs forward)."""
     for body, T in motion.poses(frame).items():
         scene.set_pose(body, T)
-    if occluder is not None:
-        occluder.place(motion, frame, frames)
+    if actor is not None:
+        actor.place(motion, frame, frames)
     return motion.camera(frame)

@@ -8,10 +8,14 @@ view: a clutter of N objects is exactly what ``flowgrasp pick --seed S --objects
 first (``--kind single``: ``--objects 1``). The files are written by
 ``envs.scene_capture.export_frame`` (capture, ground-truth mask, ``gt.json``).
 
-``--sequence N [--sequence-kind turntable|orbit|slide|occluder] [--rate R]`` writes N frames
-of a scripted sequence instead (``envs.sequences``), played from that first view as
+``--sequence N [--sequence-kind turntable|orbit|slide|occluder|pushed] [--rate R]`` writes N
+frames of a sequence instead (``envs.sequences``), played from that first view as
 ``flowgrasp eval-track`` plays its sequence of seed ``S`` (the same motion and noise draws),
 as a capture sequence with each frame's truth (``envs.scene_capture.export_sequence``).
+Where the arm acts in view (``pushed``), its pixels (those on its model at its joint state,
+``flowgrasp.perceivers.robot_pixels``, as perception leaves them out at run time) are
+written with no depth, as a robot's self-filtered depth: a reader of the files knows no
+robot.
 """
 
 from __future__ import annotations
@@ -28,8 +32,16 @@ from envs.categories import get_category
 from envs.scene import OffTableError
 from envs.scene_capture import capture_of, export_frame, export_sequence
 from envs.sensor import DEFAULT_SENSOR, SensorName, make_depth_model, sensor_fingerprint
-from envs.sequences import SEQUENCE_KINDS, Motion, Occluder, SequenceKind, set_frame
+from envs.sequences import (
+    PHYSICAL_KINDS,
+    SEQUENCE_KINDS,
+    Motion,
+    SequenceKind,
+    set_frame,
+    start_actor,
+)
 from flowgrasp.options import check_seed
+from flowgrasp.perceivers import robot_pixels
 from flowgrasp.pipeline import Pipeline, PipelineConfig
 from perception.frames.capture import DEPTH_FORMATS
 
@@ -65,11 +77,12 @@ class ExportCaptureConfig:
     ..., one meta.json, gt.json with every frame's truth) instead of one frame."""
     sequence_kind: SequenceKind = "turntable"
     """The sequence's motion (``envs.sequences``): 'turntable' (the objects turn), 'orbit'
-    (the camera circles them), 'slide' (they slide to and fro) or 'occluder' (the turntable
-    with a board passing in front)."""
+    (the camera circles them), 'slide' (they slide to and fro), 'occluder' (the turntable
+    with a board passing in front) or 'pushed' (the arm pushes one object across the
+    table, under physics)."""
     rate: float = 3.0
     """The sequence's speed: degrees a frame (turntable, orbit, occluder) or centimetres a
-    frame (slide)."""
+    frame (slide, and the pushing fingers')."""
 
     def __post_init__(self) -> None:
         check_seed(self.seed)
@@ -167,17 +180,24 @@ def _export_sequence(cfg: ExportCaptureConfig, pipeline, scene, out: Path, prove
         {b: scene.T_world_obj(b) for b in bodies},
         np.random.default_rng([cfg.seed, 18]),
     )
-    occluder = Occluder(scene.client) if cfg.sequence_kind == "occluder" else None
+    actor = start_actor(motion, scene)
     ids = {b: k + 1 for k, b in enumerate(bodies)}  # one id per object in every frame
     frames = []
     try:
         for f in range(cfg.sequence):
-            T_world_cam = set_frame(motion, scene, f, cfg.sequence, occluder)
+            T_world_cam = set_frame(motion, scene, f, cfg.sequence, actor)
             rgbd = pipeline.observe(scene, T_world_cam, np.random.default_rng([cfg.seed, 18, f]))
+            if cfg.sequence_kind in PHYSICAL_KINDS:
+                rgbd.depth[robot_pixels(rgbd, scene)] = 0.0
             frames.append(capture_of(rgbd, scene, ids=ids))
     finally:
-        if occluder is not None:
-            occluder.remove()
+        if actor is not None:
+            actor.remove()
+    if cfg.sequence_kind in PHYSICAL_KINDS:
+        provenance = provenance | {
+            "robot_pixels": "no depth (the robot's self-filter)",
+            "moved_by_robot": ids[actor.body_id],  # the instance id the arm moves
+        }
     return export_sequence(
         frames,
         out_dir=out,

@@ -48,7 +48,7 @@ def play_tracked(
     put back at their frame-0 poses (as they were) when the frames end or the caller stops."""
     import torch
 
-    from envs.sequences import Motion, Occluder, set_frame
+    from envs.sequences import Motion, set_frame, start_actor
     from flowgrasp.eval import truth
     from perception.multi_track import MultiTracker
 
@@ -68,11 +68,11 @@ def play_tracked(
         {b: scene.T_world_obj(b) for b in bodies},
         np.random.default_rng([seed, 18]),
     )
-    occluder = Occluder(scene.client) if kind == "occluder" else None
+    actor = start_actor(motion, scene)
     tracker = MultiTracker.learned(estimator, config, gate=gate)
     try:
         for f in range(frames):
-            T_world_cam = set_frame(motion, scene, f, frames, occluder)
+            T_world_cam = set_frame(motion, scene, f, frames, actor)
             rgbd = pipeline.observe(scene, T_world_cam, np.random.default_rng([seed, 18, f]))
             found = pipeline.perception.find(
                 rgbd, scene, generator=torch.Generator().manual_seed(f)
@@ -100,5 +100,5 @@ def play_tracked(
             yield PlayedFrame(f, perceived, list(zip(known, tracks, strict=True)))
     finally:
         set_frame(motion, scene, 0, frames)
-        if occluder is not None:
-            occluder.remove()
+        if actor is not None:
+            actor.remove()

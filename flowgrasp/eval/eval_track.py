@@ -2,7 +2,9 @@
 
 Sequence k (seed ``seed + k``) sets a scene of ``--scene`` kind, takes the first view of
 that seed and plays ``--frames`` frames of ``--kind`` motion (``envs.sequences``: objects on
-a turntable, a camera circling them, a slide to and fro). Each frame is rendered through
+a turntable, a camera circling them, a slide to and fro, a board passing in front, or one
+object pushed across the table by the arm, whose pixels perception leaves out as it does
+at run time). Each frame is rendered through
 the configured camera and sensor, and perception finds the instances and categories
 (``--perception predicted``, the default, or the simulator's masks, an explicit oracle).
 Four columns then estimate the same instances:
@@ -36,14 +38,20 @@ import statistics
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 
 from flowgrasp.eval import fingerprint
 from flowgrasp.eval.reports import append_records, read_records
 from flowgrasp.eval.stats import paired_rate_difference
-from flowgrasp.options import PipelineOptions, TrackOptions, check_output_file, check_seed
+from flowgrasp.options import (
+    PipelineOptions,
+    SequenceKindName,
+    TrackOptions,
+    check_output_file,
+    check_seed,
+)
 
 __all__ = ["COLUMNS", "EvalTrackConfig", "run", "summarise"]
 
@@ -67,10 +75,12 @@ class EvalTrackConfig(PipelineOptions, TrackOptions):
     """Sequences, each its own scene seed."""
     frames: int = 30
     """Frames a sequence (the first starts every track from noise)."""
-    kind: Literal["turntable", "orbit", "slide", "occluder"] = "turntable"
-    """The motion (``envs.sequences``)."""
+    kind: SequenceKindName = "turntable"
+    """The motion (``envs.sequences``): 'turntable', 'orbit', 'slide', 'occluder' or
+    'pushed' (the arm pushes one object, under physics)."""
     rate: float = 3.0
-    """Degrees a frame (turntable, orbit) or centimetres a frame (slide)."""
+    """Degrees a frame (turntable, orbit, occluder) or centimetres a frame (slide, and the
+    pushing fingers')."""
     scene: Literal["single", "clutter"] = "clutter"
     """The scene kind of each sequence."""
     objects: int = 3
@@ -94,6 +104,10 @@ class EvalTrackConfig(PipelineOptions, TrackOptions):
                 raise ValueError(
                     f"--{name.replace('_', '-')} must be an integer >= 1, got {value!r}"
                 )
+        if self.kind not in get_args(SequenceKindName):
+            raise ValueError(
+                f"unknown kind {self.kind!r}; expected one of {get_args(SequenceKindName)}"
+            )
         if not self.rate > 0:
             raise ValueError(f"--rate must be > 0, got {self.rate}")
         self.check_tracking()
@@ -129,7 +143,7 @@ def column_fingerprint(cfg: EvalTrackConfig, column: str, checkpoint_sha256: str
 
 def run_sequence(pipeline, cfg: EvalTrackConfig, seed: int) -> dict[str, dict]:
     """One sequence's records, one per column."""
-    from envs.sequences import Motion, Occluder
+    from envs.sequences import Motion, start_actor
 
     if cfg.scene == "single":
         scene = pipeline.new_scene(seed)
@@ -143,15 +157,15 @@ def run_sequence(pipeline, cfg: EvalTrackConfig, seed: int) -> dict[str, dict]:
         {b: scene.T_world_obj(b) for b in bodies},
         np.random.default_rng([seed, 18]),
     )
-    occluder = Occluder(scene.client) if cfg.kind == "occluder" else None
+    actor = start_actor(motion, scene)
     try:
-        return _play(pipeline, cfg, seed, scene, bodies, motion, occluder)
+        return _play(pipeline, cfg, seed, scene, bodies, motion, actor)
     finally:
-        if occluder is not None:
-            occluder.remove()
+        if actor is not None:
+            actor.remove()
 
 
-def _play(pipeline, cfg, seed, scene, bodies, motion, occluder) -> dict[str, dict]:
+def _play(pipeline, cfg, seed, scene, bodies, motion, actor) -> dict[str, dict]:
     import torch
 
     from envs.sequences import set_frame
@@ -171,7 +185,7 @@ def _play(pipeline, cfg, seed, scene, bodies, motion, occluder) -> dict[str, dic
     frames = {c: [] for c in COLUMNS}
     budget = cfg.track_config()
     for f in range(cfg.frames):
-        T_world_cam = set_frame(motion, scene, f, cfg.frames, occluder)
+        T_world_cam = set_frame(motion, scene, f, cfg.frames, actor)
         rgbd = pipeline.observe(scene, T_world_cam, np.random.default_rng([seed, 18, f]))
         found = pipeline.perception.find(rgbd, scene, generator=torch.Generator().manual_seed(f))
         known = [

@@ -104,7 +104,8 @@ class TrackedSequence:
 
     frames: tuple[TrackedFrame, ...]
     kind: str
-    """The motion, e.g. 'turntable', 'orbit', 'slide', 'occluder' (``envs.sequences``)."""
+    """The motion, e.g. 'turntable', 'orbit', 'slide', 'occluder', 'pushed'
+    (``envs.sequences``)."""
     notes: dict[str, str] = field(default_factory=dict)
     """Further key -> value lines for the panel (rate, tracks started, restarts, ...)."""
 
