@@ -36,7 +36,7 @@ from grasping.slide import DOWN, FINGERTIP_DEPTH
 if TYPE_CHECKING:
     from envs.sequences import Motion
 
-__all__ = ["ArmPush", "NoPushError"]
+__all__ = ["WAYPOINT", "ArmPush", "NoPushError", "joints_along", "stream"]
 
 PUSH_HEIGHT = 0.015
 """Fingertips above the table while pushing, metres: below the middle of every object the
@@ -57,8 +57,8 @@ TILT = np.deg2rad(25.0)
 """The fingers lean this far forward from straight down, rad: the palm, 2 cm wider than the
 fingers along the push, stays behind them (pushing straight down, it meets any object
 taller than the fingers first)."""
-_WAYPOINT = 0.01
-"""Spacing of the line's IK waypoints, metres."""
+WAYPOINT = 0.01
+"""Spacing of a path's IK waypoints, metres."""
 _Q7_STEP = 0.15
 """Largest turn of the seventh joint between two waypoints, rad (no branch jump)."""
 
@@ -82,7 +82,7 @@ class ArmPush:
     distance: float
     """How far the fingertips travel at most, metres."""
     joints: np.ndarray
-    """(W, 7) the joints along the line, one every ``_WAYPOINT`` from the start."""
+    """(W, 7) the joints along the line, one every ``WAYPOINT`` from the start."""
     q_above: np.ndarray
     """(7,) the joints with the hand ``ABOVE`` over the start, as on the line."""
     q_before: np.ndarray
@@ -148,17 +148,8 @@ class ArmPush:
         """Push on to frame ``frame``: the fingertips ``frame * rate`` cm along the line (at
         most ``distance``), streamed from where they are under physics."""
         goal = min(frame * 0.01 * motion.rate, self.distance)
-        if goal <= self.travelled:
-            return
-        knots = np.arange(len(self.joints)) * _WAYPOINT
-        s = np.linspace(self.travelled, goal, max(int(round((goal - self.travelled) / 0.002)), 2))
-        path = np.stack([np.interp(s, knots, self.joints[:, j]) for j in range(7)], axis=1)
-        panda = self.scene.panda
-        steps = max(int(round((goal - self.travelled) / PUSH_SPEED * 240)), 1)
-        for k in range(steps):
-            panda.set_arm_targets(path[min(int((k + 1) * len(path) / steps), len(path) - 1)])
-            panda.step()
-        self.travelled = goal
+        stream(self.scene.panda, self.joints, self.travelled, goal, PUSH_SPEED)
+        self.travelled = max(goal, self.travelled)
 
     def remove(self) -> None:
         """Put the arm (fingers open) and every object back where they were before the push."""
@@ -194,7 +185,7 @@ def _line(scene, poses, body, heading: float, distance: float):
         reach = 0.5 * float(np.linalg.norm(scene.object(other).size[:2])) + CLEARANCE
         if np.linalg.norm(T_other[:2, 3] - start[:2]) < reach:
             return None
-    num = int(np.ceil(distance / _WAYPOINT)) + 1
+    num = int(np.ceil(distance / WAYPOINT)) + 1
     tips = start + np.linspace(0.0, distance, num)[:, None] * direction
     best = None
     # The closing axis across the push: the hand's wide side does not reach over the object.
@@ -204,7 +195,7 @@ def _line(scene, poses, body, heading: float, distance: float):
         q_above, ok = panda_ik.solve(make_T(R, targets[0] + [0.0, 0.0, ABOVE])[None], READY_Q)
         if not ok[0]:
             continue
-        joints = _joints_along(R, targets, q_above[0])
+        joints = joints_along(R, targets, q_above[0])
         if joints is None:
             continue
         motion = float(np.abs(np.diff(joints, axis=0)).sum())
@@ -213,15 +204,33 @@ def _line(scene, poses, body, heading: float, distance: float):
     return None if best is None else (start, best[1], best[2])
 
 
-def _joints_along(R: np.ndarray, targets: np.ndarray, q: np.ndarray) -> np.ndarray | None:
-    """(W, 7) joints with the grasp frame at rotation ``R`` and ``targets`` (W, 3), each
-    solved near the previous one (``q`` (7,) first), or None where one is out of reach."""
+def joints_along(R: np.ndarray, targets: np.ndarray, q: np.ndarray) -> np.ndarray | None:
+    """(W, 7) joints with the grasp frame at rotation ``R`` ((3, 3), or (W, 3, 3) one a
+    target) and at ``targets`` (W, 3), world frame (the base is at its origin), each solved
+    near the previous one (``q`` (7,) first) with the seventh joint turning at most
+    ``_Q7_STEP``; None where one is out of reach so."""
+    R = np.broadcast_to(np.asarray(R, dtype=float), (len(targets), 3, 3))
     path = []
-    for target in targets:
+    for R_k, target in zip(R, targets, strict=True):
         q7 = q[6] + np.linspace(-_Q7_STEP, _Q7_STEP, 7)
-        solved, ok = panda_ik.solve(make_T(R, target)[None], q, q7_values=q7)
+        solved, ok = panda_ik.solve(make_T(R_k, target)[None], q, q7_values=q7)
         if not ok[0]:
             return None
         q = solved[0]
         path.append(q)
     return np.array(path)
+
+
+def stream(panda, joints: np.ndarray, start: float, goal: float, speed: float) -> None:
+    """Move ``panda`` along ``joints`` ((W, 7), one every ``WAYPOINT`` metres of the path)
+    from path length ``start`` to ``goal`` (metres) at ``speed`` (m/s), as position
+    targets while the simulation steps; nothing when ``goal <= start``."""
+    if goal <= start:
+        return
+    knots = np.arange(len(joints)) * WAYPOINT
+    s = np.linspace(start, goal, max(int(round((goal - start) / 0.002)), 2))
+    path = np.stack([np.interp(s, knots, joints[:, j]) for j in range(7)], axis=1)
+    steps = max(int(round((goal - start) / speed * 240)), 1)
+    for k in range(steps):
+        panda.set_arm_targets(path[min(int((k + 1) * len(path) / steps), len(path) - 1)])
+        panda.step()

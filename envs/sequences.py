@@ -13,12 +13,14 @@ A sequence starts from a settled scene and a camera view, and moves them in clos
   camera and the objects in the middle half of the sequence, hiding each in turn (a hand
   or an arm passing in front);
 - ``pushed``: the camera and the objects stay while the Panda pushes one object across the
-  table with its closed fingers, ``rate`` centimetres a frame (``envs.arm_push``).
+  table with its closed fingers, ``rate`` centimetres a frame (``envs.arm_push``);
+- ``held``: the Panda has grasped one object and lifts and carries it in its hand, ``rate``
+  centimetres a frame, its fingers hiding part of it (``envs.arm_hold``).
 
 The scripted kinds move the objects kinematically (``TabletopScene.set_pose``): their truth
-is the script, not physics. A pushed object moves by physics alone, and its truth is its
-simulated pose. Directions come from the sequence's seed. What acts in a sequence besides
-the script (the occluder's board, the pushing arm) is its actor (:func:`start_actor`).
+is the script, not physics. A pushed or held object moves by physics alone, and its truth
+is its simulated pose. Directions come from the sequence's seed. What acts in a sequence besides
+the script (the occluder's board, the pushing or carrying arm) is its actor (:func:`start_actor`).
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from envs.transforms import pos_quat_xyzw_from_T
 from geometry.rigid import rot_z
 
 if TYPE_CHECKING:
+    from envs.arm_hold import ArmHold
     from envs.arm_push import ArmPush
 
 __all__ = [
@@ -46,9 +49,9 @@ __all__ = [
     "start_actor",
 ]
 
-SequenceKind = Literal["turntable", "orbit", "slide", "occluder", "pushed"]
+SequenceKind = Literal["turntable", "orbit", "slide", "occluder", "pushed", "held"]
 SEQUENCE_KINDS: tuple[str, ...] = get_args(SequenceKind)
-PHYSICAL_KINDS = ("pushed",)
+PHYSICAL_KINDS = ("pushed", "held")
 """The kinds whose objects the robot moves under physics: the script leaves them alone."""
 
 
@@ -60,7 +63,7 @@ class Motion:
     kind: SequenceKind
     rate: float
     """Degrees a frame (turntable, orbit, occluder) or centimetres a frame (slide, and the
-    fingers' of a push)."""
+    hand's of a push or a carry)."""
     T_world_cam0: np.ndarray
     """(4, 4) the camera at frame 0."""
     poses0: dict[int, np.ndarray]
@@ -196,9 +199,10 @@ class Occluder:
         p.removeBody(self.body, physicsClientId=self.client)
 
 
-def start_actor(motion: Motion, scene: TabletopScene) -> Occluder | ArmPush | None:
+def start_actor(motion: Motion, scene: TabletopScene) -> Occluder | ArmPush | ArmHold | None:
     """What acts in ``motion``'s sequence besides the script, staged in ``scene``: the
-    occluder's board, the pushing arm (brought to its start), or None. Each has
+    occluder's board, the pushing arm (brought to its start), the arm holding an object
+    (grasped), or None. Each has
     ``place(motion, frame, frames)`` and ``remove()`` (which puts back what it moved)."""
     if motion.kind == "occluder":
         return Occluder(scene.client)
@@ -206,6 +210,10 @@ def start_actor(motion: Motion, scene: TabletopScene) -> Occluder | ArmPush | No
         from envs.arm_push import ArmPush
 
         return ArmPush.start(scene, motion)
+    if motion.kind == "held":
+        from envs.arm_hold import ArmHold
+
+        return ArmHold.start(scene, motion)
     return None
 
 
@@ -214,7 +222,7 @@ def set_frame(
     scene: TabletopScene,
     frame: int,
     frames: int,
-    actor: Occluder | ArmPush | None = None,
+    actor: Occluder | ArmPush | ArmHold | None = None,
 ) -> np.ndarray:
     """Move ``scene``'s objects (and ``actor``, if any: ``start_actor``'s) to frame
     ``frame`` of a sequence of ``frames``; returns the camera's (4, 4) ``T_world_cam``

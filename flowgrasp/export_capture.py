@@ -8,14 +8,14 @@ view: a clutter of N objects is exactly what ``flowgrasp pick --seed S --objects
 first (``--kind single``: ``--objects 1``). The files are written by
 ``envs.scene_capture.export_frame`` (capture, ground-truth mask, ``gt.json``).
 
-``--sequence N [--sequence-kind turntable|orbit|slide|occluder|pushed] [--rate R]`` writes N
-frames of a sequence instead (``envs.sequences``), played from that first view as
+``--sequence N [--sequence-kind turntable|orbit|slide|occluder|pushed|held] [--rate R]``
+writes N frames of a sequence instead (``envs.sequences``), played from that first view as
 ``flowgrasp eval-track`` plays its sequence of seed ``S`` (the same motion and noise draws),
 as a capture sequence with each frame's truth (``envs.scene_capture.export_sequence``).
-Where the arm acts in view (``pushed``), its pixels (those on its model at its joint state,
-``flowgrasp.perceivers.robot_pixels``, as perception leaves them out at run time) are
-written with no depth, as a robot's self-filtered depth: a reader of the files knows no
-robot.
+Where the arm acts in view (``pushed``, ``held``), its pixels (those on its model at its
+joint state, ``flowgrasp.perceivers.robot_pixels``, as perception leaves them out at run
+time) are written with no depth, as a robot's self-filtered depth: a reader of the files
+knows no robot.
 """
 
 from __future__ import annotations
@@ -78,11 +78,11 @@ class ExportCaptureConfig:
     sequence_kind: SequenceKind = "turntable"
     """The sequence's motion (``envs.sequences``): 'turntable' (the objects turn), 'orbit'
     (the camera circles them), 'slide' (they slide to and fro), 'occluder' (the turntable
-    with a board passing in front) or 'pushed' (the arm pushes one object across the
-    table, under physics)."""
+    with a board passing in front), 'pushed' (the arm pushes one object across the table)
+    or 'held' (the arm lifts and carries one), under physics."""
     rate: float = 3.0
     """The sequence's speed: degrees a frame (turntable, orbit, occluder) or centimetres a
-    frame (slide, and the pushing fingers')."""
+    frame (slide, and the arm's hand in pushed and held)."""
 
     def __post_init__(self) -> None:
         check_seed(self.seed)

@@ -79,7 +79,7 @@ CameraName = Literal["ideal", "realistic"]
 """``envs.appearance.CameraName``, spelled out so the options load no simulation code."""
 SegmenterName = Literal["colour", "creases", "boundary", "votes"]
 """``perception.frames.segmentation.Grouping``, spelled out likewise."""
-SequenceKindName = Literal["turntable", "orbit", "slide", "occluder", "pushed"]
+SequenceKindName = Literal["turntable", "orbit", "slide", "occluder", "pushed", "held"]
 """``envs.sequences.SequenceKind``, the scripted motions of a tracking sequence, spelled
 out likewise."""
 PreGraspName = Literal["none", "slide"]

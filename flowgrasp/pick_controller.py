@@ -384,7 +384,7 @@ class PickController:
             gate=self.gate,
         )
         shown = tuple(tracked_frame(self.pipeline, scene, p) for p in played)
-        unit = "cm" if kind in ("slide", "pushed") else "deg"
+        unit = "cm" if kind in ("slide", "pushed", "held") else "deg"
         started = len({t.track_id for f in shown for t in f.tracks})
         restarts = sum(t.restarted for f in shown for t in f.tracks)
         notes = {

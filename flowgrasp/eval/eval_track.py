@@ -2,9 +2,9 @@
 
 Sequence k (seed ``seed + k``) sets a scene of ``--scene`` kind, takes the first view of
 that seed and plays ``--frames`` frames of ``--kind`` motion (``envs.sequences``: objects on
-a turntable, a camera circling them, a slide to and fro, a board passing in front, or one
-object pushed across the table by the arm, whose pixels perception leaves out as it does
-at run time). Each frame is rendered through
+a turntable, a camera circling them, a slide to and fro, a board passing in front, one
+object pushed across the table by the arm, or one lifted and carried in its hand; the
+arm's pixels perception leaves out as it does at run time). Each frame is rendered through
 the configured camera and sensor, and perception finds the instances and categories
 (``--perception predicted``, the default, or the simulator's masks, an explicit oracle).
 Four columns then estimate the same instances:
@@ -76,11 +76,11 @@ class EvalTrackConfig(PipelineOptions, TrackOptions):
     frames: int = 30
     """Frames a sequence (the first starts every track from noise)."""
     kind: SequenceKindName = "turntable"
-    """The motion (``envs.sequences``): 'turntable', 'orbit', 'slide', 'occluder' or
-    'pushed' (the arm pushes one object, under physics)."""
+    """The motion (``envs.sequences``): 'turntable', 'orbit', 'slide', 'occluder', 'pushed'
+    (the arm pushes one object) or 'held' (the arm lifts and carries one), under physics."""
     rate: float = 3.0
     """Degrees a frame (turntable, orbit, occluder) or centimetres a frame (slide, and the
-    pushing fingers')."""
+    arm's hand in pushed and held)."""
     scene: Literal["single", "clutter"] = "clutter"
     """The scene kind of each sequence."""
     objects: int = 3
@@ -256,6 +256,8 @@ def _play(pipeline, cfg, seed, scene, bodies, motion, actor) -> dict[str, dict]:
                 if c in trackers
                 else {}
             ),
+            # The body the arm pushes or carries (its objects' "body"), where it acts.
+            **({"moved_by_robot": int(actor.body_id)} if hasattr(actor, "body_id") else {}),
         }
         for c in COLUMNS
     }

@@ -89,14 +89,14 @@ class ViewConfig(PipelineOptions, TrackOptions):
     """Serve until interrupted; --no-serve exits once the scene is ready (and exported)."""
     sequence_kind: SequenceKindName | None = None
     """If set, the ready scene then plays and tracks a sequence of this motion
-    (``envs.sequences``: 'turntable', 'orbit', 'slide', 'occluder' or 'pushed'), as
+    (``envs.sequences``: 'turntable', 'orbit', 'slide', 'occluder', 'pushed' or 'held'), as
     eval-track plays its seed's, shown frame by frame; the panel's "Track sequence" starts
     from it too."""
     frames: int = 10
     """Frames of a sequence."""
     rate: float = 3.0
     """A sequence's speed: degrees a frame (turntable, orbit, occluder) or centimetres a
-    frame (slide, and the pushing fingers')."""
+    frame (slide, and the arm's hand in pushed and held)."""
     object_set: Path | None = None
     """An object-set YAML (``envs.object_sets``): scenes hold ``objects`` of its objects
     (of ``category``, if given), drawn by the seed (all of them when it holds no more),

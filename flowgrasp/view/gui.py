@@ -101,7 +101,7 @@ def build_controls(gui: viser.GuiApi, *, cfg: ViewConfig, categories: Sequence[s
             initial_value=cfg.sequence_kind or SEQUENCE_KINDS[0],
             hint="turntable: the objects turn; orbit: the camera circles them; slide: they "
             "slide to and fro; occluder: they turn while a board passes in front; pushed: "
-            "the arm pushes one across the table",
+            "the arm pushes one across the table; held: the arm lifts and carries one",
         )
         frames = gui.add_number(
             "Frames", initial_value=int(cfg.frames), min=1, max=UI_MAX_FRAMES, step=1

@@ -104,7 +104,7 @@ class TrackedSequence:
 
     frames: tuple[TrackedFrame, ...]
     kind: str
-    """The motion, e.g. 'turntable', 'orbit', 'slide', 'occluder', 'pushed'
+    """The motion, e.g. 'turntable', 'orbit', 'slide', 'occluder', 'pushed', 'held'
     (``envs.sequences``)."""
     notes: dict[str, str] = field(default_factory=dict)
     """Further key -> value lines for the panel (rate, tracks started, restarts, ...)."""
