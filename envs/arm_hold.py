@@ -10,9 +10,9 @@ targets (``envs.arm_push.stream``) while the simulation steps. Nothing holds the
 the fingers' friction (no constraint, no teleport): the truth of every frame is its
 simulated pose, and the fingers hide part of it.
 
-The object is the first of the scene's objects (in order) whose box fits between the open
-fingers, whose fingertips stay clear of the table, and for which the arm reaches the
-grasp and the whole path (carried either way). This is the simulator's sequence generator:
+The object is the first of the scene's objects, narrowest first (the most room between the
+open fingers), whose box fits between them and for which the arm reaches the grasp and
+the whole path (carried either way). This is the simulator's sequence generator:
 it reads the scene's truth (the objects' poses and sizes) to stage the grasp, as a scripted
 demonstration would; perception never sees any of it.
 """
@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from envs.arm_push import WAYPOINT, joints_along, stream
+from envs.arm_push import WAYPOINT, UnplayableError, joints_along, stream
 from envs.motion import READY_Q, follow, interpolate
 from envs.panda import MAX_WIDTH
 from envs.scene import TABLE_TOP_Z, TabletopScene
@@ -37,8 +37,9 @@ if TYPE_CHECKING:
 
 __all__ = ["ArmHold", "NoHoldError"]
 
-MAX_SPAN = 0.065
-"""Widest side the open fingers (8 cm) close across, metres."""
+MAX_SPAN = 0.072
+"""Widest side the open fingers (8 cm) close across, metres: 4 mm to spare on each side
+as they come down."""
 GRIP_DEPTH = 0.03
 """The grasp frame this far below the object's top (at most half its height), metres."""
 TIP_CLEARANCE = 0.008
@@ -55,7 +56,7 @@ SPEED = 0.05
 """Hand speed along the path, m/s."""
 
 
-class NoHoldError(ValueError):
+class NoHoldError(UnplayableError):
     """No object of the scene can be grasped from above and carried: a scene seed a held
     sequence cannot be played on."""
 
@@ -93,7 +94,7 @@ class ArmHold:
         poses = {o.body_id: scene.T_world_obj(o.body_id) for o in scene.objects}
         view = poses[next(iter(poses))][:3, 3] - motion.T_world_cam0[:3, 3]
         across = np.array([-view[1], view[0], 0.0]) / max(float(np.linalg.norm(view[:2])), 1e-9)
-        for body, T in poses.items():
+        for body, T in sorted(poses.items(), key=lambda item: _span(scene, *item)):
             for side in (motion.sign, -motion.sign):
                 found = _path(T, scene.object(body).size, side * across, side)
                 if found is not None:
@@ -132,6 +133,12 @@ class ArmHold:
         self.scene.panda.reset_joints(self.q_before)
         for body, T in self.poses_before.items():
             self.scene.set_pose(body, T)
+
+
+def _span(scene: TabletopScene, body: int, T_world_obj: np.ndarray) -> float:
+    """The narrowest horizontal side of the object's box, metres."""
+    up = int(np.argmax(np.abs(T_world_obj[2, :3])))
+    return float(min(s for k, s in enumerate(scene.object(body).size) if k != up))
 
 
 def _path(T_world_obj: np.ndarray, size: np.ndarray, across: np.ndarray, sign: float):

@@ -36,7 +36,7 @@ from grasping.slide import DOWN, FINGERTIP_DEPTH
 if TYPE_CHECKING:
     from envs.sequences import Motion
 
-__all__ = ["WAYPOINT", "ArmPush", "NoPushError", "joints_along", "stream"]
+__all__ = ["WAYPOINT", "ArmPush", "NoPushError", "UnplayableError", "joints_along", "stream"]
 
 PUSH_HEIGHT = 0.015
 """Fingertips above the table while pushing, metres: below the middle of every object the
@@ -63,7 +63,12 @@ _Q7_STEP = 0.15
 """Largest turn of the seventh joint between two waypoints, rad (no branch jump)."""
 
 
-class NoPushError(ValueError):
+class UnplayableError(ValueError):
+    """A scene an arm's sequence kind cannot be played on: nothing in it the arm can push,
+    or take from above and carry (the message names the scene)."""
+
+
+class NoPushError(UnplayableError):
     """No object of the scene can be pushed from any heading (out of reach or blocked): a
     scene seed a pushed sequence cannot be played on."""
 

@@ -202,7 +202,8 @@ class Occluder:
 def start_actor(motion: Motion, scene: TabletopScene) -> Occluder | ArmPush | ArmHold | None:
     """What acts in ``motion``'s sequence besides the script, staged in ``scene``: the
     occluder's board, the pushing arm (brought to its start), the arm holding an object
-    (grasped), or None. Each has
+    (grasped), or None; ``envs.arm_push.UnplayableError`` where the scene has nothing the
+    arm can push or hold. Each has
     ``place(motion, frame, frames)`` and ``remove()`` (which puts back what it moved)."""
     if motion.kind == "occluder":
         return Occluder(scene.client)

@@ -27,7 +27,9 @@ The summary (``OUT.json``) follows eval-pose's report schema: ``columns`` by nam
 with ``mean`` (5deg2cm, 10deg5cm, rotation and translation errors), ``per_category``,
 ``fps`` (frames a second from the median time of a frame's estimation, every object of
 it) and the lost-track counts. Records (one per sequence and column, with the settings'
-fingerprint) are written as they come, and a rerun resumes them.
+fingerprint) are written as they come, and a rerun resumes them. A sequence whose scene
+the arm cannot act on (``pushed``, ``held``: nothing it can push, or take from above and
+carry) is recorded as skipped, with the reason, and counted (``skipped_sequences``).
 """
 
 from __future__ import annotations
@@ -143,6 +145,7 @@ def column_fingerprint(cfg: EvalTrackConfig, column: str, checkpoint_sha256: str
 
 def run_sequence(pipeline, cfg: EvalTrackConfig, seed: int) -> dict[str, dict]:
     """One sequence's records, one per column."""
+    from envs.arm_push import UnplayableError
     from envs.sequences import Motion, start_actor
 
     if cfg.scene == "single":
@@ -157,7 +160,12 @@ def run_sequence(pipeline, cfg: EvalTrackConfig, seed: int) -> dict[str, dict]:
         {b: scene.T_world_obj(b) for b in bodies},
         np.random.default_rng([seed, 18]),
     )
-    actor = start_actor(motion, scene)
+    try:
+        actor = start_actor(motion, scene)
+    except UnplayableError as err:  # e.g. nothing in this scene the hand can take
+        skipped = {"seed": seed, "frames": [], "skipped": str(err)}
+        counts = {"tracks_started": 0, "restarts": 0}
+        return {c: skipped | (counts if c in ("track", "icp_track") else {}) for c in COLUMNS}
     try:
         return _play(pipeline, cfg, seed, scene, bodies, motion, actor)
     finally:
@@ -301,8 +309,9 @@ def summarise(records: list[dict], *, skip_first: bool = True) -> dict:
         "objects_per_frame": float(
             np.mean([len(fr["objects"]) for r in records for fr in r["frames"]])
         )
-        if records
+        if any(r["frames"] for r in records)
         else None,
+        "skipped_sequences": sum("skipped" in r for r in records),
         "missed_object_frames": int(sum(fr["missed"] for r in records for fr in r["frames"])),
     }
     if records and "restarts" in records[0]:

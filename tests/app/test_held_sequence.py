@@ -54,3 +54,18 @@ def test_eval_track_plays_a_held_sequence_and_names_the_object_carried(tmp_path)
     # every frame, at most 1.2 cm off.
     assert len(scored) >= FRAMES - 2, scored
     assert max(o["trans_cm"] for o in scored) < 3.0, scored
+
+
+def test_a_scene_nothing_can_be_held_in_is_recorded_as_skipped(tmp_path):
+    # Scene 10 of kind single is one bowl, 10.7 cm across: too wide for the open hand from
+    # above; scene 9's can (5.3 cm) is carried.
+    out = tmp_path / "track.json"
+    cfg = EvalTrackConfig(sequences=2, frames=3, kind="held", scene="single", seed=9, json=out)
+    assert run(cfg) == 0
+    records = [json.loads(line) for line in out.with_suffix(".records.jsonl").open()]
+    skipped = [r for r in records if r["seed"] == 10]
+    assert len(skipped) == 4 and all(r["frames"] == [] for r in skipped)
+    assert all("can be grasped from above" in r["skipped"] for r in skipped)
+    assert all(len(r["frames"]) == 3 and "skipped" not in r for r in records if r["seed"] == 9)
+    report = json.loads(out.read_text())["columns"]
+    assert all(c["skipped_sequences"] == 1 and c["sequences"] == 2 for c in report.values())
