@@ -1060,6 +1060,17 @@ EXPORT_CAPTURE = _prefixed(
             "--rate must be a number in (0, 45] (degrees or centimetres a frame), got 0.0",
             _c("export-capture --out {tmp}/c --sequence 4 --rate 0"),
         ),
+        Cell(
+            "held-nothing",
+            "a held sequence of a scene with nothing the open hand can take from above "
+            "(scene 10: one bowl, 10.7 cm across)",
+            ONE_LINE,
+            "no object of scene 10 can be grasped from above and carried",
+            _c(
+                "export-capture --out {tmp}/c --kind single --seed 10 --sequence 3 "
+                "--sequence-kind held"
+            ),
+        ),
     ],
 )
 
