@@ -5,7 +5,8 @@ over its centre, the fingers open, closing across its narrowest horizontal side 
 ``MAX_SPAN``) ``GRIP_DEPTH`` below its top, with ``envs.panda.Panda.close_gripper``'s
 force. Frame 0 shows it grasped where it stood; frame ``k``'s hand is ``k * rate``
 centimetres along a path of ``LIFT`` straight up, then ``CARRY`` sideways (across the
-camera's line of sight) while the hand turns ``TURN`` about the vertical, streamed as joint
+camera's line of sight, towards its optical axis where the arm reaches, so that it stays
+in view) while the hand turns ``TURN`` about the vertical, streamed as joint
 targets (``envs.arm_push.stream``) while the simulation steps. Nothing holds the object but
 the fingers' friction (no constraint, no teleport): the truth of every frame is its
 simulated pose, and the fingers hide part of it.
@@ -92,11 +93,15 @@ class ArmHold:
         if scene.panda is None:
             raise ValueError("a held sequence needs the scene's robot")
         poses = {o.body_id: scene.T_world_obj(o.body_id) for o in scene.objects}
-        view = poses[next(iter(poses))][:3, 3] - motion.T_world_cam0[:3, 3]
-        across = np.array([-view[1], view[0], 0.0]) / max(float(np.linalg.norm(view[:2])), 1e-9)
+        camera = motion.T_world_cam0
+        right = camera[:3, 0] * [1.0, 1.0, 0.0]  # the image's x axis, level
+        across = right / max(float(np.linalg.norm(right)), 1e-9)
         for body, T in sorted(poses.items(), key=lambda item: _span(scene, *item)):
-            for side in (motion.sign, -motion.sign):
-                found = _path(T, scene.object(body).size, side * across, side)
+            # Carried towards the image's centre first, so that it stays in view.
+            off = float((T[:3, 3] - camera[:3, 3]) @ across)
+            first = -1.0 if off > 0 else 1.0
+            for side in (first, -first):
+                found = _path(T, scene.object(body).size, side * across, motion.sign)
                 if found is not None:
                     hold = cls(scene, body, *found, scene.panda.joint_positions(), poses)
                     hold._grasp()

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from envs.arm_hold import CARRY, LIFT, TURN, ArmHold
+from envs.camera import look_at
 from envs.scene import TabletopScene
 from envs.sequences import Motion, set_frame, start_actor
-from geometry.rigid import make_T, rot_z
 
 FRAMES, RATE = 16, 2.0
 """Frames played and the hand's centimetres a frame: 30 cm of the path's 27."""
@@ -19,7 +19,7 @@ def test_the_arm_lifts_carries_and_turns_one_object_in_its_hand(cache_dir, monke
     with TabletopScene(cache_dir=cache_dir) as scene:
         scene.reset(3, kind="clutter")
         poses0 = {o.body_id: scene.T_world_obj(o.body_id) for o in scene.objects}
-        camera = make_T(rot_z(np.pi), [1.2, 0.1, 0.6])
+        camera = look_at(np.array([1.2, 0.1, 0.6]), np.array([0.5, 0.0, 0.05]))
         motion = Motion.start("held", RATE, camera, poses0, np.random.default_rng(3))
         assert motion.poses(5) == {}
         q_home = scene.panda.joint_positions()
