@@ -1,7 +1,8 @@
 """Scripted motion for tracking sequences: where the camera and every object are at frame k.
 
 A sequence starts from a settled scene and a camera view, and moves them in closed form
-(frame k's state depends on k alone, so a sequence can be resumed or replayed exactly):
+(a scripted kind's frame k depends on k alone, so it can be resumed or replayed exactly)
+or by the arm under physics:
 
 - ``turntable``: every object turns about one vertical axis through the objects' mean
   position (a turntable or a lazy Susan), ``rate`` degrees a frame;
@@ -19,8 +20,9 @@ A sequence starts from a settled scene and a camera view, and moves them in clos
 
 The scripted kinds move the objects kinematically (``TabletopScene.set_pose``): their truth
 is the script, not physics. A pushed or held object moves by physics alone, and its truth
-is its simulated pose. Directions come from the sequence's seed. What acts in a sequence besides
-the script (the occluder's board, the pushing or carrying arm) is its actor (:func:`start_actor`).
+is its simulated pose, and their frames must be played in order (the physics runs forward).
+Directions come from the sequence's seed. What acts in a sequence besides the script (the
+occluder's board, the pushing or carrying arm) is its actor (:func:`start_actor`).
 """
 
 from __future__ import annotations
@@ -203,8 +205,8 @@ def start_actor(motion: Motion, scene: TabletopScene) -> Occluder | ArmPush | Ar
     """What acts in ``motion``'s sequence besides the script, staged in ``scene``: the
     occluder's board, the pushing arm (brought to its start), the arm holding an object
     (grasped), or None; ``envs.arm_push.UnplayableError`` where the scene has nothing the
-    arm can push or hold. Each has
-    ``place(motion, frame, frames)`` and ``remove()`` (which puts back what it moved)."""
+    arm can push or hold. Each has ``place(motion, frame, frames)`` and ``remove()`` (which
+    puts back what it moved)."""
     if motion.kind == "occluder":
         return Occluder(scene.client)
     if motion.kind == "pushed":
