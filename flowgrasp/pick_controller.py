@@ -34,6 +34,7 @@ from flowgrasp.view.snapshot import (
     InstanceView,
     ObjectView,
     Panel,
+    PlaceTargetView,
     PointCloud,
     PoseCandidates,
     PoseError,
@@ -262,6 +263,8 @@ class PickController:
         self._perceived: Perceived | None = None
         self._plan: GraspPlan | PlanFailure | None = None
         self._target: int | None = None
+        self._estimate_world = None  # the plan's 'world' estimate, as it was planned
+        self._held = False  # the last execution ended holding its object
         self._parts: dict = {}
         self._panel = Panel()
 
@@ -288,6 +291,7 @@ class PickController:
             seed, kind=kind, num_objects=num_objects, category=category, instances=placed
         )
         self._perceived, self._plan, self._target, self._parts = None, None, None, {}
+        self._held = False
         self._panel = Panel(stage="scene", notes={"seed": str(seed)})
         return self._snapshot()
 
@@ -298,6 +302,7 @@ class PickController:
         rng = np.random.default_rng([self.seed, 13, 0])
         perceived = self.pipeline.perceive(self.scene, self.pipeline.camera_pose(self.seed, 0), rng)
         self._perceived, self._plan, self._target = perceived, None, None
+        self._held = False
         self._parts = perception_parts(self.pipeline, self.scene, perceived)
         self._panel = Panel(
             stage="perception",
@@ -333,6 +338,9 @@ class PickController:
             return self._snapshot()
         self._target = best_target(plans)
         self._plan = plans[self._target]
+        self._estimate_world = self.pipeline.world_estimate(
+            self.scene, self._perceived, self._target
+        )
         grasps, notes = grasp_parts(self._plan)
         self._parts["grasps"] = grasps
         self._panel = dataclasses.replace(
@@ -362,6 +370,7 @@ class PickController:
             result = self.pipeline.execute(self.scene, self._perceived, self._plan, self._target)
         finally:
             panda.on_step = None
+        self._held = result.outcome.name == "SUCCESS" and isinstance(self._plan, GraspPlan)
         self._panel = dataclasses.replace(
             self._panel,
             stage="done",
@@ -369,6 +378,98 @@ class PickController:
             success=result.outcome.name == "SUCCESS",
             timings_ms={**self._panel.timings_ms, "execute": 1e3 * (time.perf_counter() - tick)},
             notes={**self._panel.notes, "result": result.reason},
+        )
+        return self._snapshot()
+
+    def place(self, *, on_step: Callable[[Snapshot], None]) -> Snapshot:
+        """`flowgrasp place`'s place on the held object (``flowgrasp.place``): the target
+        drawn from the seed, the way down planned from the estimate the grasp was planned
+        with and checked against what was observed, shown as a ghost of the estimated box,
+        then run; the simulator's truth judges the result for the panel (as the pick's
+        outcome)."""
+        from envs.place import execute_place, judge_place
+        from flowgrasp.place import LastPlan, place_target, prepare_place
+        from grasping.place import PlacePlan
+
+        if not self._held:
+            self._panel = dataclasses.replace(
+                self._panel,
+                stage="place",
+                notes={**self._panel.notes, "place": "nothing held: execute a pick first"},
+            )
+            return self._snapshot()
+        last = LastPlan(self.pipeline)
+        last.frame, last.target, last.plan = self._perceived, self._target, self._plan
+        last.estimate_world = self._estimate_world
+        rng = np.random.default_rng([self.seed, 13, 1])
+        tick = time.perf_counter()
+        target, plan, estimate, _ = prepare_place(
+            self.pipeline,
+            self.scene,
+            last,
+            lambda category, xy: place_target(self.seed, category, xy),
+            rng,
+        )
+        plan_ms = 1e3 * (time.perf_counter() - tick)
+        where = f"({target.xy[0]:.2f}, {target.xy[1]:.2f}) m" + (
+            "" if target.yaw is None else f", yaw {np.degrees(target.yaw):.0f} deg"
+        )
+        timings = {**self._panel.timings_ms, "place plan": plan_ms}
+        if not isinstance(plan, PlacePlan):
+            why = plan if isinstance(plan, str) else plan.detail
+            self._panel = dataclasses.replace(
+                self._panel,
+                stage="place",
+                timings_ms=timings,
+                notes={**self._panel.notes, "place": f"no way down to {where}: {why}"},
+            )
+            return self._snapshot()
+        self._parts["place"] = PlaceTargetView(
+            T_world_target=plan.T_world_target, size=estimate.size, confidence=plan.confidence
+        )
+        self._panel = dataclasses.replace(
+            self._panel,
+            stage="place",
+            outcome=None,
+            success=None,
+            timings_ms=timings,
+            notes={
+                **self._panel.notes,
+                "place": f"to {where}, samples agreeing {plan.confidence:.2f}",
+            },
+        )
+        on_step(self._snapshot())
+        counter = {"n": 0}
+
+        def stream() -> None:
+            counter["n"] += 1
+            if counter["n"] % STREAM_EVERY == 0:
+                on_step(self._snapshot())
+
+        body = self._perceived.object(self._target).body_id
+        panda = self.scene.panda
+        panda.on_step = stream
+        tick = time.perf_counter()
+        try:
+            result = execute_place(
+                self.scene,
+                plan,
+                held_body=body,
+                execution=self.pipeline.config.execution_config(),
+            )
+        finally:
+            panda.on_step = None
+        self._held = False
+        # The simulator's truth judges where it ended (for the panel, as the pick's outcome).
+        verdict = judge_place(self.scene, body, target, self.scene.object(body).symmetry)
+        success = result.placed and verdict.success
+        self._panel = dataclasses.replace(
+            self._panel,
+            stage="placed",
+            outcome="placed" if success else "misplaced" if result.placed else "collision",
+            success=success,
+            timings_ms={**timings, "place": 1e3 * (time.perf_counter() - tick)},
+            notes={**self._panel.notes, "result": f"{result.reason}; {verdict.reason}"},
         )
         return self._snapshot()
 

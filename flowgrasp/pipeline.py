@@ -924,3 +924,28 @@ def _load_estimator(name: str, checkpoint: str, *, device: torch.device | None =
         }
         return IcpEstimator(templates)
     raise ValueError(f"unknown estimator {name!r}; expected 'rfm', 'icp', 'oracle' or 'none'")
+
+
+def _fmt(value: float | None, unit: str, digits: int = 1) -> str:
+    return "-" if value is None else f"{value:.{digits}f}{unit}"
+
+
+def format_attempt(a: Attempt) -> str:
+    """One human-readable line per pick."""
+    t = a.timing_ms
+    stages = " ".join(
+        f"{k} {t[k]:.0f}"
+        for k in ("render", "segment", "classify", "estimate", "plan", "execute")
+        if k in t
+    )
+    grasp = "-" if a.grasp is None else f"{a.grasp} (robustness {a.robustness:.2f})"
+    seen = a.predicted_category or "-"
+    if a.category_confidence is not None:
+        seen += f" {a.category_confidence:.2f}"
+    if a.category and a.predicted_category and a.predicted_category != a.category:
+        seen += f", truly {a.category}"
+    return (
+        f"pick {a.attempt + 1}: {seen:<12} pose error {_fmt(a.rot_err_deg, ' deg')}, "
+        f"{_fmt(a.trans_err_cm, ' cm', 2)} | grasp {grasp} | {a.outcome}"
+        f"{'' if a.success else ' (' + a.reason + ')'} | ms: {stages}"
+    )

@@ -24,9 +24,18 @@ from pathlib import Path
 import numpy as np
 
 from flowgrasp.options import PipelineOptions, check_output_file, check_seed
-from flowgrasp.pipeline import Attempt, Perceived, Pipeline, PipelineConfig
+from flowgrasp.pipeline import Attempt, Perceived, Pipeline, PipelineConfig, format_attempt
 
-__all__ = ["PlaceTaskConfig", "pick_and_place", "place_target", "run"]
+__all__ = [
+    "LastPlan",
+    "PlaceTaskConfig",
+    "look_in_hand",
+    "pick_and_place",
+    "place_after_pick",
+    "place_target",
+    "prepare_place",
+    "run",
+]
 
 YAW_CATEGORIES = ("mug", "box")
 """Categories whose yaw the default target fixes (a handle, a long side)."""
@@ -112,7 +121,7 @@ def place_target(
     return PlaceTarget(xy=(float(xy[0]), float(xy[1])), yaw=yaw)
 
 
-class _Last:
+class LastPlan:
     """Keeps what the pick's last plan was made from (the pipeline's observer hooks): the
     frame, the target, the grasp and the 'world' estimate the grasp was planned with, taken
     when it was planned (the oracle planner's truth is the object's pose then, not once it
@@ -141,7 +150,7 @@ IN_HAND_GATE = 0.10
 first estimate puts the held object now, if within this many metres."""
 
 
-def look_in_hand(pipeline: Pipeline, scene, last: _Last, camera_pose, rng):
+def look_in_hand(pipeline: Pipeline, scene, last: LastPlan, camera_pose, rng):
     """A look at the held object once lifted, for its pose in the hand: a fresh frame from
     ``camera_pose``; the instance of the first estimate's category whose estimated centre
     lies nearest (within ``IN_HAND_GATE``) where the first estimate and the hand's pose now
@@ -175,18 +184,17 @@ def look_in_hand(pipeline: Pipeline, scene, last: _Last, camera_pose, rng):
     return best, dataclasses.replace(grasp, T_world_grasp=T_hand), note
 
 
-def place_after_pick(pipeline: Pipeline, scene, last: _Last, target_of, rng, *, camera_pose=None):
-    """Plan and run the place of the object the pick holds, to ``target_of(category,
-    xy_start)`` (a ``PlaceTarget``; from the estimate the grasp was planned with), after a
-    look in the hand from ``camera_pose`` (``look_in_hand``; None: no look). Returns
-    (target, the plan, the execution's result, the look's note), or (target, why there is
-    no plan: a ``PlanFailure`` or the path check's reason, None, the look's note)."""
-    from envs.place import choose_place, execute_place
+def prepare_place(pipeline: Pipeline, scene, last: LastPlan, target_of, rng, *, camera_pose=None):
+    """Plan the place of the object the pick holds, to ``target_of(category, xy_start)`` (a
+    ``PlaceTarget``; from the estimate the grasp was planned with), after a look in the hand
+    from ``camera_pose`` (``look_in_hand``; None: no look), and check its way down against
+    what was observed. Returns (target, the ``PlacePlan`` or why there is none: a
+    ``PlanFailure`` or the path check's reason, the place's estimate, the look's note)."""
+    from envs.place import choose_place
     from grasping.place import plan_place
     from grasping.plan_types import PlanFailure
 
     perceived, target_id, grasp = last.frame, last.target, last.plan
-    obj = perceived.object(target_id)
     estimate_world = last.estimate_world  # the grasp's own, as it was planned
     target = target_of(estimate_world.category, estimate_world.T_world_obj[:2, 3])
     look = {"taken": False}
@@ -210,19 +218,34 @@ def place_after_pick(pipeline: Pipeline, scene, last: _Last, target_of, rng, *, 
         table_z=table_z,
     )
     if isinstance(plans, PlanFailure):
-        return target, plans, None, look
+        return target, plans, estimate_world, look
     plane_world = None if plane is None else (plane[:3], float(plane[3]))
-    execution = pipeline.config.execution_config()
     plan, blocked = choose_place(
         scene,
         plans,
         obstacle_points_world=perceived.obstacle_points(target_id),
         table_plane_world=plane_world,
-        execution=execution,
+        execution=pipeline.config.execution_config(),
     )
-    if plan is None:
-        return target, blocked, None, look
-    result = execute_place(scene, plan, held_body=obj.body_id, execution=execution)
+    return target, blocked if plan is None else plan, estimate_world, look
+
+
+def place_after_pick(
+    pipeline: Pipeline, scene, last: LastPlan, target_of, rng, *, camera_pose=None
+):
+    """``prepare_place``, then the place run. Returns (target, the plan, the execution's
+    result, the look's note), or (target, why there is no plan, None, the look's note)."""
+    from envs.place import execute_place
+    from grasping.place import PlacePlan
+
+    target, plan, _, look = prepare_place(
+        pipeline, scene, last, target_of, rng, camera_pose=camera_pose
+    )
+    if not isinstance(plan, PlacePlan):
+        return target, plan, None, look
+    held = last.frame.object(last.target).body_id
+    execution = pipeline.config.execution_config()
+    result = execute_place(scene, plan, held_body=held, execution=execution)
     return target, plan, result, look
 
 
@@ -246,7 +269,7 @@ def pick_and_place(
 
     scene = pipeline.new_scene(seed, kind="single", num_objects=1, category=category)
     truly = scene.objects[0].category if scene.objects else ""
-    last = _Last(pipeline)
+    last = LastPlan(pipeline)
     rng = np.random.default_rng([seed, 13, 0])
     record: Attempt = pipeline.attempt(
         scene, seed=seed, index=0, rng=rng, observer=last, keep_held=True
@@ -288,8 +311,6 @@ def pick_and_place(
 
 
 def run(cfg: PlaceTaskConfig) -> int:
-    from flowgrasp.pick import format_attempt
-
     pipeline = Pipeline(PipelineConfig.of(cfg))
     _ = pipeline.estimator, pipeline.perception
     print(

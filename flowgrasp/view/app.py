@@ -370,6 +370,10 @@ class ViewerApp:
         def _(_: viser.GuiEvent) -> None:
             self.submit("execute", lambda: controller.execute(on_step=self._on_step))
 
+        @controls.place.on_click
+        def _(_: viser.GuiEvent) -> None:
+            self.submit("place", lambda: controller.place(on_step=self._on_step))
+
         @controls.track_sequence.on_click
         def _(_: viser.GuiEvent) -> None:
             kind, frames = controls.sequence_kind.value, controls.frames.value

@@ -43,6 +43,12 @@ class ViewController(Protocol):
         """
         ...
 
+    def place(self, *, on_step: Callable[[Snapshot], None]) -> Snapshot:
+        """Set the object the last pick holds down upright at a target on the table: the
+        target shown first (``Snapshot.place``), then the arm's motion through ``on_step``;
+        returns the final snapshot, the result in its panel (or why there is no place)."""
+        ...
+
     def track_sequence(self, *, kind: str, frames: int) -> TrackedSequence:
         """Play ``frames`` frames of motion ``kind`` on the current scene (from its first
         view) and track every object through them, every frame before the first is shown;

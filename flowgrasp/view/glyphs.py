@@ -29,6 +29,7 @@ _VIRIDIS = np.array(
 CHOSEN_GRASP_RGB = (255, 0, 255)
 FUSED_POSE_RGB = (230, 25, 25)
 TRUE_POSE_RGB = (20, 20, 20)
+PLACE_TARGET_RGB = (255, 140, 0)
 WRONG_CATEGORY_RGB = (200, 0, 0)
 
 # Mask colours of instances 1, 2, ...: saturated, and each at least 40 away in some channel

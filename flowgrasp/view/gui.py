@@ -40,6 +40,7 @@ class Controls:
     run_perception: viser.GuiButtonHandle
     plan: viser.GuiButtonHandle
     execute: viser.GuiButtonHandle
+    place: viser.GuiButtonHandle
     sequence_kind: viser.GuiDropdownHandle[str]
     frames: viser.GuiNumberHandle[int]
     track_sequence: viser.GuiButtonHandle
@@ -57,6 +58,7 @@ class Controls:
             self.run_perception,
             self.plan,
             self.execute,
+            self.place,
             self.track_sequence,
         )
 
@@ -94,6 +96,11 @@ def build_controls(gui: viser.GuiApi, *, cfg: ViewConfig, categories: Sequence[s
         run_perception = gui.add_button("Run perception", icon=viser.Icon.EYE)
         plan = gui.add_button("Plan", icon=viser.Icon.ROUTE)
         execute = gui.add_button("Execute", icon=viser.Icon.PLAYER_PLAY)
+        place = gui.add_button(
+            "Place",
+            icon=viser.Icon.ARROW_DOWN,
+            hint="Set the object the pick holds down upright at a target on the table",
+        )
     with gui.add_folder("Sequence"):
         sequence_kind = gui.add_dropdown(
             "Motion",
@@ -140,6 +147,7 @@ def build_controls(gui: viser.GuiApi, *, cfg: ViewConfig, categories: Sequence[s
         run_perception=run_perception,
         plan=plan,
         execute=execute,
+        place=place,
         sequence_kind=sequence_kind,
         frames=frames,
         track_sequence=track_sequence,

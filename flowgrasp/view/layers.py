@@ -47,6 +47,7 @@ LAYERS: tuple[Layer, ...] = (
     Layer("tracks", "Tracks"),
     Layer("grasps", "Grasp candidates"),
     Layer("chosen", "Chosen grasp"),
+    Layer("place", "Place target"),
     Layer("outcome", "Outcome"),
 )
 
@@ -107,6 +108,7 @@ class SceneLayers:
         self._draw_instances(snapshot)
         self._draw_poses(snapshot, selected)
         self._draw_grasps(snapshot)
+        self._draw_place(snapshot)
         self._draw_outcome(snapshot)
         self._draw_tracks(tracks)
 
@@ -304,6 +306,27 @@ class SceneLayers:
             points=glyphs.posed_segments(grasps.T_world_grasp[c : c + 1], outlines[c : c + 1]),
             colors=glyphs.CHOSEN_GRASP_RGB,
             thickness=0.006,
+        )
+
+    def _draw_place(self, snapshot: Snapshot) -> None:
+        place = snapshot.place
+        key = () if place is None else (place.T_world_target, place.size)
+        if not self._changed("place", *key):
+            return
+        if place is None:
+            self._clear("/place/box")
+            self._clear("/place/axes")
+            return
+        edges = glyphs.box_edges(place.size)
+        self._scene.add_line_segments(
+            "/place/box",
+            points=glyphs.posed_segments(place.T_world_target[None], edges),
+            colors=glyphs.PLACE_TARGET_RGB,
+            thickness=0.004,
+        )
+        wxyz, position = glyphs.wxyz_position(place.T_world_target)
+        self._scene.add_frame(
+            "/place/axes", axes_length=0.05, axes_radius=0.002, wxyz=wxyz, position=position
         )
 
     def _draw_outcome(self, snapshot: Snapshot) -> None:

@@ -296,6 +296,30 @@ class GraspCandidates:
 
 
 @dataclass(frozen=True)
+class PlaceTargetView:
+    """Where a place sets the held object down: its estimated box at the pose the place
+    aims at (a ghost of the object there), world frame."""
+
+    T_world_target: np.ndarray
+    """(4, 4) the object's pose at the target (its canonical frame upright)."""
+    size: np.ndarray
+    """(3,) the estimated bounding-box extents, metres."""
+    confidence: float
+    """Weighted share of the pose samples under which the object lands within tolerance."""
+
+    def __post_init__(self) -> None:
+        where = "PlaceTargetView"
+        T = _transforms(self.T_world_target, (), f"{where}.T_world_target")
+        _set(self, "T_world_target", T)
+        size = _array(self.size, (3,), f"{where}.size")
+        if np.any(size <= 0):
+            raise ValueError(f"{where}.size: extents must be positive, got {size}")
+        _set(self, "size", size)
+        if not 0.0 <= float(self.confidence) <= 1.0 + 1e-9:
+            raise ValueError(f"{where}.confidence: {self.confidence} is not in [0, 1]")
+
+
+@dataclass(frozen=True)
 class PoseError:
     """Symmetry-aware error of a fused pose against the ground truth (report units)."""
 
@@ -342,6 +366,8 @@ class Snapshot:
     poses: tuple[PoseCandidates, ...] = ()
     """Pose distributions, at most one per object or instance."""
     grasps: GraspCandidates | None = None
+    place: PlaceTargetView | None = None
+    """Where the held object is to be set down (after a pick, for a place)."""
     target: str | None = None
     """The object (or instance) being picked; its candidates are shown by default."""
     panel: Panel = field(default_factory=Panel)

@@ -20,7 +20,13 @@ import pytest
 from test_view_synthetic import TARGET_POINTS_RGB, SyntheticController, ready_snapshot
 
 from flowgrasp.view import ViewConfig
-from flowgrasp.view.glyphs import CHOSEN_GRASP_RGB, box_edges, gripper_edges, posed_segments
+from flowgrasp.view.glyphs import (
+    CHOSEN_GRASP_RGB,
+    PLACE_TARGET_RGB,
+    box_edges,
+    gripper_edges,
+    posed_segments,
+)
 from flowgrasp.view.panel import instance_label
 from flowgrasp.view.snapshot import Snapshot
 
@@ -48,6 +54,8 @@ FOV_DEG = 50.0
 EXECUTE_STEPS = 30
 RENDER_TIMEOUT_S = 60.0
 MASK_TOL = 30
+GHOST_TOL = 80
+"""The place target's lines render lit, well off their colour (yet far from the points')."""
 """Mask colours are drawn unlit: a pixel within this of one, per channel, is that mask's."""
 
 
@@ -435,8 +443,13 @@ def _assert_tracks_drawn(page, frame, name: str) -> None:
     union = np.zeros_like(mask)
     for r in regions.values():
         union[r] = True
-    assert (mask & union).sum() >= 0.9 * mask.sum(), "track glyphs drawn outside their regions"
     colors = np.array([t.color for t in frame.tracks], dtype=int)
+    # Glyph pixels: changed, and near a track's colour where shown (the shadows, fitted to
+    # what is drawn, also shift a little at the robot's and the table's edges, and the
+    # clicked checkboxes change).
+    near = np.abs(shown.astype(int)[:, :, None, :] - colors[None, None]).sum(-1).min(-1) < 150
+    glyph = mask & near
+    assert (glyph & union).sum() >= 0.9 * glyph.sum(), "track glyphs drawn outside their regions"
     for k, track in enumerate(frame.tracks):
         pixels = shown[regions[track.track_id]][mask[regions[track.track_id]]].astype(int)
         # Each drawn pixel near a track colour counts for the nearest (the regions overlap,
@@ -464,3 +477,35 @@ def test_a_tracked_sequence_plays_with_each_track_in_its_colour(page, viewer):
     shown = viewer.frame
     page.get_by_text(f"{shown.index + 1} of {frames} (turntable)").wait_for(timeout=10_000)
     assert _tracks_drawn(shown)(_wait_for(page, "view_sequence_played.png", _tracks_drawn(shown)))
+
+
+# Last in the file: the place moves the synthetic target, which the tests before rely on.
+def test_the_place_target_shows_as_a_ghost_where_it_projects(page, viewer):
+    page.get_by_role("button", name="Place").click()
+    page.get_by_text("\u2714 placed").first.wait_for(timeout=60_000)
+    assert viewer.last_error is None
+    ghost = viewer.snapshot.place
+    assert ghost is not None
+    region = _region(posed_segments(ghost.T_world_target[None], box_edges(ghost.size)))
+    checkbox = page.get_by_role("checkbox", name="Place target", exact=True)
+    checkbox.scroll_into_view_if_needed()
+    shown = _wait_for(
+        page,
+        "view_placed.png",
+        lambda im: _near(im, PLACE_TARGET_RGB, GHOST_TOL)[region].sum() >= 30,
+    )
+    _toggle_layer(page, "Place target")
+
+    def changed(image: np.ndarray) -> np.ndarray:
+        return np.abs(image.astype(int) - shown.astype(int)).sum(-1) > 60
+
+    hidden = _wait_for(page, "view_placed_off.png", lambda im: changed(im)[region].sum() >= 30)
+    _toggle_layer(page, "Place target")
+    # The ghost's pixels: those that go with its layer and are near its colour where shown
+    # (not the clicked checkbox, nor the shadows' shift at the edges of what is drawn).
+    ghost_pixels = changed(hidden) & _near(shown, PLACE_TARGET_RGB, GHOST_TOL)
+    box = checkbox.bounding_box()
+    if box is not None:
+        y0, x0 = max(int(box["y"]) - 4, 0), max(int(box["x"]) - 4, 0)
+        ghost_pixels[y0 : int(box["y"] + box["height"]) + 4, x0:] = False
+    _assert_in_region(ghost_pixels, region, "place target")

@@ -27,6 +27,7 @@ from flowgrasp.view.snapshot import (
     InstanceView,
     ObjectView,
     Panel,
+    PlaceTargetView,
     PointCloud,
     PoseCandidates,
     PoseError,
@@ -43,6 +44,8 @@ HOME_Q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.04, 0.04])
 CAMERA_POSITION_WORLD = np.array([1.05, 0.0, 0.55])
 TABLE_TOP_Z = 0.0
 TURN_DEG = 10.0
+PLACE_OFFSET = np.array([0.0, 0.25, 0.0])
+"""Where the synthetic place sets the target down, from where it stood, world metres."""
 """How far the synthetic sequence's turntable turns the objects a frame."""
 CONFIDENCES = (0.93, 0.62, 0.41)
 """Category confidence of instance 1, 2, 3, ...: right, wrong, unknown, in turn."""
@@ -129,6 +132,7 @@ class SyntheticController:
             target=objects[0].name,
             panel=Panel(stage="scene", notes={"seed": str(seed)}),
         )
+        self._scene_start = self._snapshot
         return self._snapshot
 
     def run_perception(self, *, num_candidates: int) -> Snapshot:
@@ -246,6 +250,24 @@ class SyntheticController:
         )
         return self._snapshot
 
+    def place(self, *, on_step: Callable[[Snapshot], None]) -> Snapshot:
+        """The held target set down PLACE_OFFSET from where it stood: the ghost first, then
+        the object there."""
+        self.calls.append("place")
+        target = self._snapshot.objects[0]
+        T_target = target.T_world_obj.copy()
+        T_target[:3, 3] = self._scene_start.objects[0].T_world_obj[:3, 3] + PLACE_OFFSET
+        size = np.ptp(target.mesh_vertices, axis=0)
+        self._replace(place=PlaceTargetView(T_target, size, 0.9))
+        on_step(self._snapshot)
+        moved = dataclasses.replace(target, T_world_obj=T_target)
+        panel = self._snapshot.panel
+        self._replace(
+            objects=(moved, *self._snapshot.objects[1:]),
+            panel=dataclasses.replace(panel, stage="placed", outcome="placed", success=True),
+        )
+        return self._snapshot
+
     def track_sequence(self, *, kind: str, frames: int) -> TrackedSequence:
         """The objects turn TURN_DEG a frame about their mean position (whatever ``kind``);
         track k follows object k, its candidates scattered about the truth."""
@@ -328,6 +350,12 @@ def test_synthetic_controller_follows_the_protocol():
     final = controller.execute(on_step=steps.append)
     assert len(steps) == 3 and final.panel.success
     assert final.objects[0].T_world_obj[2, 3] > snapshot.objects[0].T_world_obj[2, 3] + 0.09
+    placed = controller.place(on_step=steps.append)
+    assert len(steps) == 4 and steps[-1].place is not None and placed.panel.outcome == "placed"
+    np.testing.assert_allclose(
+        placed.objects[0].T_world_obj[:3, 3],
+        snapshot.objects[0].T_world_obj[:3, 3] + PLACE_OFFSET,
+    )
 
 
 def test_synthetic_instances_are_right_wrong_and_unknown_in_turn():
