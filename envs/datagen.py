@@ -7,7 +7,10 @@ derived from (seed, split, k, scene index) and starts from a freshly built simul
 its content depends only on the config and k, never on how many workers run or which one
 takes it. Each scene is viewed ``views_per_scene`` times; every view yields each object with
 at least ``min_visible_pixels`` valid depth pixels (clutter included), until the shard is
-full. The format is described in ``envs.shards`` and docs/architecture.md.
+full. The format is described in ``envs.shards`` and docs/architecture.md. Workers only
+render (``render_shard`` returns a shard's arrays); this process writes every file, so a
+caller's pool (``run``'s ``make_pool``: Ray actors for ``flowgrasp datagen --backend ray``)
+may run on machines that share no disk with it.
 
 ``--object-set FILE`` fills the scenes with the objects of an object-set YAML
 (``envs.object_sets``) instead of procedural instances, with the same scene, rest-pose,
@@ -22,8 +25,10 @@ import hashlib
 import math
 import multiprocessing
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -47,6 +52,9 @@ from perception.symmetry import Symmetry
 
 _SPLIT_STREAM = {"train": 0, "test": 1}
 
+MakePool = Callable[..., Any]
+"""Builds a pool of workers for a job function (see ``run``)."""
+
 
 @dataclass(frozen=True)
 class DatagenConfig:
@@ -61,7 +69,8 @@ class DatagenConfig:
     split: Split = "train"
     """'train' or 'test': which instance seed stream the objects come from."""
     workers: int = 1
-    """Worker processes, each with its own PyBullet client; 1 runs in this process."""
+    """Worker processes, each with its own PyBullet client; 1 runs in this process. (Ray
+    actors with ``flowgrasp datagen --backend ray``, which passes ``run`` its pool.)"""
     categories: tuple[str, ...] = CATEGORY_NAMES
     """Categories to draw objects from."""
     category_weights: tuple[float, ...] | None = None
@@ -165,8 +174,14 @@ def scene_seed(cfg: DatagenConfig, shard: int, scene: int) -> int:
     return int(seq.generate_state(1, np.uint64)[0] >> np.uint64(1))
 
 
-def run(cfg: DatagenConfig) -> int:
-    """Write the split described by ``cfg``; returns 0."""
+def run(cfg: DatagenConfig, *, make_pool: MakePool | None = None) -> int:
+    """Write the split described by ``cfg``; returns 0.
+
+    ``make_pool``: where the shards are rendered, called as ``make_pool(render_shard,
+    workers=cfg.workers)``: a context manager whose ``imap(jobs)`` yields, per job as it
+    finishes, a result with ``job``, ``value`` (the shard's arrays) and ``error`` (None, or
+    the message that stopped it), as ``flowgrasp.eval.workers.WorkerPool`` does. None:
+    ``cfg.workers`` processes of this machine (one: this process)."""
     out = Path(cfg.out)
     # The set is read (and its meshes decomposed, once, into the cache) before anything is
     # written or a worker starts: a bad entry is one error line, not one per worker.
@@ -179,15 +194,10 @@ def run(cfg: DatagenConfig) -> int:
     jobs = [(cfg, k, n) for k, n in enumerate(counts)]
     start = time.perf_counter()
     with tqdm(total=cfg.num, unit="obj", desc=f"datagen {cfg.split}") as bar:
-        if min(cfg.workers, len(jobs)) == 1:  # one worker: this process, no spawn
-            for job in jobs:
-                bar.update(_write_shard(job))
-        else:
-            # spawn: each worker starts clean and opens its own PyBullet client.
-            context = multiprocessing.get_context("spawn")
-            with context.Pool(min(cfg.workers, len(jobs))) as pool:
-                for count in pool.imap_unordered(_write_shard, jobs):
-                    bar.update(count)
+        # Written here, as each arrives: a worker on another machine needs no shared disk.
+        for k, arrays in _rendered(jobs, cfg.workers, make_pool):
+            write_shard(out / shard_file(k), arrays, cfg.num_points)
+            bar.update(len(arrays["category"]))
     seconds = time.perf_counter() - start
     options = {k: _jsonable(v) for k, v in dataclasses.asdict(cfg).items()}
     categories = _split_categories(cfg, instances)
@@ -314,8 +324,10 @@ _worker_set: dict = {}
 objects."""
 
 
-def _write_shard(job: tuple[DatagenConfig, int, int]) -> int:
-    """Render shard ``k`` with ``count`` objects and write it; returns ``count``."""
+def render_shard(job: tuple[DatagenConfig, int, int]) -> dict[str, np.ndarray]:
+    """Shard ``k``'s arrays (``envs.shards.SHARD_ARRAYS``), ``count`` objects of them, for
+    ``job = (cfg, k, count)``; they depend on ``cfg`` and ``k`` alone. Module level, so a
+    pool's workers import it; each keeps its PyBullet scene between shards."""
     global _worker_scene
     cfg, k, count = job
     stale = _worker_scene is not None and (
@@ -358,11 +370,31 @@ def _write_shard(job: tuple[DatagenConfig, int, int]) -> int:
                 "pixels: the viewpoints do not see the workspace (check --viewpoints.* and "
                 "--camera.*)"
             )
-    arrays = {
+    return {
         name: np.asarray(rows[name][:count], dtype=dtype) for name, dtype in _ROW_FIELDS.items()
     }
-    write_shard(Path(cfg.out) / shard_file(k), arrays, cfg.num_points)
-    return count
+
+
+def _numbered_shard(job: tuple[DatagenConfig, int, int]) -> tuple[int, dict[str, np.ndarray]]:
+    return job[1], render_shard(job)
+
+
+def _rendered(jobs: list, workers: int, make_pool: MakePool | None) -> Iterator[tuple[int, dict]]:
+    """(k, shard k's arrays) for each job, in the order they finish."""
+    if make_pool is not None:
+        with make_pool(render_shard, workers=min(workers, len(jobs))) as pool:
+            for result in pool.imap(jobs):
+                if result.error is not None:
+                    raise ValueError(f"shard {result.job[1]} failed: {result.error}")
+                yield result.job[1], result.value
+    elif min(workers, len(jobs)) == 1:  # one worker: this process, no spawn
+        for job in jobs:
+            yield _numbered_shard(job)
+    else:
+        # spawn: each worker starts clean and opens its own PyBullet client.
+        context = multiprocessing.get_context("spawn")
+        with context.Pool(min(workers, len(jobs))) as pool:
+            yield from pool.imap_unordered(_numbered_shard, jobs)
 
 
 _ROW_FIELDS = {

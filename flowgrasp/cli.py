@@ -22,7 +22,11 @@ import yaml
 
 # subcommand -> (module, config class); every module exposes ``run(cfg)``.
 SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
-    "datagen": ("envs.datagen", "DatagenConfig", "Render a split of training or test data."),
+    "datagen": (
+        "flowgrasp.datagen",
+        "DatagenCommandConfig",
+        "Render a split of training or test data.",
+    ),
     "train": (
         "perception.training.train",
         "TrainConfig",

@@ -5,7 +5,8 @@ function-local ones included, since they run too): a package imports only the pa
 below it (geometry < perception < grasping < envs < flowgrasp), the one upward arrow
 being the ``envs/run_pick.py`` entry; perception, grasping and geometry never import
 PyBullet; no module imports itself through others (no cycle); the
-rest of flowgrasp reads of its evaluation wing only the truth and the fingerprints; and
+rest of flowgrasp reads of its evaluation wing only the truth, the fingerprints and the
+worker pools; and
 each command's module is named as the command is.
 """
 
@@ -21,10 +22,17 @@ ENTRY_POINTS = {"envs.run_pick"}
 """Scripts above every package (``python envs/run_pick.py`` runs the pick command)."""
 
 EVAL_WING = "flowgrasp.eval"
-EVAL_SHARED = {"flowgrasp.eval", "flowgrasp.eval.truth", "flowgrasp.eval.fingerprint"}
+EVAL_SHARED = {
+    "flowgrasp.eval",
+    "flowgrasp.eval.truth",
+    "flowgrasp.eval.fingerprint",
+    "flowgrasp.eval.workers",
+    "flowgrasp.eval.ray_pool",
+}
 """What the rest of flowgrasp may import of the evaluation wing: the truth the pipeline's
-records, its explicit oracles and the UI's pose errors read, and the checkpoint hash that
-``make ship`` checks (the wing's own ``__init__`` holds nothing)."""
+records, its explicit oracles and the UI's pose errors read, the checkpoint hash that
+``make ship`` checks, and the pools that ``datagen`` renders its shards in (the wing's
+own ``__init__`` holds nothing)."""
 MISNAMED_COMMANDS: dict[str, str] = {}
 """Commands whose module is not named as the command is: none."""
 
@@ -123,9 +131,9 @@ def test_the_rest_of_flowgrasp_reads_of_the_eval_wing_only_its_truth_and_fingerp
         if _in_wing(target) and target not in EVAL_SHARED
     )
     assert not found, "the eval wing imported from outside it: " + ", ".join(found)
-    # What the pipeline imports of the wing imports nothing of flowgrasp back: no cycle.
+    # What the rest imports of the wing imports nothing else of flowgrasp back: no cycle.
     for shared in EVAL_SHARED:
-        back = {t for t in graph[shared] if t.startswith("flowgrasp")}
+        back = {t for t in graph[shared] if t.startswith("flowgrasp") and t not in EVAL_SHARED}
         assert not back, f"{shared} imports {sorted(back)}"
 
 

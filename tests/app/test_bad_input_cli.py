@@ -332,6 +332,20 @@ DATAGEN = _prefixed(
             "already holds a split (1 files); pass --overwrite",
             _c("datagen --num 1 --out {tmp}/d", {"d/manifest.json": "{}"}),
         ),
+        Cell(
+            "ray-address-local",
+            "--ray-address with the local backend",
+            ONE_LINE,
+            "--ray-address names a Ray cluster; it needs --backend ray",
+            _c("datagen --num 1 --ray-address auto --out {tmp}/d"),
+        ),
+        Cell(
+            "ray-address-unreachable",
+            "--ray-address where no cluster listens",
+            ONE_LINE,
+            "no Ray cluster answers at --ray-address 127.0.0.1:1",
+            _c("datagen --num 1 --backend ray --ray-address 127.0.0.1:1 --out {tmp}/d"),
+        ),
     ],
 )
 
