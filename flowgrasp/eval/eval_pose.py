@@ -17,23 +17,26 @@ index, so an object's result never depends on ``max_objects`` or on where a run 
 YAML rendered with the sampling of the named ``--set`` (``flowgrasp.eval.object_set_renders``,
 cached by the set's content), reported per category as usual; the rendered set's manifest,
 which holds the object set's content hash, is in every record's fingerprint.
+
+``--backend ray [--ray-address auto|HOST:PORT] [--workers N]`` estimates the blocks on the
+actors of a Ray cluster instead (``flowgrasp.eval.pose_blocks``: one task a block, each
+actor loading an estimator once), every column's blocks at once, into the same records as
+each block comes back: the same records as this process makes, apart from the timings.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import time
 import zipfile
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
-from flowgrasp.eval import fingerprint
+from flowgrasp.eval import fingerprint, pose_blocks
 from flowgrasp.eval.pose_report import PAIRED_METRICS, write_pose_markdown
 from flowgrasp.eval.reports import (
     append_records,
@@ -42,6 +45,7 @@ from flowgrasp.eval.reports import (
     write_pose_plots,
 )
 from flowgrasp.options import (
+    BackendOptions,
     CacheOptions,
     DeviceOptions,
     ModelOptions,
@@ -53,7 +57,6 @@ from perception.device import resolve_device
 from perception.estimator import MAX_CANDIDATES, MAX_STEPS
 from perception.evaluation.metrics import ObjectScore, aggregate, score_object
 from perception.evaluation.paired import paired_difference
-from perception.fusion import FusionConfig
 from perception.symmetry import Symmetry
 from perception.training.data import Split
 
@@ -70,11 +73,12 @@ ICP_CANDIDATES = 8
 
 
 @dataclass(frozen=True)
-class EvalPoseConfig(ModelOptions, CacheOptions, DeviceOptions):
+class EvalPoseConfig(ModelOptions, CacheOptions, DeviceOptions, BackendOptions):
     """Options of `flowgrasp eval-pose`: the learned estimator's
     (``flowgrasp.options.ModelOptions``: the first column's checkpoint, and the candidates
     of every column without its own count), where the learned columns' networks run
-    (``DeviceOptions``) and these."""
+    (``DeviceOptions``), where the blocks are estimated (``BackendOptions``: this process,
+    or Ray actors) and these."""
 
     set: str = "dev_clean"
     """Test set: 'clean', 'clutter', 'occluded', 'noisy', 'packed', 'pile' (held-out, for
@@ -115,11 +119,27 @@ class EvalPoseConfig(ModelOptions, CacheOptions, DeviceOptions):
     on first use; default summary runs/eval_pose/STEM_SET.json."""
     object_set_samples: int | None = None
     """Objects to render from ``--object-set`` (default: as many as ``--set`` holds)."""
+    workers: int | None = None
+    """--backend ray: Ray actors (one CPU each, each loading an estimator once and keeping
+    it); default: one per CPU of the cluster. The local backend estimates in this
+    process."""
 
     def __post_init__(self) -> None:
         # Checked before any column runs, so bad options never cost an evaluation.
         super().__post_init__()
         check_seed(self.seed)
+        self.check_backend()
+        if self.workers is not None:
+            if self.backend != "ray":
+                raise ValueError("--workers counts Ray actors; it needs --backend ray")
+            if self.workers < 1:
+                raise ValueError(f"--workers must be at least 1, got {self.workers}")
+        if self.backend == "ray" and self.device != "cpu":
+            # Ray gives an actor no GPU unless it asks for one, and these ask for a CPU.
+            raise ValueError(
+                f"--backend ray estimates on the actors' CPUs; --device {self.device} needs "
+                "--backend local"
+            )
         if self.max_objects is not None and self.max_objects < 1:
             raise ValueError(f"max_objects must be >= 1 (or left out), got {self.max_objects}")
         if self.batch_size < 1:
@@ -287,33 +307,30 @@ def _run_column(
     col: Column, data: dict, count: int, done: set[int], cfg: EvalPoseConfig, sink
 ) -> None:
     """Estimate the objects below ``count`` that are not ``done``, a whole block at a time
-    (blocks of ``batch_size`` from index 0; the sampler draws for a block jointly, so a
-    block is always estimated complete and only its missing records are written)."""
+    (``pose_blocks.blocks``: the sampler draws for a block jointly, so a block is always
+    estimated complete and only its missing records are written)."""
     estimator = _load_estimator(col.kind, col.checkpoint, device=resolve_device(cfg.device))
-    total = len(data["category"])
     bar = tqdm(total=count, initial=len(done & set(range(count))), desc=col.name, unit="obj")
-    for start in range(0, count, cfg.batch_size):
-        block = list(range(start, min(start + cfg.batch_size, total)))
-        missing = [i for i in block if i not in done]
-        if not missing:
-            continue
-        points = [data["points_cam"][i].astype(np.float64) for i in block]
-        cats = [str(data["category_name"][i]) for i in block]
-        kwargs = {}
-        if col.kind == "rfm":
-            kwargs["generator"] = torch.Generator().manual_seed(cfg.seed + start)
-            kwargs["fusion"] = FusionConfig(method=col.fusion, refine_boxes=col.refine_boxes)
-            kwargs["steps"] = cfg.steps
-        tick = time.perf_counter()
-        estimates = estimator.estimate_batch(
-            points, cats, num_candidates=col.num_candidates, **kwargs
-        )
-        per_object_ms = 1e3 * (time.perf_counter() - tick) / len(block)
-        for i, est in zip(block, estimates):
-            if i not in done:
-                sink(_record(col, i, est, data, cfg, per_object_ms))
+    for block, missing in pose_blocks.blocks(col, data, count, done, cfg):
+        estimates = pose_blocks.estimate(estimator, block)
+        for i in missing:
+            sink(_record(col, i, estimates, data, cfg))
         bar.update(sum(i < count for i in missing))
     bar.close()
+
+
+def _run_on_ray(
+    columns: list[Column], data: dict, count: int, done: dict, cfg: EvalPoseConfig, sink
+) -> None:
+    """Every column's missing blocks on Ray actors, each record written as its block
+    returns; ``done``: column name -> the indices already recorded."""
+    by_name = {c.name: c for c in columns}
+    jobs = [job for c in columns for job in pose_blocks.blocks(c, data, count, done[c.name], cfg)]
+
+    def write(block: pose_blocks.Block, i: int, estimates: pose_blocks.BlockEstimates) -> None:
+        sink(_record(by_name[block.column], i, estimates, data, cfg))
+
+    pose_blocks.run_on_ray(jobs, write, address=cfg.ray_address, workers=cfg.workers)
 
 
 def column_fingerprint(col: Column, cfg: EvalPoseConfig, set_sha256: str, hashes: dict) -> dict:
@@ -339,7 +356,11 @@ def column_fingerprint(col: Column, cfg: EvalPoseConfig, set_sha256: str, hashes
     }
 
 
-def _record(col: Column, i: int, est, data: dict, cfg: EvalPoseConfig, ms: float) -> dict:
+def _record(
+    col: Column, i: int, estimates: pose_blocks.BlockEstimates, data: dict, cfg: EvalPoseConfig
+) -> dict:
+    """Object ``i``'s record: its block's estimate of it, scored against the truth."""
+    T_pred, size_pred = estimates.of(i)
     T_true, size_true = data["T_cam_obj"][i].astype(np.float64), data["size"][i].astype(np.float64)
     category = str(data["category_name"][i])
     symmetry: Symmetry = data["groups"][int(data["symmetry"][i])]
@@ -352,8 +373,8 @@ def _record(col: Column, i: int, est, data: dict, cfg: EvalPoseConfig, ms: float
         category=category,
         T_cam_obj_true=T_true,
         size_true=size_true,
-        T_cam_obj_pred=est.T_cam_obj,
-        size_pred=est.size,
+        T_cam_obj_pred=T_pred,
+        size_pred=size_pred,
         symmetry=symmetry,
         handle_visible=handle,
         nocs_mug_convention=cfg.nocs_mug_convention,
@@ -361,13 +382,13 @@ def _record(col: Column, i: int, est, data: dict, cfg: EvalPoseConfig, ms: float
     return {
         "column": col.name,
         "index": i,
-        "ms": ms,
+        "ms": estimates.ms,
         "num_candidates": col.num_candidates,
         "steps": cfg.steps,
         "handle_visible": handle,
         # The prediction itself, so that the metrics can be recomputed from the records.
-        "T_cam_obj_pred": np.round(est.T_cam_obj, 7).tolist(),
-        "size_pred": np.round(est.size, 7).tolist(),
+        "T_cam_obj_pred": np.round(T_pred, 7).tolist(),
+        "size_pred": np.round(size_pred, 7).tolist(),
         **score.to_dict(),
     }
 
@@ -425,9 +446,12 @@ def run(cfg: EvalPoseConfig) -> int:
             sink.write(json.dumps(rec) + "\n")
             sink.flush()
 
-        for col in columns:
-            done = {r["index"] for r in records if r["column"] == col.name}
-            _run_column(col, data, count, done, cfg, write)
+        done = {c.name: {r["index"] for r in records if r["column"] == c.name} for c in columns}
+        if cfg.backend == "local":
+            for col in columns:
+                _run_column(col, data, count, done[col.name], cfg, write)
+        else:
+            _run_on_ray(columns, data, count, done, cfg, write)
     symmetric = [c for c, sym in data["symmetries"].items() if sym.is_symmetric]
     summaries, scores, used = {}, {}, []
     for col in columns:

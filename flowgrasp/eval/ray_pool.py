@@ -63,6 +63,11 @@ def session(address: str | None = None, *, num_cpus: int | None = None):
         ray.shutdown()
 
 
+def cluster_cpus() -> int:
+    """The CPUs of the Ray cluster connected to (at least 1)."""
+    return max(1, int(_ray().cluster_resources().get("CPU", 1)))
+
+
 class _Runner:
     """An actor's state: the job function (its module's caches live in the actor)."""
 

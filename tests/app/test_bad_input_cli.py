@@ -546,6 +546,34 @@ EVAL_POSE = _prefixed(
             _c("eval-pose --set {split} --json {tmp}", stop="evaluate"),
         ),
         Cell(
+            "workers-local",
+            "--workers with the local backend (it estimates in one process)",
+            ONE_LINE,
+            "--workers counts Ray actors; it needs --backend ray",
+            _c("eval-pose --set {split} --workers 4 --json {tmp}/e.json", stop="evaluate"),
+        ),
+        Cell(
+            "ray-device-cuda",
+            "--backend ray with --device cuda (the actors hold no GPU)",
+            ONE_LINE,
+            "--backend ray estimates on the actors' CPUs; --device cuda needs --backend local",
+            _c(
+                "eval-pose --set {split} --backend ray --device cuda --json {tmp}/e.json",
+                stop="evaluate",
+            ),
+        ),
+        Cell(
+            "ray-address-unreachable",
+            "--ray-address where no cluster listens",
+            ONE_LINE,
+            "no Ray cluster answers at --ray-address 127.0.0.1:1",
+            _c(
+                "eval-pose --set {split} --backend ray --ray-address 127.0.0.1:1 "
+                "--json {tmp}/e.json",
+                stop="evaluate",
+            ),
+        ),
+        Cell(
             "corrupt-shard",
             "a truncated shard in --set",
             ONE_LINE,
