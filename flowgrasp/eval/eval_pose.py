@@ -55,9 +55,8 @@ from flowgrasp.options import (
 from flowgrasp.pipeline import _load_estimator
 from perception.device import resolve_device
 from perception.estimator import MAX_CANDIDATES, MAX_STEPS
-from perception.evaluation.metrics import ObjectScore, aggregate, score_object
+from perception.evaluation.metrics import ObjectScore, aggregate
 from perception.evaluation.paired import paired_difference
-from perception.symmetry import Symmetry
 from perception.training.data import Split
 
 if TYPE_CHECKING:
@@ -297,12 +296,6 @@ def _load_set(path: Path) -> dict:
     }
 
 
-def _handle_visible(points_obj: np.ndarray, size: np.ndarray) -> bool:
-    """A mug's handle is seen when points lie beyond its body (body diameter = y extent)."""
-    body_end = -0.5 * size[0] + size[1]
-    return int((points_obj[:, 0] > body_end + 0.004).sum()) >= 10
-
-
 def _run_column(
     col: Column, data: dict, count: int, done: set[int], cfg: EvalPoseConfig, sink
 ) -> None:
@@ -312,9 +305,9 @@ def _run_column(
     estimator = _load_estimator(col.kind, col.checkpoint, device=resolve_device(cfg.device))
     bar = tqdm(total=count, initial=len(done & set(range(count))), desc=col.name, unit="obj")
     for block, missing in pose_blocks.blocks(col, data, count, done, cfg):
-        estimates = pose_blocks.estimate(estimator, block)
-        for i in missing:
-            sink(_record(col, i, estimates, data, cfg))
+        for record in pose_blocks.score(block, pose_blocks.estimate(estimator, block)):
+            if record["index"] in missing:
+                sink(record)
         bar.update(sum(i < count for i in missing))
     bar.close()
 
@@ -324,13 +317,8 @@ def _run_on_ray(
 ) -> None:
     """Every column's missing blocks on Ray actors, each record written as its block
     returns; ``done``: column name -> the indices already recorded."""
-    by_name = {c.name: c for c in columns}
     jobs = [job for c in columns for job in pose_blocks.blocks(c, data, count, done[c.name], cfg)]
-
-    def write(block: pose_blocks.Block, i: int, estimates: pose_blocks.BlockEstimates) -> None:
-        sink(_record(by_name[block.column], i, estimates, data, cfg))
-
-    pose_blocks.run_on_ray(jobs, write, address=cfg.ray_address, workers=cfg.workers)
+    pose_blocks.run_on_ray(jobs, sink, address=cfg.ray_address, workers=cfg.workers)
 
 
 def column_fingerprint(col: Column, cfg: EvalPoseConfig, set_sha256: str, hashes: dict) -> dict:
@@ -353,43 +341,6 @@ def column_fingerprint(col: Column, cfg: EvalPoseConfig, set_sha256: str, hashes
         "nocs_mug_convention": cfg.nocs_mug_convention,
         # Named off the CPU only, so that the CPU's records keep the fingerprints they had.
         **({"device": cfg.device} if learned and cfg.device != "cpu" else {}),
-    }
-
-
-def _record(
-    col: Column, i: int, estimates: pose_blocks.BlockEstimates, data: dict, cfg: EvalPoseConfig
-) -> dict:
-    """Object ``i``'s record: its block's estimate of it, scored against the truth."""
-    T_pred, size_pred = estimates.of(i)
-    T_true, size_true = data["T_cam_obj"][i].astype(np.float64), data["size"][i].astype(np.float64)
-    category = str(data["category_name"][i])
-    symmetry: Symmetry = data["groups"][int(data["symmetry"][i])]
-    handle = True
-    if category == "mug":
-        T_obj_cam = np.linalg.inv(T_true)
-        pts = data["points_cam"][i] @ T_obj_cam[:3, :3].T + T_obj_cam[:3, 3]
-        handle = _handle_visible(pts, size_true)
-    score = score_object(
-        category=category,
-        T_cam_obj_true=T_true,
-        size_true=size_true,
-        T_cam_obj_pred=T_pred,
-        size_pred=size_pred,
-        symmetry=symmetry,
-        handle_visible=handle,
-        nocs_mug_convention=cfg.nocs_mug_convention,
-    )
-    return {
-        "column": col.name,
-        "index": i,
-        "ms": estimates.ms,
-        "num_candidates": col.num_candidates,
-        "steps": cfg.steps,
-        "handle_visible": handle,
-        # The prediction itself, so that the metrics can be recomputed from the records.
-        "T_cam_obj_pred": np.round(T_pred, 7).tolist(),
-        "size_pred": np.round(size_pred, 7).tolist(),
-        **score.to_dict(),
     }
 
 

@@ -6,7 +6,10 @@ block is always estimated whole and its result depends on nothing else. ``Block`
 everything that decides it (the estimator's settings and the block's points), so
 ``estimate_block`` can run in a worker that shares no disk with the driver: a Ray actor of
 ``flowgrasp eval-pose --backend ray`` (``run_on_ray``), which keeps each estimator it loads
-for the blocks that follow. Scoring stays with the driver, which holds the truth.
+for the blocks that follow. The block also carries its objects' truth, so the worker scores
+them too and sends back their records: the driver only writes them (scoring an object
+costs about a quarter of estimating it, enough to make a driver that scored the bottleneck
+of four actors).
 """
 
 from __future__ import annotations
@@ -21,7 +24,9 @@ from tqdm import tqdm
 
 from flowgrasp.pipeline import _load_estimator
 from perception.device import resolve_device
+from perception.evaluation.metrics import score_object
 from perception.fusion import FusionConfig
+from perception.symmetry import Symmetry
 
 
 @dataclass(frozen=True)
@@ -45,25 +50,25 @@ class Block:
     points_cam: tuple[np.ndarray, ...]
     """Each object's (N, 3) observed points, metres, camera frame, as the set stores them."""
     categories: tuple[str, ...]
+    T_cam_obj_true: tuple[np.ndarray, ...]
+    """Each object's (4, 4) true pose, camera frame, as the set stores it."""
+    size_true: tuple[np.ndarray, ...]
+    """Each object's (3,) true extents, metres."""
+    symmetries: tuple[Symmetry, ...]
+    """Each object's own symmetry group, which it is scored with."""
+    nocs_mug_convention: bool
 
 
 @dataclass(frozen=True)
 class BlockEstimates:
     """What a block's estimate returns to the driver."""
 
-    indices: tuple[int, ...]
-    """The block's object indices."""
     T_cam_obj: np.ndarray
     """(B, 4, 4) each object's fused pose, camera frame, float64."""
     size: np.ndarray
     """(B, 3) each object's estimated extents, metres."""
     ms: float
     """Wall time of the block's estimate per object, milliseconds."""
-
-    def of(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """Object ``i``'s (4, 4) pose and (3,) size."""
-        j = self.indices.index(i)
-        return self.T_cam_obj[j], self.size[j]
 
 
 def blocks(
@@ -91,6 +96,10 @@ def blocks(
             indices=indices,
             points_cam=tuple(data["points_cam"][i] for i in indices),
             categories=tuple(str(data["category_name"][i]) for i in indices),
+            T_cam_obj_true=tuple(data["T_cam_obj"][i] for i in indices),
+            size_true=tuple(data["size"][i] for i in indices),
+            symmetries=tuple(data["groups"][int(data["symmetry"][i])] for i in indices),
+            nocs_mug_convention=cfg.nocs_mug_convention,
         )
         yield block, missing
 
@@ -109,7 +118,6 @@ def estimate(estimator, block: Block) -> BlockEstimates:
     )
     ms = 1e3 * (time.perf_counter() - tick) / len(block.indices)
     return BlockEstimates(
-        indices=block.indices,
         T_cam_obj=np.stack([e.T_cam_obj for e in estimates]),
         size=np.stack([e.size for e in estimates]),
         ms=ms,
@@ -120,24 +128,71 @@ _estimators: dict[tuple[str, str, str], object] = {}
 """Per worker: the estimators loaded so far, by (kind, checkpoint, device)."""
 
 
-def estimate_block(block: Block) -> BlockEstimates:
-    """A pool's job: ``block`` estimated with its worker's estimator, loaded on first use."""
+def estimate_block(block: Block) -> list[dict]:
+    """A pool's job: the records of ``block`` (``score``), estimated with its worker's
+    estimator, loaded on first use."""
     key = (block.kind, block.checkpoint, block.device_name)
     if key not in _estimators:
         device = resolve_device(block.device_name)
         _estimators[key] = _load_estimator(block.kind, block.checkpoint, device=device)
-    return estimate(_estimators[key], block)
+    return score(block, estimate(_estimators[key], block))
+
+
+def score(block: Block, estimates: BlockEstimates) -> list[dict]:
+    """The record of every object of ``block``, in order: its estimate, scored against
+    its truth (``perception.evaluation.metrics.score_object``)."""
+    return [_record(block, j, estimates) for j in range(len(block.indices))]
+
+
+def _record(block: Block, j: int, estimates: BlockEstimates) -> dict:
+    T_pred, size_pred = estimates.T_cam_obj[j], estimates.size[j]
+    T_true = block.T_cam_obj_true[j].astype(np.float64)
+    size_true = block.size_true[j].astype(np.float64)
+    category = block.categories[j]
+    handle = True
+    if category == "mug":
+        T_obj_cam = np.linalg.inv(T_true)
+        pts = block.points_cam[j] @ T_obj_cam[:3, :3].T + T_obj_cam[:3, 3]
+        handle = _handle_visible(pts, size_true)
+    result = score_object(
+        category=category,
+        T_cam_obj_true=T_true,
+        size_true=size_true,
+        T_cam_obj_pred=T_pred,
+        size_pred=size_pred,
+        symmetry=block.symmetries[j],
+        handle_visible=handle,
+        nocs_mug_convention=block.nocs_mug_convention,
+    )
+    return {
+        "column": block.column,
+        "index": block.indices[j],
+        "ms": estimates.ms,
+        "num_candidates": block.num_candidates,
+        "steps": block.steps,
+        "handle_visible": handle,
+        # The prediction itself, so that the metrics can be recomputed from the records.
+        "T_cam_obj_pred": np.round(T_pred, 7).tolist(),
+        "size_pred": np.round(size_pred, 7).tolist(),
+        **result.to_dict(),
+    }
+
+
+def _handle_visible(points_obj: np.ndarray, size: np.ndarray) -> bool:
+    """A mug's handle is seen when points lie beyond its body (body diameter = y extent)."""
+    body_end = -0.5 * size[0] + size[1]
+    return int((points_obj[:, 0] > body_end + 0.004).sum()) >= 10
 
 
 def run_on_ray(
     jobs: list[tuple[Block, list[int]]],
-    write: Callable[[Block, int, BlockEstimates], None],
+    write: Callable[[dict], None],
     *,
     address: str | None,
     workers: int | None,
 ) -> None:
-    """Estimate every block of ``jobs`` on Ray actors (``workers``; None: one per CPU of the
-    cluster at ``address``) and ``write(block, i, estimates)`` each missing object ``i`` as
+    """Estimate and score every block of ``jobs`` on Ray actors (``workers``; None: one per
+    CPU of the cluster at ``address``) and ``write`` the record of each missing object as
     its block comes back, in the order blocks finish. A block that fails is reported once
     the others are done, in one ValueError (the records written stay, a rerun resumes)."""
     from flowgrasp.eval.ray_pool import RayPool, cluster_cpus, session
@@ -154,8 +209,9 @@ def run_on_ray(
                 if not result.ok:
                     failed.append(f"{_describe(block)}: {result.error}")
                     continue
-                for i in missing:
-                    write(block, i, result.value)
+                for record in result.value:
+                    if record["index"] in missing:
+                        write(record)
                 bar.update(len(missing))
         bar.close()
     if failed:
