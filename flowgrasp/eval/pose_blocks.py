@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from flowgrasp.eval.ray_pool import RayPool, cluster_cpus, session
 from flowgrasp.pipeline import _load_estimator
 from perception.device import resolve_device
 from perception.evaluation.metrics import score_object
@@ -31,7 +32,8 @@ from perception.symmetry import Symmetry
 
 @dataclass(frozen=True)
 class Block:
-    """One block of one column: its estimator's settings and its objects' points."""
+    """One block of one column: its estimator's settings, its objects' points and their
+    truth."""
 
     column: str
     kind: str
@@ -61,7 +63,7 @@ class Block:
 
 @dataclass(frozen=True)
 class BlockEstimates:
-    """What a block's estimate returns to the driver."""
+    """A block's estimate, before it is scored."""
 
     T_cam_obj: np.ndarray
     """(B, 4, 4) each object's fused pose, camera frame, float64."""
@@ -195,8 +197,6 @@ def run_on_ray(
     CPU of the cluster at ``address``) and ``write`` the record of each missing object as
     its block comes back, in the order blocks finish. A block that fails is reported once
     the others are done, in one ValueError (the records written stay, a rerun resumes)."""
-    from flowgrasp.eval.ray_pool import RayPool, cluster_cpus, session
-
     if not jobs:
         return
     failed = []
