@@ -79,3 +79,21 @@ def test_the_backend_options_are_checked_before_any_work(tiny_split, tmp_path):
         EvalPoseConfig(**base, backend="ray", device="cuda")
     with pytest.raises(ValueError, match="--ray-address names a Ray cluster"):
         EvalPoseConfig(**base, ray_address="auto")
+
+
+def test_a_block_that_fails_on_its_actor_is_reported_after_the_others(tiny_split, cluster):
+    from pathlib import Path
+
+    from flowgrasp.eval import pose_blocks
+    from flowgrasp.eval.eval_pose import _columns, _load_set
+
+    cfg = EvalPoseConfig(set=str(tiny_split), num_candidates=4, steps=2, batch_size=3)
+    data = _load_set(Path(tiny_split))
+    good, bad = pose_blocks.blocks(_columns(cfg)[0], data, 6, set(), cfg)
+    # An estimator no actor can load: that block's job raises there.
+    bad = (replace(bad[0], kind="nope"), bad[1])
+    written = []
+    with pytest.raises(ValueError, match=r"^1 of 2 blocks failed \(first: .+ objects 3-5: ") as err:
+        pose_blocks.run_on_ray([bad, good], written.append, address=None, workers=2)
+    assert "ValueError: unknown estimator 'nope'" in str(err.value)
+    assert sorted(r["index"] for r in written) == [0, 1, 2]  # the good block's records
