@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
+from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
@@ -209,6 +210,7 @@ def merge_fragments(
     pts = xyz.reshape(-1, 3)[have[order]]
     target = np.arange(num + 1)
     bordering = _bordering(labels, cfg.merge_border)
+    boxes = ndimage.find_objects(labels) if geometric else []
     trees: dict[int, cKDTree] = {}
     reach = max(cfg.merge_border_distance, cfg.merge_distance, cfg.merge_hidden_distance)
     fragment = cfg.crease_fragment if geometric else cfg.merge_fraction
@@ -227,39 +229,60 @@ def merge_fragments(
         bigger = keep[:i]
         best, best_gap = -1, np.inf
         alike = l1(mean[bigger], mean[small]) <= cfg.merge_colour
+        big_at = dict(zip(bigger.tolist(), range(len(bigger))))
         apart_box = np.maximum(0.0, np.maximum(lo[bigger] - hi[small], lo[small] - hi[bigger]))
         within = np.einsum("ij,ij->i", apart_box, apart_box) < reach**2
         for big in bigger[within if geometric else within & alike].tolist():
-            if (small, big) in never and sizes[small] > fragment * sizes[big]:
+            is_fragment = sizes[small] <= fragment * sizes[big]
+            if (small, big) in never and not is_fragment:
+                continue
+            is_bordering = (small, big) in bordering
+            may_hide = (small, big) not in apart and (not geometric or alike[big_at[big]])
+            # Only a gap below the largest threshold of a test this pair can pass matters,
+            # so the points of ``small`` farther than that from ``big``'s box need no query.
+            bound = min(
+                best_gap,
+                max(
+                    cfg.merge_border_distance if is_bordering else 0.0,
+                    cfg.merge_distance if is_fragment else 0.0,
+                    cfg.merge_hidden_distance if may_hide else 0.0,
+                ),
+            )
+            if not bound > 0.0:
+                continue
+            mine = members(small)
+            close = _near_box(mine, lo[big], hi[big], bound)
+            if len(close) == 0:
                 continue
             if big not in trees:
                 trees[big] = cKDTree(members(big), balanced_tree=False, compact_nodes=False)
-            gap, j = trees[big].query(members(small), distance_upper_bound=min(reach, best_gap))
-            nearest = int(np.argmin(gap))
-            d = float(gap[nearest])
-            if not d < min(reach, best_gap):
+            gap, j = trees[big].query(mine[close], distance_upper_bound=bound)
+            at = int(np.argmin(gap))
+            d = float(gap[at])
+            if not d < bound:
                 continue
+            nearest = int(close[at])
             # Pieces that border each other in the image (a mug's inside, cut from its
             # outside at the rim) may be further apart in 3D than a fragment seen on its
             # own (a handle), which must be much smaller; pieces of one object that
             # something in front cuts apart are further still.
             if (
                 (
-                    (small, big) in bordering
+                    is_bordering
                     and d < cfg.merge_border_distance
                     and (
                         not geometric
-                        or _enclosure(labels, small, big, cfg.merge_border) >= cfg.merge_enclosed
+                        or _enclosure(labels, small, big, cfg.merge_border, boxes)
+                        >= cfg.merge_enclosed
                     )
                 )
-                or (sizes[small] <= fragment * sizes[big] and d < cfg.merge_distance)
+                or (is_fragment and d < cfg.merge_distance)
                 or (
                     d < cfg.merge_hidden_distance
-                    and (small, big) not in apart
-                    and (not geometric or l1(mean[big], mean[small]) <= cfg.merge_colour)
+                    and may_hide
                     and _hidden_between(
-                        members(small)[nearest],
-                        members(big)[j[nearest]],
+                        mine[nearest],
+                        members(big)[j[at]],
                         (small, big),
                         labels,
                         xyz,
@@ -318,19 +341,26 @@ def _hidden_between(
     return bool(np.all(own | nearer | ((label > 0) & (seen == 0))))
 
 
-def _enclosure(labels: np.ndarray, small: int, big: int, radius: int) -> float:
+def _enclosure(labels: np.ndarray, small: int, big: int, radius: int, boxes: list) -> float:
     """Share of piece ``small``'s outline pixels with a pixel of piece ``big`` at most
-    ``radius`` pixels away (in u and in v)."""
-    v, u = np.nonzero(labels == small)
+    ``radius`` pixels away (in u and in v); ``boxes``: ``ndimage.find_objects(labels)``."""
+    rows, cols = boxes[small - 1]
     h, w = labels.shape
-    v0, v1 = max(0, v.min() - radius - 1), min(h, v.max() + radius + 2)
-    u0, u1 = max(0, u.min() - radius - 1), min(w, u.max() + radius + 2)
+    v0, v1 = max(0, rows.start - radius - 1), min(h, rows.stop + radius + 1)
+    u0, u1 = max(0, cols.start - radius - 1), min(w, cols.stop + radius + 1)
     crop = labels[v0:v1, u0:u1]
     mine = (crop == small).astype(np.uint8)
     outline = (mine > 0) & (cv2.erode(mine, np.ones((3, 3), np.uint8), borderValue=0) == 0)
     kernel = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
     near = cv2.dilate((crop == big).astype(np.uint8), kernel) > 0
     return float((outline & near).sum()) / max(int(outline.sum()), 1)
+
+
+def _near_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, bound: float) -> np.ndarray:
+    """Indices of the (N, 3) ``points`` closer than ``bound`` to the box [``lo``, ``hi``]
+    (a hair farther too: the box's distance must never exceed a point's true distance)."""
+    out = np.maximum(0.0, np.maximum(lo - points, points - hi))
+    return np.flatnonzero(np.einsum("ij,ij->i", out, out) < (bound * (1.0 + 1e-6)) ** 2)
 
 
 def _bordering(labels: np.ndarray, radius: int) -> set[tuple[int, int]]:
