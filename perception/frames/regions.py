@@ -229,17 +229,17 @@ def merge_fragments(
         bigger = keep[:i]
         best, best_gap = -1, np.inf
         alike = l1(mean[bigger], mean[small]) <= cfg.merge_colour
-        big_at = dict(zip(bigger.tolist(), range(len(bigger))))
         apart_box = np.maximum(0.0, np.maximum(lo[bigger] - hi[small], lo[small] - hi[bigger]))
-        within = np.einsum("ij,ij->i", apart_box, apart_box) < reach**2
-        for big in bigger[within if geometric else within & alike].tolist():
+        box_gap = np.einsum("ij,ij->i", apart_box, apart_box)
+        within = box_gap < reach**2
+        for at in np.flatnonzero(within if geometric else within & alike).tolist():
+            big = int(bigger[at])
             is_fragment = sizes[small] <= fragment * sizes[big]
             if (small, big) in never and not is_fragment:
                 continue
             is_bordering = (small, big) in bordering
-            may_hide = (small, big) not in apart and (not geometric or alike[big_at[big]])
-            # Only a gap below the largest threshold of a test this pair can pass matters,
-            # so the points of ``small`` farther than that from ``big``'s box need no query.
+            may_hide = (small, big) not in apart and (not geometric or alike[at])
+            # Only a gap below the largest threshold of a test this pair can pass matters.
             bound = min(
                 best_gap,
                 max(
@@ -248,20 +248,15 @@ def merge_fragments(
                     cfg.merge_hidden_distance if may_hide else 0.0,
                 ),
             )
-            if not bound > 0.0:
-                continue
-            mine = members(small)
-            close = _near_box(mine, lo[big], hi[big], bound)
-            if len(close) == 0:
+            if not bound > 0.0 or box_gap[at] >= (bound * (1.0 + 1e-6)) ** 2:
                 continue
             if big not in trees:
                 trees[big] = cKDTree(members(big), balanced_tree=False, compact_nodes=False)
-            gap, j = trees[big].query(mine[close], distance_upper_bound=bound)
-            at = int(np.argmin(gap))
-            d = float(gap[at])
-            if not d < bound:
+            mine = members(small)
+            closest = _closest(trees[big], mine, lo[big], hi[big], bound)
+            if closest is None:
                 continue
-            nearest = int(close[at])
+            d, nearest, partner = closest
             # Pieces that border each other in the image (a mug's inside, cut from its
             # outside at the rim) may be further apart in 3D than a fragment seen on its
             # own (a handle), which must be much smaller; pieces of one object that
@@ -282,7 +277,7 @@ def merge_fragments(
                     and may_hide
                     and _hidden_between(
                         mine[nearest],
-                        members(big)[j[at]],
+                        members(big)[partner],
                         (small, big),
                         labels,
                         xyz,
@@ -356,11 +351,39 @@ def _enclosure(labels: np.ndarray, small: int, big: int, radius: int, boxes: lis
     return float((outline & near).sum()) / max(int(outline.sum()), 1)
 
 
-def _near_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, bound: float) -> np.ndarray:
-    """Indices of the (N, 3) ``points`` closer than ``bound`` to the box [``lo``, ``hi``]
-    (a hair farther too: the box's distance must never exceed a point's true distance)."""
+_SEEDS = 64
+"""Points ``_closest`` queries first, to bound the rest's search."""
+
+
+def _closest(
+    tree: cKDTree, points: np.ndarray, lo: np.ndarray, hi: np.ndarray, bound: float
+) -> tuple[float, int, int] | None:
+    """The smallest distance (metres, under ``bound``) from the (N, 3) ``points`` to the
+    ``tree``'s points, which lie in the box [``lo``, ``hi``]; the first of the ``points``
+    at it and its nearest point in the tree. None if none comes under ``bound``.
+
+    As one query of all the points, only faster: a point's distance to the box bounds its
+    distance to the tree's points from below, so the points nearest the box, queried first,
+    give a bound that leaves out most of the others; every point at the smallest distance
+    stays in, so the first of them is the first."""
     out = np.maximum(0.0, np.maximum(lo - points, points - hi))
-    return np.flatnonzero(np.einsum("ij,ij->i", out, out) < (bound * (1.0 + 1e-6)) ** 2)
+    box = np.einsum("ij,ij->i", out, out)
+    # A hair of slack: the box's distance must never pass a point's true distance.
+    close = np.flatnonzero(box < (bound * (1.0 + 1e-6)) ** 2)
+    if len(close) == 0:
+        return None
+    reach = bound
+    if len(close) > _SEEDS:
+        seeds = close[np.argpartition(box[close], _SEEDS)[:_SEEDS]]
+        found = float(tree.query(points[seeds], distance_upper_bound=bound)[0].min())
+        if found < bound:
+            reach = found * (1.0 + 1e-6) + 1e-12
+            close = close[box[close] < (reach * (1.0 + 1e-6)) ** 2]
+    gap, j = tree.query(points[close], distance_upper_bound=reach)
+    first = int(np.argmin(gap))
+    if not gap[first] < bound:
+        return None
+    return float(gap[first]), int(close[first]), int(j[first])
 
 
 def _bordering(labels: np.ndarray, radius: int) -> set[tuple[int, int]]:
