@@ -81,8 +81,7 @@ def crease_components(
         length = np.sqrt(np.einsum("ij,ij->i", step, step))
         # A step much longer than the steps on either side of it is an edge where one
         # surface is seen past another, not a slanted surface (whose steps are all long).
-        steps = _steps(xyz, axis)
-        before, after = _around(steps, pixel[i], axis, w)
+        before, after = _around(xyz, pixel[i], axis)
         edge = (length > cfg.step_min) & (length > cfg.step_ratio * np.maximum(before, after))
         near = (length < limit) & ~edge
         rows.append(i[near])
@@ -133,32 +132,34 @@ def crease_components(
     return labels.reshape(h, w), apart | {(y, x) for x, y in apart}
 
 
-def _steps(xyz: np.ndarray, axis: int) -> np.ndarray:
-    """(H, W) the 3D distance from each pixel to its next neighbour along ``axis`` (1: the
-    pixel to the right, 0: below), metres; 0 where either has no depth or there is none."""
-    a = xyz[:, :-1] if axis == 1 else xyz[:-1]
-    b = xyz[:, 1:] if axis == 1 else xyz[1:]
-    d = np.sqrt(((a - b) ** 2).sum(axis=2))
-    d[(a[..., 2] <= 0) | (b[..., 2] <= 0)] = 0.0
-    out = np.zeros(xyz.shape[:2], np.float32)
-    if axis == 1:
-        out[:, :-1] = d
-    else:
-        out[:-1] = d
-    return out
+def _steps(xyz: np.ndarray, pixel: np.ndarray, axis: int) -> np.ndarray:
+    """(E,) the 3D distance from each of the flat ``pixel`` (E,) of ``xyz`` ((H, W, 3)) to
+    its next neighbour along ``axis`` (1: the pixel to the right, 0: below), metres; 0 where
+    either has no depth or there is none."""
+    h, w = xyz.shape[:2]
+    last = pixel % w == w - 1 if axis == 1 else pixel >= (h - 1) * w
+    flat = xyz.reshape(-1, 3)
+    a = flat[pixel]
+    b = flat[np.where(last, pixel, pixel + (1 if axis == 1 else w))]
+    d = np.sqrt(((a - b) ** 2).sum(axis=1))
+    d[last | (a[:, 2] <= 0) | (b[:, 2] <= 0)] = 0.0
+    return d
 
 
-def _around(steps: np.ndarray, pixel: np.ndarray, axis: int, w: int):
-    """(E,) the steps just before and just after the step from flat ``pixel`` (E,) along
-    ``axis``, from ``_steps``' (H, W) output (0 past the image)."""
-    flat = steps.ravel()
+def _around(xyz: np.ndarray, pixel: np.ndarray, axis: int):
+    """(E,) the steps (``_steps``) just before and just after the step from flat ``pixel``
+    (E,) along ``axis`` (0 past the image)."""
+    h, w = xyz.shape[:2]
     offset = 1 if axis == 1 else w
-    before = np.where(pixel - offset >= 0, flat[np.maximum(pixel - offset, 0)], 0.0)
-    ahead = pixel + offset
-    after = np.where(ahead < flat.size, flat[np.minimum(ahead, flat.size - 1)], 0.0)
+    behind, ahead = pixel - offset, pixel + offset
+    has_before, has_after = behind >= 0, ahead < h * w
     if axis == 1:
-        before = np.where(pixel % w > 0, before, 0.0)
-        after = np.where(pixel % w < w - 2, after, 0.0)
+        has_before &= pixel % w > 0
+        has_after &= pixel % w < w - 2
+    before = np.zeros(len(pixel), xyz.dtype)
+    after = np.zeros(len(pixel), xyz.dtype)
+    before[has_before] = _steps(xyz, behind[has_before], axis)
+    after[has_after] = _steps(xyz, ahead[has_after], axis)
     return before, after
 
 

@@ -36,8 +36,17 @@ def colour_noise(color: np.ndarray) -> float:
     """The colour sensor's noise, 8-bit levels (standard deviation per channel and pixel),
     measured on the frame itself: 1.4826 x the median absolute difference of horizontal
     neighbours, over sqrt(2). Edges are too few to move the median; a render is ~0."""
-    d = np.abs(np.diff(color.astype(np.int16), axis=1))
-    return 1.4826 * float(np.median(d)) / np.sqrt(2.0)
+    if color.shape[0] == 0 or color.shape[1] < 2:
+        return float("nan")
+    rows = color.reshape(color.shape[0], -1)
+    d = cv2.absdiff(rows[:, 3:], rows[:, :-3]).ravel()
+    # The median of 8-bit levels from their histogram: np.median's value, without a sort.
+    cum = np.cumsum(np.bincount(d, minlength=256))
+    half = len(d) // 2
+    middle = float(np.searchsorted(cum, half, side="right"))
+    if len(d) % 2 == 0:
+        middle = (float(np.searchsorted(cum, half - 1, side="right")) + middle) / 2.0
+    return 1.4826 * middle / np.sqrt(2.0)
 
 
 def chroma_tolerance(color: np.ndarray, noise: float, sigmas: float) -> np.ndarray:
@@ -51,8 +60,9 @@ def chroma_tolerance(color: np.ndarray, noise: float, sigmas: float) -> np.ndarr
 
 def l1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(...,) L1 distance of (..., 3) arrays."""
-    d = np.abs(a - b)
-    return d[..., 0] + d[..., 1] + d[..., 2]
+    # Channel by channel: numpy broadcasts a (3,) array over (..., 3) slowly.
+    d0, d1, d2 = (np.abs(a[..., k] - b[..., k]) for k in range(3))
+    return d0 + d1 + d2
 
 
 def label_components(
@@ -222,8 +232,9 @@ def merge_fragments(
     # below, so pieces out of reach are passed over without a tree query.
     lo = np.full((num + 1, 3), np.inf)
     hi = np.full((num + 1, 3), -np.inf)
-    for k in keep.tolist():
-        lo[k], hi[k] = members(k).min(axis=0), members(k).max(axis=0)
+    present = np.flatnonzero(sizes)  # pieces with points: ``pts`` holds them in this order
+    lo[present] = np.minimum.reduceat(pts, starts[present], axis=0)
+    hi[present] = np.maximum.reduceat(pts, starts[present], axis=0)
     for i in range(len(keep) - 1, 0, -1):
         small = int(keep[i])
         bigger = keep[:i]
