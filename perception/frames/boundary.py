@@ -220,15 +220,13 @@ class BoundaryFrames:
 def _window(region: np.ndarray) -> tuple[slice, slice] | None:
     """The bounding box of ``region`` ((H, W) bool) grown by ``MARGIN``, starting on even
     pixels; None if the region is empty."""
-    v, u = np.nonzero(region)
+    v, u = np.flatnonzero(region.any(axis=1)), np.flatnonzero(region.any(axis=0))
     if len(v) == 0:
         return None
     h, w = region.shape
-    v0 = max(0, int(v.min()) - MARGIN) // STRIDE * STRIDE
-    u0 = max(0, int(u.min()) - MARGIN) // STRIDE * STRIDE
-    return slice(v0, min(h, int(v.max()) + MARGIN + 1)), slice(
-        u0, min(w, int(u.max()) + MARGIN + 1)
-    )
+    v0 = max(0, int(v[0]) - MARGIN) // STRIDE * STRIDE
+    u0 = max(0, int(u[0]) - MARGIN) // STRIDE * STRIDE
+    return slice(v0, min(h, int(v[-1]) + MARGIN + 1)), slice(u0, min(w, int(u[-1]) + MARGIN + 1))
 
 
 class BoundaryModel:

@@ -163,27 +163,38 @@ class CentreModel:
         c = color[window][::STRIDE, ::STRIDE]
         x = xyz[window][::STRIDE, ::STRIDE]
         offset = self.net(torch.from_numpy(features(c, x))[None])[0].numpy() / SCALE
-        full = np.repeat(np.repeat(offset.transpose(1, 2, 0), STRIDE, 0), STRIDE, 1)
-        rows = window[0].stop - window[0].start
-        cols = window[1].stop - window[1].start
-        out[window] += np.where(region[window][..., None], full[:rows, :cols], 0.0)
+        # Each region pixel takes the offset of the half-resolution pixel it falls in.
+        v, u = np.nonzero(region[window])
+        out[v + window[0].start, u + window[1].start] += offset[:, v // STRIDE, u // STRIDE].T
         return out
 
 
 def _two_means(v: np.ndarray, iterations: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """2-means of (N, 3) votes: (2, 3) centres (robust: medians) and (N,) bool side."""
-    m = np.median(v, axis=0)
-    a = v[np.argmax(np.linalg.norm(v - m, axis=1))]
-    b = v[np.argmax(np.linalg.norm(v - a, axis=1))]
+    # Column by column (numpy broadcasts over a last axis of 3 slowly): the same values.
+    columns = np.ascontiguousarray(v.T)
+    m = _medians(columns)
+    a = v[np.argmax(_distance(columns, m))]
+    b = v[np.argmax(_distance(columns, a))]
     centres = np.stack([a, b])
     side = np.zeros(len(v), bool)
     for _ in range(iterations):
-        d = np.linalg.norm(v[:, None] - centres[None], axis=2)
-        side = d[:, 1] < d[:, 0]
+        side = _distance(columns, centres[1]) < _distance(columns, centres[0])
         if side.all() or not side.any():
             break
-        centres = np.stack([np.median(v[~side], axis=0), np.median(v[side], axis=0)])
+        centres = np.stack([_medians(columns[:, ~side]), _medians(columns[:, side])])
     return centres, side
+
+
+def _medians(columns: np.ndarray) -> np.ndarray:
+    """(3,) the medians of (3, N) coordinates (``np.median(points, axis=0)``'s values)."""
+    return np.array([np.median(c) for c in columns], dtype=columns.dtype)
+
+
+def _distance(columns: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(N,) Euclidean distances of (3, N) coordinates to the point ``p`` (3,)."""
+    d0, d1, d2 = ((columns[k] - p[k]) ** 2 for k in range(3))
+    return np.sqrt(d0 + d1 + d2)
 
 
 def refine(
