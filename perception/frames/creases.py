@@ -81,8 +81,10 @@ def crease_components(
         length = np.sqrt(np.einsum("ij,ij->i", step, step))
         # A step much longer than the steps on either side of it is an edge where one
         # surface is seen past another, not a slanted surface (whose steps are all long).
-        before, after = _around(xyz, pixel[i], axis)
-        edge = (length > cfg.step_min) & (length > cfg.step_ratio * np.maximum(before, after))
+        # Only the links short enough to keep and long enough to be an edge need them.
+        edge = (length > cfg.step_min) & (length < limit)
+        before, after = _around(xyz, pixel[i[edge]], axis)
+        edge[edge] = length[edge] > cfg.step_ratio * np.maximum(before, after)
         near = (length < limit) & ~edge
         rows.append(i[near])
         cols.append(j[near])

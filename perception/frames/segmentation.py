@@ -425,7 +425,13 @@ def _renamed(
         return set()
     inside = before > 0
     new = np.zeros(int(before.max()) + 1, np.int64)
-    np.maximum.at(new, before[inside], after[inside])
+    was, now = before[inside], after[inside]
+    # Each piece's pixels all take one label (merge_fragments relabels whole pieces): then
+    # any of them gives it, without np.maximum.at's slow scatter; else the largest.
+    new[was] = now
+    if not np.array_equal(new[was], now):
+        new[:] = 0
+        np.maximum.at(new, was, now)
     out = {(int(new[a]), int(new[b])) if max(a, b) < len(new) else (0, 0) for a, b in pairs}
     return {(a, b) for a, b in out if a > 0 and b > 0 and a != b}
 
