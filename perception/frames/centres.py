@@ -178,11 +178,14 @@ def _two_means(v: np.ndarray, iterations: int = 8) -> tuple[np.ndarray, np.ndarr
     b = v[np.argmax(_distance(columns, a))]
     centres = np.stack([a, b])
     side = np.zeros(len(v), bool)
+    before = None
     for _ in range(iterations):
         side = _distance(columns, centres[1]) < _distance(columns, centres[0])
-        if side.all() or not side.any():
+        # Sides as before give the centres they came from: nothing moves any more.
+        if side.all() or not side.any() or (before is not None and np.array_equal(side, before)):
             break
         centres = np.stack([_medians(columns[:, ~side]), _medians(columns[:, side])])
+        before = side
     return centres, side
 
 
@@ -287,7 +290,7 @@ def _merge_agreeing(labels, votes, valid, distance, border):
     for k in range(1, count):
         m = inside & (labels == k)
         if m.any():
-            centre[k] = np.median(votes[m], axis=0)
+            centre[k] = _medians(np.ascontiguousarray(votes[m].T))
     kernel = np.ones((2 * border + 1, 2 * border + 1), np.uint8)
     parent = list(range(count))
 

@@ -40,8 +40,13 @@ def colour_noise(color: np.ndarray) -> float:
         return float("nan")
     rows = color.reshape(color.shape[0], -1)
     d = cv2.absdiff(rows[:, 3:], rows[:, :-3]).ravel()
-    # The median of 8-bit levels from their histogram: np.median's value, without a sort.
-    cum = np.cumsum(np.bincount(d, minlength=256))
+    # The median of 8-bit levels from their histogram: np.median's value, without a sort
+    # (OpenCV's counts are float32, exact to 2**24).
+    if len(d) < 2**24:
+        counts = cv2.calcHist([d], [0], None, [256], [0, 256]).ravel().astype(np.int64)
+    else:
+        counts = np.bincount(d, minlength=256)
+    cum = np.cumsum(counts)
     half = len(d) // 2
     middle = float(np.searchsorted(cum, half, side="right"))
     if len(d) % 2 == 0:
@@ -400,6 +405,14 @@ def _closest(
 def _bordering(labels: np.ndarray, radius: int) -> set[tuple[int, int]]:
     """Pairs (a, b) of distinct labels (both orders) with pixels at most ``radius`` apart
     in u and in v."""
+    # The labelled pixels' box, grown by ``radius``, is all that can hold a pair.
+    rows, cols = np.flatnonzero(labels.any(axis=1)), np.flatnonzero(labels.any(axis=0))
+    if len(rows) == 0:
+        return set()
+    labels = labels[
+        max(0, rows[0] - radius) : rows[-1] + radius + 1,
+        max(0, cols[0] - radius) : cols[-1] + radius + 1,
+    ]
     base = int(labels.max()) + 1  # pairs coded as a * base + b
     # Only pixels with another label within reach can border: find them with a max and a
     # min filter (background counted as the largest label in the min), then test those.

@@ -466,7 +466,11 @@ def _validate(color, depth, K, T_world_cam, ignore):
         raise ValueError(f"depth must be >= 0 metres, got a minimum of {depth.min():.3g}")
     if not (depth > 0).any():
         raise ValueError("depth has no valid reading (all zero)")
-    median = float(np.median(depth[depth > 0]))
+    positive = depth[depth > 0]
+    # The median passes 20 only if half the readings do at least: count them first.
+    median = 0.0
+    if np.count_nonzero(positive > 20.0) >= len(positive) // 2:
+        median = float(np.median(positive))
     if median > 20.0:
         raise ValueError(
             f"depth looks like millimetres (median {median:.0f}); pass metres (depth / 1000)"
