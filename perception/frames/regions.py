@@ -147,23 +147,32 @@ def grow_labels(labels: np.ndarray, where: np.ndarray, cost, passes: int) -> np.
     bool), one pixel deeper a pass for ``passes`` passes: each such pixel next to a label
     takes its 8-neighbour's of the lowest ``cost(v, u, vv, uu)`` ((N,) float, inf: not
     through this neighbour) for pixels (v, u) and neighbours (vv, uu), (N,) each."""
-    h, w = labels.shape
     out = labels.copy()
+    # Nothing past ``passes`` pixels of a label can take one: work on that box (grown by one
+    # more pixel, the neighbours'), a view into ``out``.
+    labelled = out > 0
+    rows, cols = np.flatnonzero(labelled.any(axis=1)), np.flatnonzero(labelled.any(axis=0))
+    if len(rows) == 0:
+        return out
+    v0, u0 = max(0, rows[0] - passes - 1), max(0, cols[0] - passes - 1)
+    crop = out[v0 : rows[-1] + passes + 2, u0 : cols[-1] + passes + 2]
+    inside = where[v0 : v0 + crop.shape[0], u0 : u0 + crop.shape[1]]
+    ch, cw = crop.shape
     offsets = [(dv, du) for dv in (-1, 0, 1) for du in (-1, 0, 1) if dv or du]
     for _ in range(passes):
-        near = cv2.dilate((out > 0).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-        v, u = np.nonzero(where & near & (out == 0))
+        near = cv2.dilate((crop > 0).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        v, u = np.nonzero(inside & near & (crop == 0))
         if len(v) == 0:
             break
         best = np.zeros(len(v), np.int32)
         best_cost = np.full(len(v), np.inf)
         for dv, du in offsets:
-            vv, uu = np.clip(v + dv, 0, h - 1), np.clip(u + du, 0, w - 1)
-            other = out[vv, uu]
-            c = cost(v, u, vv, uu)
+            vv, uu = np.clip(v + dv, 0, ch - 1), np.clip(u + du, 0, cw - 1)
+            other = crop[vv, uu]
+            c = cost(v + v0, u + u0, vv + v0, uu + u0)
             take = (other > 0) & (c < best_cost)
             best[take], best_cost[take] = other[take], c[take]
-        out[v, u] = best
+        crop[v, u] = best
     return out
 
 
