@@ -8,6 +8,7 @@ camera-frame coordinates, metres; colours are chromaticities rgb / (r + g + b).
 
 from __future__ import annotations
 
+import functools
 from typing import TYPE_CHECKING
 
 import cv2
@@ -343,7 +344,7 @@ def _hidden_between(
     something nearer wherever it does not run over the two pieces ``pair`` themselves
     (with ``occluded``, somewhere at least: two pieces touching are not hidden apart)."""
     h, w = labels.shape
-    t = np.linspace(0.1, 0.9, samples)[:, None]
+    t = _along(samples)
     q = a[None, :] * (1 - t) + b[None, :] * t
     u = np.round(K[0, 0] * q[:, 0] / q[:, 2] + K[0, 2]).astype(int)
     v = np.round(K[1, 1] * q[:, 1] / q[:, 2] + K[1, 2]).astype(int)
@@ -355,10 +356,18 @@ def _hidden_between(
     # A pixel of another instance without depth (dropout at its silhouette) counts as in
     # front: visible table between the two pieces is what must stop the merge.
     nearer = (seen > 0) & (seen < q[:, 2] - 0.01)
-    own = np.isin(label, pair)
+    own = (label == pair[0]) | (label == pair[1])
     if occluded and own.all():
         return False
     return bool(np.all(own | nearer | ((label > 0) & (seen == 0))))
+
+
+@functools.cache
+def _along(samples: int) -> np.ndarray:
+    """(samples, 1) the fractions of the way ``_hidden_between`` looks at."""
+    t = np.linspace(0.1, 0.9, samples)[:, None]
+    t.flags.writeable = False
+    return t
 
 
 def _enclosure(labels: np.ndarray, small: int, big: int, radius: int, boxes: list) -> float:
