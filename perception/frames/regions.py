@@ -320,14 +320,13 @@ def merge_fragments(
         if np.array_equal(target[target], target):
             break
         target = target[target]
-    merged = target[flat]
     total = np.bincount(target[label], minlength=num + 1)
     total[0] = 0
     ranked = np.argsort(-total, kind="stable")
     ranked = ranked[total[ranked] >= cfg.min_pixels]
     relabel = np.zeros(num + 1, np.int32)
     relabel[ranked] = np.arange(1, len(ranked) + 1)
-    return relabel[merged].reshape(labels.shape)
+    return relabel[target][labels]
 
 
 def _hidden_between(
