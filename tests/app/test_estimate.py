@@ -15,7 +15,7 @@ import pytest
 
 from flowgrasp.cli import main
 from flowgrasp.estimate import EstimateConfig, estimate_capture, result_json
-from flowgrasp.eval.eval_pose import _handle_visible
+from flowgrasp.eval.pose_blocks import _handle_visible
 from flowgrasp.export_capture import ExportCaptureConfig
 from flowgrasp.export_capture import run as export
 from perception.evaluation.metrics import rotation_error
