@@ -9,6 +9,12 @@ symmetry-aware). Reported per column: the place rate with its Wilson interval, t
 given a held pick, per category, the outcomes, and each column minus the first, paired
 over the episodes. Records are written as they are made (one JSON line each, with the
 settings' fingerprint) and a rerun resumes them; other settings are refused.
+
+``--backend ray [--ray-address auto|HOST:PORT] [--workers N]`` runs the episodes on the
+actors of a Ray cluster (``flowgrasp.eval.ray_pool``), one task an episode, each actor
+keeping its column's pipeline and PyBullet scene between episodes; the driver stamps and
+appends each record as it comes, so the records file, its resume and the summary are the
+local run's (the same records, their wall times apart).
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ from flowgrasp.eval import fingerprint
 from flowgrasp.eval.episodes import pipeline_fingerprint
 from flowgrasp.eval.reports import append_records, read_records
 from flowgrasp.eval.stats import paired_rate_difference, wilson
-from flowgrasp.options import PipelineOptions, check_output_file, check_seed
+from flowgrasp.options import BackendOptions, PipelineOptions, check_output_file, check_seed
 from flowgrasp.pipeline import Pipeline, PipelineConfig
 
 __all__ = ["EvalPlaceConfig", "run", "summarise"]
@@ -34,9 +40,10 @@ then refused)."""
 
 
 @dataclass(frozen=True)
-class EvalPlaceConfig(PipelineOptions):
+class EvalPlaceConfig(PipelineOptions, BackendOptions):
     """Options of `flowgrasp eval-place`: the pipeline's (``flowgrasp.options.PipelineOptions``;
-    its planner is the first column's) and these."""
+    its planner is the first column's), where the episodes run (``BackendOptions``: this
+    process, or a Ray cluster's actors) and these."""
 
     episodes: int = 30
     """Episodes per column."""
@@ -56,9 +63,19 @@ class EvalPlaceConfig(PipelineOptions):
     """Summary file; default runs/eval_place/place.json (records and table beside it)."""
     overwrite: bool = False
     """Discard the records already there and start afresh."""
+    workers: int | None = None
+    """--backend ray: Ray actors (one CPU each, each keeping its pipeline and simulation
+    between episodes); default: one per CPU of the cluster. The local backend runs the
+    episodes in this process."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        self.check_backend()
+        if self.workers is not None:
+            if self.backend != "ray":
+                raise ValueError("--workers counts Ray actors; it needs --backend ray")
+            if self.workers < 1:
+                raise ValueError(f"--workers must be at least 1, got {self.workers}")
         if self.episodes < 1:
             raise ValueError(f"--episodes must be at least 1, got {self.episodes}")
         check_seed(self.seed, span=self.episodes)
@@ -167,11 +184,85 @@ def _table(reports: dict[str, dict]) -> str:
     return "\n".join(rows)
 
 
+@dataclass(frozen=True)
+class PlaceJob:
+    """One episode of one column, as a worker runs it."""
+
+    cfg: EvalPlaceConfig
+    column: str
+    episode: int
+    seed: int
+    category: str
+
+    def describe(self) -> str:
+        return f"{self.column} episode {self.episode} (seed {self.seed}, {self.category})"
+
+
+def play_episode(pipeline: Pipeline, job: PlaceJob) -> dict:
+    """``job``'s episode on ``pipeline`` (its column's): the record without its stamp."""
+    from flowgrasp.place import pick_and_place, place_target
+
+    result = pick_and_place(
+        pipeline,
+        job.seed,
+        category=job.category,
+        target_of=lambda cat, xy: place_target(job.seed, cat, xy, any_yaw=job.cfg.any_yaw),
+        in_hand_look=job.cfg.in_hand_look,
+    )
+    return {"column": job.column, "episode": job.episode, **result}
+
+
+_worker: dict = {}
+"""Per process (a Ray actor): the settings and column of the pipeline it keeps, and the
+pipeline."""
+
+
+def run_place_job(job: PlaceJob) -> dict:
+    """A worker's episode: its column's pipeline built once per process (again when the
+    column or the settings change) and kept between episodes."""
+    import torch
+
+    torch.set_num_threads(1)
+    key = (job.cfg, job.column)
+    if _worker.get("key") != key:
+        old = _worker.get("pipeline")
+        if old is not None and old.scene is not None:
+            old.scene.close()
+        _worker["key"] = key
+        _worker["pipeline"] = Pipeline(PipelineConfig.of(job.cfg, planner=job.column))
+    return play_episode(_worker["pipeline"], job)
+
+
+def _run_on_ray(cfg: EvalPlaceConfig, jobs: list[PlaceJob], write) -> None:
+    """Every job on Ray actors, each record written as it comes; the episodes that failed
+    are reported once the others are done, in one ValueError (a rerun resumes)."""
+    from tqdm import tqdm
+
+    from flowgrasp.eval.ray_pool import RayPool, cluster_cpus, session
+
+    failed = []
+    with session(cfg.ray_address):
+        count = min(cfg.workers or cluster_cpus(), len(jobs))
+        with (
+            RayPool(run_place_job, workers=count, describe=PlaceJob.describe) as pool,
+            tqdm(total=len(jobs), desc="eval-place (ray)", unit="ep") as bar,
+        ):
+            for result in pool.imap(jobs):
+                bar.update(1)
+                if result.ok:
+                    write(result.value)
+                else:
+                    failed.append(f"{jobs[result.index].describe()}: {result.error}")
+    if failed:
+        raise ValueError(
+            f"{len(failed)} of {len(jobs)} episodes failed (first: {failed[0]}); the other "
+            "records are saved and a rerun plays only what is missing"
+        )
+
+
 def run(cfg: EvalPlaceConfig) -> int:
     import torch
     from tqdm import tqdm
-
-    from flowgrasp.place import pick_and_place, place_target
 
     out, records_path = fingerprint.output_paths(
         cfg.json, "runs/eval_place/place.json", overwrite=cfg.overwrite
@@ -186,28 +277,32 @@ def run(cfg: EvalPlaceConfig) -> int:
     torch.set_num_threads(1)
     names = _categories(cfg)
     seeds = [cfg.seed + k for k in range(cfg.episodes)]
+    jobs = []
+    for c in columns:
+        done = {r["seed"] for r in records if r["column"] == c}
+        jobs += [
+            PlaceJob(cfg, c, s - cfg.seed, s, names[(s - cfg.seed) % len(names)])
+            for s in seeds
+            if s not in done
+        ]
     with append_records(records_path) as sink:
-        for c in columns:
-            done = {r["seed"] for r in records if r["column"] == c}
-            todo = [s for s in seeds if s not in done]
-            if not todo:
+
+        def write(result: dict) -> None:
+            record = fingerprint.stamp(result, prints[result["column"]])
+            records.append(record)
+            sink.write(json.dumps(record) + "\n")
+            sink.flush()
+
+        if cfg.backend == "ray" and jobs:
+            _run_on_ray(cfg, jobs, write)
+        for c in columns if cfg.backend == "local" else ():
+            mine = [j for j in jobs if j.column == c]
+            if not mine:
                 continue
             pipeline = Pipeline(PipelineConfig.of(cfg, planner=c))
             try:
-                for k, seed in tqdm([(s - cfg.seed, s) for s in todo], desc=c, unit="ep"):
-                    result = pick_and_place(
-                        pipeline,
-                        seed,
-                        category=names[k % len(names)],
-                        target_of=lambda cat, xy, seed=seed: place_target(
-                            seed, cat, xy, any_yaw=cfg.any_yaw
-                        ),
-                        in_hand_look=cfg.in_hand_look,
-                    )
-                    record = fingerprint.stamp({"column": c, "episode": k, **result}, prints[c])
-                    records.append(record)
-                    sink.write(json.dumps(record) + "\n")
-                    sink.flush()
+                for job in tqdm(mine, desc=c, unit="ep"):
+                    write(play_episode(pipeline, job))
             finally:
                 if pipeline.scene is not None:
                     pipeline.scene.close()
