@@ -48,6 +48,7 @@ from flowgrasp.eval import fingerprint
 from flowgrasp.eval.reports import append_records, read_records
 from flowgrasp.eval.stats import paired_rate_difference
 from flowgrasp.options import (
+    BackendOptions,
     PipelineOptions,
     SequenceKindName,
     TrackOptions,
@@ -67,10 +68,11 @@ TRACK_SETTINGS_VERSION = 1
 
 
 @dataclass(frozen=True)
-class EvalTrackConfig(PipelineOptions, TrackOptions):
+class EvalTrackConfig(PipelineOptions, TrackOptions, BackendOptions):
     """Options of `flowgrasp eval-track`: the pipeline's (``flowgrasp.options.PipelineOptions``:
     perception, segmenter, camera, checkpoint), the tracker's (``TrackOptions``: warm start,
-    steps, candidates, gate; per_frame takes as many steps and candidates from noise) and
+    steps, candidates, gate; per_frame takes as many steps and candidates from noise), where
+    the sequences run (``BackendOptions``: this process, or a Ray cluster's actors) and
     these."""
 
     sequences: int = 5
@@ -93,9 +95,19 @@ class EvalTrackConfig(PipelineOptions, TrackOptions):
     """Summary file; default runs/eval_track/track.json (records and table beside it)."""
     overwrite: bool = False
     """Discard the records already there and start afresh."""
+    workers: int | None = None
+    """--backend ray: Ray actors (one CPU each, each keeping its pipeline between
+    sequences); default: one per CPU of the cluster. The local backend plays the sequences
+    in this process."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        self.check_backend()
+        if self.workers is not None:
+            if self.backend != "ray":
+                raise ValueError("--workers counts Ray actors; it needs --backend ray")
+            if self.workers < 1:
+                raise ValueError(f"--workers must be at least 1, got {self.workers}")
         if self.estimator != "rfm":
             raise ValueError(
                 f"eval-track tracks the learned estimator ('rfm'), not {self.estimator!r}"
@@ -386,6 +398,54 @@ def _table(reports: dict[str, dict]) -> str:
     return "\n".join(rows)
 
 
+_worker: dict = {}
+"""Per process (a Ray actor): the settings of the pipeline it keeps, and the pipeline."""
+
+
+def run_track_job(job: tuple[EvalTrackConfig, int]) -> dict[str, dict]:
+    """A worker's sequence ``(cfg, seed)``: every column's record of it (unstamped), on a
+    pipeline built once per process (again when the settings change) and kept."""
+    import torch
+
+    from flowgrasp.pipeline import Pipeline, PipelineConfig
+
+    cfg, seed = job
+    torch.set_num_threads(1)
+    if _worker.get("cfg") != cfg:
+        old = _worker.get("pipeline")
+        if old is not None and old.scene is not None:
+            old.scene.close()
+        _worker["cfg"], _worker["pipeline"] = cfg, Pipeline(PipelineConfig.of(cfg))
+    return run_sequence(_worker["pipeline"], cfg, seed)
+
+
+def _sequences_on_ray(cfg: EvalTrackConfig, todo: list[int], write) -> None:
+    """Every sequence of ``todo`` on Ray actors, each written as it comes; the sequences
+    that failed are reported once the others are done, in one ValueError."""
+    from tqdm import tqdm
+
+    from flowgrasp.eval.ray_pool import RayPool, cluster_cpus, session
+
+    failed = []
+    with session(cfg.ray_address):
+        count = min(cfg.workers or cluster_cpus(), len(todo))
+        with (
+            RayPool(run_track_job, workers=count, describe=lambda j: f"sequence {j[1]}") as pool,
+            tqdm(total=len(todo), desc="sequences (ray)", unit="seq") as bar,
+        ):
+            for result in pool.imap([(cfg, seed) for seed in todo]):
+                bar.update(1)
+                if result.ok:
+                    write(todo[result.index], result.value)
+                else:
+                    failed.append(f"sequence {todo[result.index]}: {result.error}")
+    if failed:
+        raise ValueError(
+            f"{len(failed)} of {len(todo)} sequences failed (first: {failed[0]}); the other "
+            "records are saved and a rerun plays only what is missing"
+        )
+
+
 def run(cfg: EvalTrackConfig) -> int:
     import torch
     from tqdm import tqdm
@@ -404,22 +464,27 @@ def run(cfg: EvalTrackConfig) -> int:
     seeds = [cfg.seed + k for k in range(cfg.sequences)]
     have = {(r["column"], r["seed"]) for r in records}
     todo = [s for s in seeds if any((c, s) not in have for c in COLUMNS)]
-    if todo:
-        pipeline = Pipeline(PipelineConfig.of(cfg))
-        try:
-            with append_records(records_path) as sink:
+    with append_records(records_path) as sink:
+
+        def write(seed: int, made: dict[str, dict]) -> None:
+            for c in COLUMNS:  # a sequence's columns all at once
+                if (c, seed) in have:
+                    continue
+                record = fingerprint.stamp({"column": c, **made[c]}, prints[c])
+                records.append(record)
+                sink.write(json.dumps(record) + "\n")
+            sink.flush()
+
+        if todo and cfg.backend == "ray":
+            _sequences_on_ray(cfg, todo, write)
+        elif todo:
+            pipeline = Pipeline(PipelineConfig.of(cfg))
+            try:
                 for seed in tqdm(todo, desc="sequences", unit="seq"):
-                    made = run_sequence(pipeline, cfg, seed)
-                    for c in COLUMNS:  # a sequence's columns all at once
-                        if (c, seed) in have:
-                            continue
-                        record = fingerprint.stamp({"column": c, **made[c]}, prints[c])
-                        records.append(record)
-                        sink.write(json.dumps(record) + "\n")
-                    sink.flush()
-        finally:
-            if pipeline.scene is not None:
-                pipeline.scene.close()
+                    write(seed, run_sequence(pipeline, cfg, seed))
+            finally:
+                if pipeline.scene is not None:
+                    pipeline.scene.close()
     reports = {}
     ordered = {}
     for c in COLUMNS:

@@ -39,3 +39,13 @@ def capture_sequence(tmp_path_factory):
     argv += " --sequence 4 --sequence-kind turntable --rate 8"
     assert cli.main(argv.split()) == 0
     return out
+
+
+@pytest.fixture(scope="module")
+def ray_cluster():
+    """A local Ray instance of two CPUs (two actors) for a module's tests (skipped where
+    the optional extra is not installed)."""
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()

@@ -14,14 +14,6 @@ ray = pytest.importorskip("ray")
 from flowgrasp.eval.eval_place import EvalPlaceConfig, run  # noqa: E402
 
 
-@pytest.fixture(scope="module")
-def cluster():
-    """A local Ray instance of two CPUs (two actors) for this module's tests."""
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    yield
-    ray.shutdown()
-
-
 def _records(path) -> list[dict]:
     """The records by column and seed, the pick's wall times left out."""
     records = [json.loads(line) for line in path.read_text().splitlines()]
@@ -31,7 +23,7 @@ def _records(path) -> list[dict]:
 
 
 @pytest.mark.slow
-def test_ray_and_local_backends_give_identical_records(tmp_path, cluster):
+def test_ray_and_local_backends_give_identical_records(tmp_path, ray_cluster):
     cfg = EvalPlaceConfig(
         episodes=3, seed=100, categories=("bowl", "cup"), compare=("mean",), num_candidates=20
     )

@@ -14,14 +14,6 @@ ray = pytest.importorskip("ray")
 from flowgrasp.eval.eval_pose import EvalPoseConfig, run  # noqa: E402
 
 
-@pytest.fixture(scope="module")
-def cluster():
-    """A local Ray instance of two CPUs (two actors) for this module's tests."""
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    yield
-    ray.shutdown()
-
-
 def _records(path) -> list[dict]:
     """The records by column and index, their timings left out (they differ run to run)."""
     records = [json.loads(line) for line in path.read_text().splitlines()]
@@ -36,7 +28,7 @@ def _summary(path) -> dict:
 
 
 @pytest.mark.slow
-def test_ray_and_local_backends_give_identical_records(tiny_split, tmp_path, cluster):
+def test_ray_and_local_backends_give_identical_records(tiny_split, tmp_path, ray_cluster):
     # Two learned columns (the second: the candidates sweep's M=2) in blocks of two over
     # five objects: six blocks, the last one holding object 5 beyond --max-objects.
     cfg = EvalPoseConfig(
@@ -81,7 +73,7 @@ def test_the_backend_options_are_checked_before_any_work(tiny_split, tmp_path):
         EvalPoseConfig(**base, ray_address="auto")
 
 
-def test_a_block_that_fails_on_its_actor_is_reported_after_the_others(tiny_split, cluster):
+def test_a_block_that_fails_on_its_actor_is_reported_after_the_others(tiny_split, ray_cluster):
     from pathlib import Path
 
     from flowgrasp.eval import pose_blocks

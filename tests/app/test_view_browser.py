@@ -437,16 +437,23 @@ def _assert_tracks_drawn(page, frame, name: str) -> None:
         return all(changed(image)[r].sum() >= 30 for r in regions.values())
 
     hidden = _wait_for(page, f"{name}_off.png", gone)
+    clicked = [
+        page.get_by_role("checkbox", name=label, exact=True).bounding_box()
+        for label in TRACK_LAYERS
+    ]
     for label in TRACK_LAYERS:
         _toggle_layer(page, label)
     mask = changed(hidden)
+    for box in clicked:  # the clicked checkboxes change too (blue, like a track's colour)
+        if box is not None:
+            y0, x0 = max(int(box["y"]) - 4, 0), max(int(box["x"]) - 4, 0)
+            mask[y0 : int(box["y"] + box["height"]) + 4, x0 : int(box["x"] + box["width"]) + 4] = 0
     union = np.zeros_like(mask)
     for r in regions.values():
         union[r] = True
     colors = np.array([t.color for t in frame.tracks], dtype=int)
     # Glyph pixels: changed, and near a track's colour where shown (the shadows, fitted to
-    # what is drawn, also shift a little at the robot's and the table's edges, and the
-    # clicked checkboxes change).
+    # what is drawn, also shift a little at the robot's and the table's edges).
     near = np.abs(shown.astype(int)[:, :, None, :] - colors[None, None]).sum(-1).min(-1) < 150
     glyph = mask & near
     assert (glyph & union).sum() >= 0.9 * glyph.sum(), "track glyphs drawn outside their regions"
