@@ -233,33 +233,6 @@ def run_place_job(job: PlaceJob) -> dict:
     return play_episode(_worker["pipeline"], job)
 
 
-def _run_on_ray(cfg: EvalPlaceConfig, jobs: list[PlaceJob], write) -> None:
-    """Every job on Ray actors, each record written as it comes; the episodes that failed
-    are reported once the others are done, in one ValueError (a rerun resumes)."""
-    from tqdm import tqdm
-
-    from flowgrasp.eval.ray_pool import RayPool, cluster_cpus, session
-
-    failed = []
-    with session(cfg.ray_address):
-        count = min(cfg.workers or cluster_cpus(), len(jobs))
-        with (
-            RayPool(run_place_job, workers=count, describe=PlaceJob.describe) as pool,
-            tqdm(total=len(jobs), desc="eval-place (ray)", unit="ep") as bar,
-        ):
-            for result in pool.imap(jobs):
-                bar.update(1)
-                if result.ok:
-                    write(result.value)
-                else:
-                    failed.append(f"{jobs[result.index].describe()}: {result.error}")
-    if failed:
-        raise ValueError(
-            f"{len(failed)} of {len(jobs)} episodes failed (first: {failed[0]}); the other "
-            "records are saved and a rerun plays only what is missing"
-        )
-
-
 def run(cfg: EvalPlaceConfig) -> int:
     import torch
     from tqdm import tqdm
@@ -294,7 +267,17 @@ def run(cfg: EvalPlaceConfig) -> int:
             sink.flush()
 
         if cfg.backend == "ray" and jobs:
-            _run_on_ray(cfg, jobs, write)
+            from flowgrasp.eval.ray_pool import run_all
+
+            run_all(
+                run_place_job,
+                jobs,
+                lambda job, result: write(result),
+                address=cfg.ray_address,
+                workers=cfg.workers,
+                describe=PlaceJob.describe,
+                unit="episode",
+            )
         for c in columns if cfg.backend == "local" else ():
             mine = [j for j in jobs if j.column == c]
             if not mine:

@@ -419,33 +419,6 @@ def run_track_job(job: tuple[EvalTrackConfig, int]) -> dict[str, dict]:
     return run_sequence(_worker["pipeline"], cfg, seed)
 
 
-def _sequences_on_ray(cfg: EvalTrackConfig, todo: list[int], write) -> None:
-    """Every sequence of ``todo`` on Ray actors, each written as it comes; the sequences
-    that failed are reported once the others are done, in one ValueError."""
-    from tqdm import tqdm
-
-    from flowgrasp.eval.ray_pool import RayPool, cluster_cpus, session
-
-    failed = []
-    with session(cfg.ray_address):
-        count = min(cfg.workers or cluster_cpus(), len(todo))
-        with (
-            RayPool(run_track_job, workers=count, describe=lambda j: f"sequence {j[1]}") as pool,
-            tqdm(total=len(todo), desc="sequences (ray)", unit="seq") as bar,
-        ):
-            for result in pool.imap([(cfg, seed) for seed in todo]):
-                bar.update(1)
-                if result.ok:
-                    write(todo[result.index], result.value)
-                else:
-                    failed.append(f"sequence {todo[result.index]}: {result.error}")
-    if failed:
-        raise ValueError(
-            f"{len(failed)} of {len(todo)} sequences failed (first: {failed[0]}); the other "
-            "records are saved and a rerun plays only what is missing"
-        )
-
-
 def run(cfg: EvalTrackConfig) -> int:
     import torch
     from tqdm import tqdm
@@ -476,7 +449,17 @@ def run(cfg: EvalTrackConfig) -> int:
             sink.flush()
 
         if todo and cfg.backend == "ray":
-            _sequences_on_ray(cfg, todo, write)
+            from flowgrasp.eval.ray_pool import run_all
+
+            run_all(
+                run_track_job,
+                [(cfg, seed) for seed in todo],
+                lambda job, made: write(job[1], made),
+                address=cfg.ray_address,
+                workers=cfg.workers,
+                describe=lambda job: f"sequence {job[1]}",
+                unit="sequence",
+            )
         elif todo:
             pipeline = Pipeline(PipelineConfig.of(cfg))
             try:

@@ -68,6 +68,42 @@ def cluster_cpus() -> int:
     return max(1, int(_ray().cluster_resources().get("CPU", 1)))
 
 
+def run_all(
+    fn: Callable[[Any], Any],
+    jobs: list,
+    write: Callable[[Any, Any], None],
+    *,
+    address: str | None,
+    workers: int | None,
+    describe: Callable[[Any], str],
+    unit: str,
+) -> None:
+    """Every one of ``jobs`` on Ray actors running ``fn`` (``workers``; None: one per CPU of
+    the cluster at ``address``), ``write(job, value)`` called as each comes back; the jobs
+    that failed are reported once the others are done, in one ValueError (what was written
+    stays, and a rerun resumes)."""
+    from tqdm import tqdm
+
+    failed = []
+    with session(address):
+        count = min(workers or cluster_cpus(), len(jobs))
+        with (
+            RayPool(fn, workers=count, describe=describe) as pool,
+            tqdm(total=len(jobs), desc=f"{unit}s (ray)", unit=unit) as bar,
+        ):
+            for result in pool.imap(jobs):
+                bar.update(1)
+                if result.ok:
+                    write(jobs[result.index], result.value)
+                else:
+                    failed.append(f"{describe(jobs[result.index])}: {result.error}")
+    if failed:
+        raise ValueError(
+            f"{len(failed)} of {len(jobs)} jobs failed (first: {failed[0]}); the other "
+            "records are saved and a rerun runs only what is missing"
+        )
+
+
 class _Runner:
     """An actor's state: the job function (its module's caches live in the actor)."""
 
