@@ -34,8 +34,10 @@ TABLE_TOP_Z = 0.0
 """Height of the table top, metres."""
 TABLE_X = (-0.2, 1.0)
 """x range of the table top, metres (the robot base sits on it at the origin)."""
-TABLE_Y = (-0.6, 0.6)
-"""y range of the table top, metres."""
+TABLE_Y = (-0.45, 0.45)
+"""y range of the table top, metres: 90 cm wide, so that a flat box slid to a side edge is
+within the arm's reach where it overhangs (``flowgrasp.pre_grasp``; at 0.6 m no grasp of
+the overhang was reachable)."""
 TIME_STEP = 1.0 / 240.0
 SOLVER_ITERATIONS = 150
 PILE_WALL_HEIGHT = 0.3

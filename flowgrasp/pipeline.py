@@ -47,7 +47,7 @@ from grasping.cloud import VoxelIndex
 from grasping.plan_types import GraspPlan, PlanFailure, PlanFailureReason
 from grasping.planners import PLANNERS, make_planner, planner_class
 from grasping.reach import PlannerConfig
-from grasping.support import TableExtent
+from grasping.support import TableExtent, rest_on_plane
 from perception.estimator import Classifier, Estimator, PoseEstimate
 from perception.evaluation.metrics import rotation_error
 from perception.frames.depth_filter import flying_pixels
@@ -557,11 +557,14 @@ class Pipeline:
         instance_id: int,
         rng: np.random.Generator,
         table_extent: TableExtent | None = None,
+        resting: bool = False,
     ) -> GraspPlan | PlanFailure:
         """Plan a grasp of instance ``instance_id`` from what was perceived: its estimate,
         its own observed points (the shape prior's profile is fitted to them), the observed
         table plane, the camera position, and the observed depth points of everything else
-        as obstacles."""
+        as obstacles. ``resting``: the object is known to lie on the table (it was just
+        slid along it), so its estimate is extended down to the observed plane
+        (``grasping.support.rest_on_plane``)."""
         target = perceived.object(instance_id)
         if self.config.planner == "oracle" and target.body_id is None:
             return PlanFailure(
@@ -574,6 +577,8 @@ class Pipeline:
         T_world_cam = perceived.T_world_cam
         object_points_world = target.points_cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
         plane = perceived.found.plane_world
+        if resting and estimate_world is not None and plane is not None:
+            estimate_world = rest_on_plane(estimate_world, (plane[:3], float(plane[3])))
         return self.planner.plan(
             estimate_world,
             scene_points_world=points_world,
@@ -741,7 +746,7 @@ class Pipeline:
             and self.config.pre_grasp == "slide"
             and result.outcome == Outcome.NOT_GRASPABLE_AS_PLACED
         ):
-            result, slides = slide_then_grasp(
+            slid = slide_then_grasp(
                 self,
                 scene,
                 perceived,
@@ -750,6 +755,10 @@ class Pipeline:
                 rng=rng,
                 camera_pose=self.camera_pose(seed, index, look),
             )
+            # The record describes the grasp taken after the slides, from the frame it
+            # was planned in.
+            result, slides, plan = slid.result, slid.strokes, slid.plan
+            perceived, target = slid.perceived, slid.target
         if refusal is not None:
             record = Attempt(seed, index, "", *refusal, looks=look + 1)
             truth.describe_refusal(record, scene, perceived)

@@ -7,18 +7,19 @@ and plan the grasp again, the table's edges now known to the planner; at most
 The table's extent is the workcell's (the robot knows the table it stands on as it knows
 its own base); everything about the object comes from the frames perceived.
 
-Measured (single boxes, development seeds 1-60, predicted perception, robust planner; the
-same seeds with 'none' and 'slide'): 34 / 60 picked either way. Of the 19 refused as they
-lie, 15 get no slide (14 because no edge can be reached 6 cm past with the centre 2 cm
-inside: the box is too short along the drag or its samples spread), 3 are slid (0.39-0.47
-m, every one still on the table) and then find no reachable grasp (``IK_FAILED``), 1 loses
-contact mid-drag. What stops the grasp after the slide is the workcell: the side edges lie
-0.6 m from the base; from outside the table, towards it, the flange would be beyond the
-arm's 0.855 m; along the edge, every inverse-kinematics branch of a side grasp within 12 cm
-past it (closing vertical or tilted up to 30 deg) puts the forearm (link 5) below the
-table's plane over the table. With the edge at 0.45 m, grasps 3-7 cm past it approached
-at 45 deg from outside have every branch clear of its plane (their paths and physics
-not yet tried).
+Measured before this workcell (single boxes, development seeds 1-60, predicted perception,
+robust planner, side edges 0.6 m from the base): 34 / 60 picked with or without the slide;
+the 3 boxes slid found no reachable grasp: from outside the table the flange was beyond
+the arm's reach, along the edge the forearm met the table's plane, and the 6 cm overhang
+that a grasp along the edge needs left most boxes too short to slide.
+
+Now the side edges lie 0.45 m from the base (``envs.scene.TABLE_Y``), the slide may slant
+towards the base (``grasping.slide.HEADINGS``) and asks for 3.5 cm of overhang, which a
+box's edge pinch takes (``grasping.templates``). On the refused boxes of development seeds
+1-30 (single, predicted perception, robust planner): 3 of 8 are picked after the slide;
+3 are too short for any drag (an 11 x 11 cm box cannot reach 3.5 cm past an edge with its
+centre 1.5 cm inside), 2 are slid and then find no reachable grasp, or a path to it that
+keeps the forearm off the table.
 """
 
 from __future__ import annotations
@@ -57,6 +58,22 @@ def _centre_world(perceived: Perceived, instance_id: int) -> np.ndarray:
     return (o.points_cam @ T[:3, :3].T + T[:3, 3]).mean(axis=0)
 
 
+@dataclasses.dataclass(frozen=True)
+class SlideOutcome:
+    """What the slides and the grasp after them came to."""
+
+    result: ExecutionResult
+    """The pick's result; its reason starts with what the slides did."""
+    strokes: int
+    """Slide strokes taken."""
+    plan: GraspPlan | PlanFailure
+    """The last plan: the grasp executed after the slides, or the last refusal."""
+    perceived: Perceived
+    """The last frame perceived (the first if nothing was slid)."""
+    target: int
+    """The object's instance id in ``perceived``."""
+
+
 def slide_then_grasp(
     pipeline: Pipeline,
     scene: TabletopScene,
@@ -66,10 +83,10 @@ def slide_then_grasp(
     *,
     rng: np.random.Generator,
     camera_pose: np.ndarray,
-) -> tuple[ExecutionResult, int]:
+) -> SlideOutcome:
     """Slide instance ``target`` of ``perceived`` (refused as it lies with ``refused``) and
     grasp it from the frame perceived after (the camera at ``camera_pose``'s position (4,
-    4), turned to where the object should be); returns the result and the strokes taken.
+    4), turned to where the object should be).
 
     The result's reason starts with what the slides did; a slide that cannot be planned
     leaves the refusal, its reason extended by why."""
@@ -118,14 +135,17 @@ def slide_then_grasp(
             (o.id for o in perceived.objects),
             key=lambda i: float(np.linalg.norm(_centre_world(perceived, i) - expected)),
         )
-        grasp = pipeline.plan(scene, perceived, target, rng, table_extent=TABLE_EXTENT)
+        grasp = pipeline.plan(
+            scene, perceived, target, rng, table_extent=TABLE_EXTENT, resting=True
+        )
         if isinstance(grasp, GraspPlan):
             result = pipeline.execute(scene, perceived, grasp, target, table_extent=TABLE_EXTENT)
-            return _noted(result, notes), strokes
+            return SlideOutcome(_noted(result, notes), strokes, grasp, perceived, target)
         failure = grasp
         if grasp.reason != PlanFailureReason.NOT_GRASPABLE_AS_PLACED:
             break
-    return _noted(result_of_failure(failure), notes), strokes
+    result = _noted(result_of_failure(failure), notes)
+    return SlideOutcome(result, strokes, failure, perceived, target)
 
 
 def _noted(result: ExecutionResult, notes: list[str]) -> ExecutionResult:

@@ -20,12 +20,15 @@ from grasping import panda_ik
 from grasping.support import TableExtent
 from perception.estimator import PoseEstimate
 
-OVERHANG = 0.06
+OVERHANG = 0.035
 """How far a flat object must reach past the table's edge for a grasp across its thin side,
-metres. Measured with the planners (``tests/grasping/test_overhang_grasp.py``): a 20 x 12 x
-3 cm box is planned from 6 cm on, taken along the edge by an off-centre face grasp whose
-6.4 cm wide hand body, below the table's plane, must clear the edge; from outside the
-table, towards it, the side edges lie beyond the arm's reach."""
+metres: an edge pinch (``grasping.templates``) approached from beside the table, turned
+towards the robot, needs its pads' 2.2 cm and the plane's tolerance; the pick at 0.6 m
+edges measured 6 cm for a grasp along the edge (its 6.4 cm wide hand body below the
+table's plane must clear the edge), whose overhang left most boxes too short to slide."""
+HEADINGS = np.deg2rad([0.0, 25.0, 45.0, 60.0])
+"""Angles between a drag and its edge's outward normal, turned towards the robot's base, rad:
+a box slid on the slant ends nearer the arm, whose grasp of the overhang then is in reach."""
 
 
 @dataclass(frozen=True)
@@ -78,8 +81,18 @@ class SlidePlannerConfig:
     slip: float = 0.1
     """Fraction of the drag the object is expected to lag behind (``envs.slide`` measures
     3-11 %): the drag asks for that much more, as far as ``centre_margin`` allows."""
-    centre_margin: float = 0.02
+    centre_margin: float = 0.015
     """Every sample's centre stays this far inside the edge even without slip, metres."""
+    headings: tuple[float, ...] = tuple(HEADINGS)
+    """Angles of the drags tried per edge, from its outward normal towards the base, rad."""
+    reach_radius: float = 0.68
+    """The shortest drag whose overhang ends within this of the base (horizontally: the
+    leading corner nearest it) is chosen, else the one ending nearest, metres: farther
+    out, the hand beyond the edge is past the arm's reach (measured with the planners on
+    20 x 12 x 3 cm boxes at 0.45 m edges)."""
+    min_end_x: float = 0.25
+    """The object's centre ends at least this far in front of the base, metres: beside it
+    the arm would reach back past its own shoulder."""
     contact_margin: float = 0.015
     """The contact stays this far inside every sample's top, metres."""
     press_behind: float = 0.03
@@ -102,12 +115,14 @@ class SlideRefusal:
     detail: str
 
 
+_LEAD_BAND = 0.01
+"""Footprint corners this close to the farthest one past the edge lead with it, metres."""
 _OWN_EDGE = 0.02
 """Points this close ahead of the object's leading edge are taken for its own, metres."""
 _READY_Q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
 """The arm raised above the table (IK solves near it), rad."""
-_EDGES = (("+y", 1, 1.0), ("-y", 1, -1.0), ("+x", 0, 1.0), ("-x", 0, -1.0))
-"""The table's edges: name, world axis, side."""
+_EDGES = (("+y", 1, 1.0), ("-y", 1, -1.0), ("+x", 0, 1.0))
+"""The table's edges: name, world axis, side (not -x: the robot stands at it)."""
 
 
 def plan_slide(
@@ -118,15 +133,20 @@ def plan_slide(
     table_plane_world: tuple[np.ndarray, float] | None = None,
     config: SlidePlannerConfig | None = None,
 ) -> SlidePlan | SlideRefusal:
-    """The shortest slide towards a table edge that leaves every pose sample overhanging it.
+    """The shortest slide towards a table edge that leaves every pose sample overhanging it
+    within the arm's reach.
 
-    For each edge: the drag along its outward normal long enough that every sample's bbox
-    footprint reaches ``overhang`` past it (asking ``slip`` more, as far as every sample's
-    centre stays ``centre_margin`` inside); a contact on every sample's top; the footprints'
-    swept band clear of other objects' observed points; the hand straight down reachable at
-    the start and the end (closed-form IK). The overhang is measured at the footprint's
-    farthest point: a box turned 45 deg to the edge overhangs by a corner, which a face
-    grasp may not fit (checking the grasp templates at the slid poses would say).
+    For each edge and each of ``headings`` (the drag turned from the edge's outward normal
+    towards the base): the drag long enough that every sample's bbox footprint reaches
+    ``overhang`` past the edge (asking ``slip`` more, as far as every sample's centre stays
+    ``centre_margin`` inside it and the fused centre ``centre_margin`` inside the other
+    edges); a contact on every sample's top; the footprints' swept band clear of other
+    objects' observed points; the hand straight down reachable along the drag
+    (closed-form IK), the object ending ``min_end_x`` in front of the base. Of those, the
+    shortest whose overhang ends within ``reach_radius`` of the base (the arm's grasp of it
+    is then in reach), else the one that ends nearest it. The overhang is measured at
+    the footprint's farthest point: a box turned to the edge overhangs by a corner, which
+    an edge pinch takes.
 
     Args:
         estimate_world: the object's pose estimate, world frame: its fused pose and every
@@ -156,51 +176,92 @@ def plan_slide(
     scale = float(np.linalg.norm(normal))
     points = np.asarray(scene_points_world, dtype=float).reshape(-1, 3)
     points = points[(points @ normal + offset) / scale > cfg.min_height]
-    why, best = [], None
+    why, found = [], []
     for name, axis, side in _EDGES:
         n = np.zeros(3)
         n[axis] = side
-        lateral = np.array([-n[1], n[0], 0.0])
         edge = side * (table_extent.x if axis == 0 else table_extent.y)[side > 0]
-        along = corners @ n  # (M, 8)
-        lead, centre = along.max(axis=1), T[:, :3, 3] @ n
+        lead, centre = (corners @ n).max(axis=1), T[:, :3, 3] @ n
         need = float(np.max(edge + cfg.overhang - lead))
         room = float(np.min(edge - cfg.centre_margin - centre))
         if need <= 0:
-            why.append(f"{name}: already {cfg.overhang * 1e2:.0f} cm past it")
+            why.append(f"{name}: already {cfg.overhang * 1e2:.1f} cm past it")
             continue
         if room < need:
             why.append(
-                f"{name}: its centre would go within {cfg.centre_margin * 1e2:.0f} cm of the "
-                f"edge before it reaches {cfg.overhang * 1e2:.0f} cm past it"
+                f"{name}: its centre would go within {cfg.centre_margin * 1e2:.1f} cm of the "
+                f"edge before it reaches {cfg.overhang * 1e2:.1f} cm past it"
             )
             continue
-        distance = min(need * (1.0 + cfg.slip), room)
-        contact = _contact(fused, corners, n, lateral, cfg)
-        if contact is None:
-            why.append(f"{name}: no point of its top is under the fingertips in every sample")
-            continue
-        contact = np.array([contact[0], contact[1], top])
-        if contact @ n + distance > edge - cfg.contact_margin:
-            why.append(f"{name}: the fingertips would press past the edge")
-            continue
-        lat = corners @ lateral
-        lo, hi = lat.min() - cfg.clearance, lat.max() + cfg.clearance
-        # Ahead of the object only: what lies beside or under it now is never met (and
-        # its own unsegmented edge pixels are there).
-        start, end = lead.max() + _OWN_EDGE, lead.max() + distance + cfg.clearance
-        pa, pl = points @ n, points @ lateral
-        blocked = int(np.sum((pl >= lo) & (pl <= hi) & (pa >= start) & (pa <= end)))
-        if blocked >= cfg.min_points:
-            why.append(f"{name}: {blocked} observed points of other objects in the way")
-            continue
-        plan = SlidePlan(contact, n, distance)
-        if not _reachable(plan):
-            why.append(f"{name}: the hand cannot press there straight down")
-            continue
-        if best is None or distance < best.distance:
-            best = plan
-    return best if best is not None else SlideRefusal("no slide: " + "; ".join(why))
+        # The drag's component along n covers the need; the slant adds the rest.
+        towards_base = np.array([-n[1], n[0], 0.0])
+        if towards_base @ -fused[:3, 3] < 0:
+            towards_base = -towards_base
+        tried = []
+        for heading in cfg.headings:
+            d = np.cos(heading) * n + np.sin(heading) * towards_base
+            plan, reason = _drag(fused, corners, d, n, edge, need, room, top, points, cfg)
+            end = None if plan is None else fused[:3, 3] + plan.distance * d
+            if plan is not None and not _on_table(end, table_extent, cfg):
+                plan, reason = None, "its centre would leave the table beside the edge"
+            if plan is not None and end[0] < cfg.min_end_x:
+                plan, reason = None, "it would end beside the robot's base"
+            if plan is not None and not _reachable(plan):
+                plan, reason = None, "the hand cannot press there straight down"
+            if plan is None:
+                tried.append(reason)
+                continue
+            found.append((plan, n))
+        if tried and len(tried) == len(cfg.headings):
+            why.append(f"{name}: " + "; ".join(dict.fromkeys(tried)))
+    if not found:
+        return SlideRefusal("no slide: " + "; ".join(why))
+
+    def key(option: tuple[SlidePlan, np.ndarray]) -> tuple[float, float]:
+        # The fused footprint's corners that lead past the edge, after the drag: the
+        # grasp of the overhang takes the one nearest the base.
+        plan, n = option
+        end = corners[0] + plan.distance * plan.direction_world
+        leading = end[end @ n >= (end @ n).max() - _LEAD_BAND]
+        beyond = float(np.linalg.norm(leading[:, :2], axis=1).min()) - cfg.reach_radius
+        return round(max(beyond, 0.0), 6), plan.distance
+
+    return min(found, key=key)[0]
+
+
+def _drag(fused, corners, d, n, edge, need, room, top, points, cfg):
+    """The drag along ``d`` (unit, horizontal) whose component along the edge's normal
+    ``n`` covers ``need`` (``room`` at most), its contact and its swept band; (plan, None)
+    or (None, why not)."""
+    along_n = float(d @ n)
+    distance = min(need * (1.0 + cfg.slip), room) / along_n
+    lateral = np.array([-d[1], d[0], 0.0])
+    contact = _contact(fused, corners, d, lateral, cfg)
+    if contact is None:
+        return None, "no point of its top is under the fingertips in every sample"
+    contact = np.array([contact[0], contact[1], top])
+    if contact @ n + distance * along_n > edge - cfg.contact_margin:
+        return None, "the fingertips would press past the edge"
+    lat, lead = corners @ lateral, (corners @ d).max()
+    lo, hi = lat.min() - cfg.clearance, lat.max() + cfg.clearance
+    # Ahead of the object only: what lies beside or under it now is never met (and its
+    # own unsegmented edge pixels are there).
+    start, end = lead + _OWN_EDGE, lead + distance + cfg.clearance
+    pa, pl = points @ d, points @ lateral
+    blocked = int(np.sum((pl >= lo) & (pl <= hi) & (pa >= start) & (pa <= end)))
+    if blocked >= cfg.min_points:
+        return None, f"{blocked} observed points of other objects in the way"
+    return SlidePlan(contact, d, distance), None
+
+
+def _on_table(centre: np.ndarray, extent: TableExtent, cfg: SlidePlannerConfig) -> bool:
+    """Whether the slid centre lies ``centre_margin`` inside every edge but the one it is
+    slid to (that one the drag's own bound keeps)."""
+    m = cfg.centre_margin - 1e-9
+    x, y = float(centre[0]), float(centre[1])
+    inside_x = extent.x[0] + m <= x <= extent.x[1] - m
+    inside_y = extent.y[0] + m <= y <= extent.y[1] - m
+    return inside_x and inside_y
 
 
 HAND_YAWS = 0.25 * np.pi * np.arange(8)

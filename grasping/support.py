@@ -9,6 +9,7 @@ the estimate (category, size, fused pose) and the observed plane decide it.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -107,6 +108,47 @@ def meets_plane(
     cross = world[..., a, :] + s[..., None] * (world[..., b, :] - world[..., a, :])
     crossing = crosses & extent.inside(cross[..., :2])
     return below.any(axis=(1, 2)) | crossing.any(axis=(1, 2))
+
+
+REST_TILT = np.deg2rad(15.0)
+"""Largest tilt of a box axis from the plane's normal for ``rest_on_plane`` to take it for
+the box's vertical, rad."""
+REST_GAP = 0.005
+"""Gaps below an estimate's bottom smaller than this are left (the plane's own noise),
+metres."""
+
+
+def rest_on_plane(estimate: PoseEstimate, plane: Plane) -> PoseEstimate:
+    """The world-frame ``estimate`` of an object known to lie on ``plane`` (one the robot
+    just slid along it), its bounding box extended down to the plane: the axis nearest the
+    plane's normal grows by the gap below the fused pose's lowest corner, and every pose
+    moves down by half of it. From the top and one side a box at the table's edge is often
+    seen as a slab: its sides' pixels meet the floor far below, and the depth's edge
+    filter takes them; a grasp planned on the slab closes above the box. Unchanged where
+    no axis is within ``REST_TILT`` of the normal or the gap is below ``REST_GAP``."""
+    T = np.asarray(estimate.T_world_obj, dtype=float)
+    normal = np.asarray(plane[0], dtype=float)
+    scale = float(np.linalg.norm(normal))
+    normal, offset = normal / scale, float(plane[1]) / scale
+    cosines = T[:3, :3].T @ normal
+    axis = int(np.argmax(np.abs(cosines)))
+    if abs(cosines[axis]) < np.cos(REST_TILT):
+        return estimate
+    signs = np.array([[i >> k & 1 for k in range(3)] for i in range(8)]) - 0.5
+    corners = (signs * estimate.size) @ T[:3, :3].T + T[:3, 3]
+    gap = float((corners @ normal + offset).min())
+    if gap < REST_GAP:
+        return estimate
+    size = np.asarray(estimate.size, dtype=float).copy()
+    size[axis] += gap / abs(cosines[axis])
+    down = np.eye(4)
+    down[:3, 3] = -0.5 * gap * normal
+    return dataclasses.replace(
+        estimate,
+        T_frame_obj=down @ T,
+        samples_T_frame_obj=down @ np.asarray(estimate.samples_T_world_obj, dtype=float),
+        size=size,
+    )
 
 
 def support_plane(plane: Plane | None, estimate: PoseEstimate) -> Plane:

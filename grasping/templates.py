@@ -17,7 +17,8 @@ the observed points where they were seen, ``grasping.shapes``), never from the b
   narrowest level of its upper half) and the top from above (a ring of closing directions);
 - can: around the body and from the top, like the bottle;
 - box: across every pair of faces that fits the gripper, from each face (top and side for
-  any way the box rests).
+  any way the box rests), and pinched across its thinnest axis from the azimuths between
+  its faces (an edge or a corner between the pads).
 
 A template whose span is wider than ``MAX_WIDTH`` is never proposed. Every other one is then
 copied through the object's symmetry (the estimate's group: a box's 4 or 8 rotations, a
@@ -224,6 +225,20 @@ BOX_OFFSET_STEP = 0.02
 BOX_OFFSET_PRIOR = 0.8
 """Prior of an off-centre box grasp (the face's centre one has 1): taken where the centre
 is blocked, e.g. by the table under an object overhanging its edge."""
+EDGE_PINCH_STEP = np.deg2rad(15.0)
+"""Azimuth spacing of a box's edge pinches about its thinnest axis, radians."""
+CORNER_ANGLES = np.deg2rad([-45.0, -30.0, -15.0, 0.0, 15.0, 30.0, 45.0])
+"""Approaches of a box's corner pinches about the corner's bisector, radians."""
+CORNER_DEPTH = 0.02
+"""How far inside the corner a corner pinch's grasp point lies along its approach, metres:
+the pads (2.1 cm wide) then hold the corner's wedge."""
+EDGE_PINCH_PRIOR = 0.6
+"""Prior of an edge pinch (the face grasps have 0.8-1): the pads hold a strip along the
+box's rim, so it is taken where no face grasp is (a flat box overhanging the table's edge,
+reached from beside the table towards the robot)."""
+CORNER_PINCH_PRIOR = 0.5
+"""Prior of a corner pinch: the pads hold a corner's wedge, less than an edge's strip; and
+below the edge pinches, so that they are the first the planner's IK batches try."""
 
 
 def _box(raw: _Raw, size: np.ndarray) -> None:
@@ -247,6 +262,40 @@ def _box(raw: _Raw, size: np.ndarray) -> None:
                 for sign in (1.0, -1.0):
                     shifted = origin + sign * offset * np.eye(3)[b]
                     raw.add(make_T(R, shifted), size[c], depth, BOX_OFFSET_PRIOR, name)
+    _box_edge_pinches(raw, size)
+
+
+def _box_edge_pinches(raw: _Raw, size: np.ndarray) -> None:
+    """Pinches across the box's thinnest axis c, approached within the plane of the other
+    two (a, b): from every ``EDGE_PINCH_STEP`` of azimuth between the face normals (those
+    are the face grasps), the grasp point ``TOP_DEPTH`` inside the rim where the approach
+    line through the centre meets it ('box_edge'); and at each corner, approached about its
+    bisector, ``CORNER_DEPTH`` inside it ('box_corner'). A flat box overhanging the table's
+    edge by a few centimetres is taken this way, the approach turned towards the robot:
+    from straight outside the edge the pre-grasp lies beyond the arm's reach, along the edge
+    the hand body needs twice the overhang (``tests/grasping/test_overhang_grasp.py``)."""
+    c = int(np.argmin(size))
+    a, b = (k for k in range(3) if k != c)
+    for psi in np.arange(0.0, 2 * np.pi - 1e-9, EDGE_PINCH_STEP):
+        cos, sin = float(np.cos(psi)), float(np.sin(psi))
+        if min(abs(cos), abs(sin)) < 1e-6:
+            continue
+        outward = cos * np.eye(3)[a] + sin * np.eye(3)[b]
+        rim = min(0.5 * size[a] / abs(cos), 0.5 * size[b] / abs(sin))
+        depth = min(TOP_DEPTH, 0.5 * rim)
+        R = grasp_rotation(approach=-outward, closing=np.eye(3)[c])
+        raw.add(make_T(R, (rim - depth) * outward), size[c], depth, EDGE_PINCH_PRIOR, "box_edge")
+    # A box turned to the table's edge overhangs by a corner: pinches of each corner,
+    # approached about its bisector.
+    for sa in (1.0, -1.0):
+        for sb in (1.0, -1.0):
+            corner = 0.5 * (sa * size[a] * np.eye(3)[a] + sb * size[b] * np.eye(3)[b])
+            bisector = np.arctan2(sb, sa)
+            for angle in bisector + CORNER_ANGLES:
+                outward = np.cos(angle) * np.eye(3)[a] + np.sin(angle) * np.eye(3)[b]
+                R = grasp_rotation(approach=-outward, closing=np.eye(3)[c])
+                origin = corner - CORNER_DEPTH * outward
+                raw.add(make_T(R, origin), size[c], CORNER_DEPTH, CORNER_PINCH_PRIOR, "box_corner")
 
 
 def _raw_templates(shape: ShapePrior, step: float) -> _Raw:

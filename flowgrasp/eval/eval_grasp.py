@@ -60,6 +60,7 @@ from flowgrasp.options import (
     BackendOptions,
     EstimatorName,
     PipelineOptions,
+    PreGraspName,
     SegmenterName,
     check_output_file,
     check_seed,
@@ -82,7 +83,8 @@ class EvalGraspConfig(PipelineOptions, BackendOptions):
     """Further columns as PLANNER:ESTIMATOR[:PERCEPTION[:SEGMENTER]] (perception 'predicted'
     and the run's --segmenter when left out), e.g. robust:rfm:oracle mean:rfm robust:icp
     antipodal:none (the model-free baseline, no pose estimator) robust:rfm:predicted:boundary
-    (another segmenter on the same seeds)."""
+    (another segmenter on the same seeds); +PRE_GRASP gives a column its own pre-grasp
+    (robust:rfm+slide: objects refused as they lie are slid, beside a column without)."""
     episodes: int = 50
     """Episodes per column."""
     objects: int = 5
@@ -127,6 +129,12 @@ class EvalGraspConfig(PipelineOptions, BackendOptions):
             )
         segmenters = get_args(SegmenterName)
         for spec in self.compare:
+            spec, pre = _split_pre_grasp(spec)
+            if pre and pre not in get_args(PreGraspName):
+                raise ValueError(
+                    f"--compare {spec}+{pre}: a column's pre-grasp is one of "
+                    f"{'|'.join(get_args(PreGraspName))} (e.g. robust:rfm+slide)"
+                )
             parts = spec.split(":")
             if (
                 len(parts) not in (2, 3, 4)
@@ -168,18 +176,31 @@ class EvalGraspConfig(PipelineOptions, BackendOptions):
         check_output_file(self.json, flag="--json")
 
 
-Column = tuple[str, str, str, str | None, bool]
-"""(planner, estimator, perception, segmenter, closed loop): the segmenter None for the
-run's (``--segmenter``), else a predicted column's own; closed loop only with --disturb."""
+Column = tuple[str, str, str, str | None, str | None, bool]
+"""(planner, estimator, perception, segmenter, pre-grasp, closed loop): the segmenter None
+for the run's (``--segmenter``), else a predicted column's own; the pre-grasp None for the
+run's (``--pre-grasp``), else the column's own (``SPEC+slide``); closed loop only with
+--disturb."""
+
+
+def _split_pre_grasp(spec: str) -> tuple[str, str | None]:
+    """A --compare entry without its +PRE_GRASP suffix, and the suffix (None without one).
+    A '+' inside the planner's name (robust+antipodal) is followed by a ':' before the
+    entry ends; a suffix is not."""
+    base, plus, tail = spec.rpartition("+")
+    if not plus or ":" in tail or ":" not in base:
+        return spec, None
+    return base, tail
 
 
 def _columns(cfg: EvalGraspConfig) -> list[Column]:
-    cols: list = [(cfg.planner, cfg.estimator, cfg.perception, None)]
+    cols: list = [(cfg.planner, cfg.estimator, cfg.perception, None, None)]
     for spec in cfg.compare:
+        spec, pre = _split_pre_grasp(spec)
         planner, estimator, *rest = spec.split(":")
         perception = rest[0] if rest else "predicted"
         segmenter = rest[1] if len(rest) > 1 and rest[1] != cfg.segmenter else None
-        cols.append((planner, estimator, perception, segmenter))
+        cols.append((planner, estimator, perception, segmenter, pre or None))
     loops = (False, True) if cfg.disturb else (False,)
     cols = [(*c, closed) for c in cols for closed in loops if not closed or c[1] in ("rfm", "icp")]
     if len(set(cols)) != len(cols):
@@ -189,10 +210,11 @@ def _columns(cfg: EvalGraspConfig) -> list[Column]:
 
 def _name(col: Column) -> str:
     """PLANNER:ESTIMATOR:PERCEPTION, and :SEGMENTER for a column with its own segmenter
-    (the run's columns keep the names of the records made before segmenter columns), and
-    +closed for a closed-loop column."""
-    *parts, closed = col
-    return ":".join(part for part in parts if part is not None) + ("+closed" if closed else "")
+    (the run's columns keep the names of the records made before segmenter columns),
+    +PRE_GRASP for a column with its own pre-grasp and +closed for a closed-loop column."""
+    *parts, pre, closed = col
+    name = ":".join(part for part in parts if part is not None)
+    return name + (f"+{pre}" if pre else "") + ("+closed" if closed else "")
 
 
 def _category_of_episode(cfg: EvalGraspConfig, k: int) -> str | None:
@@ -207,13 +229,14 @@ def _categories(cfg: EvalGraspConfig) -> tuple[str, ...]:
 
 
 def _pipeline_config(cfg: EvalGraspConfig, col: Column) -> PipelineConfig:
-    planner, estimator, perception, segmenter, closed = col
+    planner, estimator, perception, segmenter, pre, closed = col
     return PipelineConfig.of(
         cfg,
         planner=planner,
         estimator=estimator,
         perception=perception,
         segmenter=segmenter or cfg.segmenter,
+        pre_grasp=pre or cfg.pre_grasp,
         disturb=cfg.disturb,
         closed_loop=closed,
     )
@@ -519,6 +542,7 @@ def run(cfg: EvalGraspConfig) -> int:
             per_column[col], scene=cfg.scene, planner=col[0], estimator=col[1], perception=col[2]
         )
         reports[_name(col)]["segmenter"] = col[3] or cfg.segmenter
+        reports[_name(col)]["pre_grasp"] = col[4] or cfg.pre_grasp
         if instances is not None:
             reports[_name(col)]["object_set"] = {
                 "file": str(cfg.object_set),

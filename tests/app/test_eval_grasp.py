@@ -334,6 +334,28 @@ def test_a_column_may_segment_with_its_own_segmenter():
         EvalGraspConfig(compare=("robust:rfm:predicted:creases",))
 
 
+def test_a_column_may_take_its_own_pre_grasp():
+    from flowgrasp.eval.eval_grasp import _columns, _name, _pipeline_config, column_fingerprint
+
+    cfg = EvalGraspConfig(
+        categories=("box",),
+        compare=("robust:rfm+slide", "mean:rfm", "robust+antipodal:rfm+slide"),
+    )
+    cols = _columns(cfg)
+    assert [_name(c) for c in cols] == [
+        "robust:rfm:predicted",
+        "robust:rfm:predicted+slide",
+        "mean:rfm:predicted",
+        "robust+antipodal:rfm:predicted+slide",
+    ]
+    pre = [_pipeline_config(cfg, c).pre_grasp for c in cols]
+    assert pre == ["none", "slide", "none", "slide"]
+    prints = [column_fingerprint(cfg, c, "sha") for c in cols[:2]]
+    assert prints[0] != prints[1], "the pre-grasp decides the records"
+    with pytest.raises(ValueError, match="a column's pre-grasp is one of none|slide"):
+        EvalGraspConfig(compare=("robust:rfm+tip",))
+
+
 def test_a_refusal_after_a_slide_has_its_own_failure_row():
     # A box slid to the edge and then found no grasp moved before it was refused: it was
     # tried (counted in GSR) and its row says so, apart from boxes refused as they lay.

@@ -27,8 +27,9 @@ def _write_record(cfg: EvalGraspConfig, path, *, edit=None) -> None:
         cfg.estimator,
         cfg.perception,
         None,
+        None,
         False,
-    )  # the run's segmenter, open loop
+    )  # the run's segmenter and pre-grasp, open loop
     fp = column_fingerprint(cfg, column, digest)
     fp.update(edit or {})
     attempt = {"episode_seed": cfg.seed, "attempt": 0, "category": "mug"}

@@ -9,24 +9,26 @@ import pytest
 
 from envs.categories import box_instance
 from envs.scene import TABLE_Y, SceneConfig, TabletopScene
+from flowgrasp import pre_grasp
 from flowgrasp.pipeline import Pipeline, PipelineConfig
 from geometry.rigid import make_T, rot_z
 
 EXTENTS = np.array([0.20, 0.12, 0.03])
 
 
-def test_a_refused_flat_box_is_slid_towards_the_edge_and_planned_again(tmp_path) -> None:
+def test_a_refused_flat_box_is_slid_towards_the_edge_and_picked(tmp_path, monkeypatch) -> None:
+    """A 20 x 12 x 3 cm box, its long side along the -y edge 15 cm off: refused as it lies,
+    slid (physics: friction under the pressing fingertips), then picked by the overhang."""
     config = PipelineConfig(
         perception="oracle", estimator="oracle", planner="mean", pre_grasp="slide"
     )
     pipeline = Pipeline(config)
     scene = TabletopScene(config=SceneConfig(split="test", max_objects=6), cache_dir=tmp_path)
     box = box_instance(EXTENTS, mass=0.3)
-    scene.add_object(box, make_T(rot_z(0.5 * np.pi + 0.2), np.array([0.45, 0.15, 0.017])))
+    scene.add_object(box, make_T(rot_z(0.0), np.array([0.5, -0.15, 0.017])))
     scene.settle()
     pipeline.scene = scene
     body = scene.objects[0].body_id
-    before = scene.T_world_obj(body)
     planned = []
     plan = pipeline.planner.plan
 
@@ -35,6 +37,14 @@ def test_a_refused_flat_box_is_slid_towards_the_edge_and_planned_again(tmp_path)
         return plan(estimate, **kwargs)
 
     pipeline.planner.plan = spy
+    slides = []
+    execute = pre_grasp.execute_slide
+
+    def slide_spy(scene, plan, **kwargs):
+        slides.append(plan)
+        return execute(scene, plan, **kwargs)
+
+    monkeypatch.setattr(pre_grasp, "execute_slide", slide_spy)
     try:
         record = pipeline.attempt(scene, seed=0, index=0, rng=np.random.default_rng(0))
         assert record.slides >= 1, record
@@ -42,12 +52,13 @@ def test_a_refused_flat_box_is_slid_towards_the_edge_and_planned_again(tmp_path)
         # Refused as it lay (no extent), then planned from the new frame with the edges.
         assert planned[0] is None and planned[-1] is not None, (planned, record.reason)
         assert planned[-1].y == TABLE_Y
-        # Whatever came after, the object was moved: the pick is no refusal.
         assert not record.refused
-        if record.outcome != "SUCCESS":
-            after = scene.T_world_obj(body)
-            assert after[1, 3] - before[1, 3] > 0.3, "towards the nearer (+y) edge"
-            assert after[1, 3] < TABLE_Y[1], "still on the table"
+        assert record.outcome == "SUCCESS", record.reason
+        assert record.grasp is not None and record.grasp.startswith("box"), record.grasp
+        # It went towards the nearer (-y) edge, slanted towards the base, before the lift.
+        assert slides and slides[0].direction_world[1] < -0.7, slides
+        assert slides[0].direction_world[0] <= 0.0, slides
+        assert body not in [o.body_id for o in scene.objects], "taken off the table"
     finally:
         scene.close()
 

@@ -116,7 +116,7 @@ def test_meets_plane_of_every_flat_box_template() -> None:
     templates = make_templates(category="box", size=FLAT_BOX, symmetry=Symmetry.box())
     assert len(templates) > 0 and templates.too_wide > 0
     assert np.all(templates.width <= MAX_WIDTH)
-    assert set(templates.name) <= {"box_x_across_z", "box_y_across_z"}
+    assert set(templates.name) <= {"box_x_across_z", "box_y_across_z", "box_edge", "box_corner"}
     blocked = meets_plane(
         T_world_grasp=_lying() @ templates.T_obj_grasp,
         opening=templates.opening,

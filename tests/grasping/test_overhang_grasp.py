@@ -4,10 +4,12 @@ hold everywhere, it is still refused."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
-from geometry.rigid import make_T, rot_z
+from geometry.rigid import make_T, rot_x, rot_z
 from grasping.kinematics import PandaKinematics
 from grasping.planners import (
     GraspPlan,
@@ -94,3 +96,31 @@ def test_a_bad_extent_is_refused() -> None:
         TableExtent(x=(1.0, -0.2), y=(-0.6, 0.6))
     with pytest.raises(ValueError, match="finite"):
         TableExtent(x=(-0.2, np.nan), y=(-0.6, 0.6))
+
+
+def test_an_object_known_to_rest_is_extended_down_to_the_plane() -> None:
+    """A box seen as a 2 cm slab whose bottom floats 3 cm above the table: known to lie on
+    it, it grows to the plane and every pose moves down by half the gap; tilted past 15 deg
+    or within 5 mm of the plane it is left as it is."""
+    from grasping.support import rest_on_plane
+
+    slab = np.array([0.20, 0.12, 0.02])
+    T = make_T(rot_z(0.3), np.array([0.45, 0.2, 0.04]))
+    samples = np.stack([T, make_T(rot_z(0.35), np.array([0.46, 0.2, 0.041]))])
+    estimate = oracle_estimate(
+        category="box", symmetry=Symmetry.box(), T_frame_obj=T, frame="world", size=slab
+    )
+    estimate = dataclasses.replace(
+        estimate, samples_T_frame_obj=samples, log_likelihoods=np.zeros(2)
+    )
+    rested = rest_on_plane(estimate, TABLE)
+    np.testing.assert_allclose(rested.size, [0.20, 0.12, 0.05])
+    np.testing.assert_allclose(rested.T_world_obj[:3, 3], [0.45, 0.2, 0.025])
+    np.testing.assert_allclose(rested.samples_T_world_obj[:, 2, 3], [0.025, 0.026])
+    np.testing.assert_allclose(rested.T_world_obj[:3, :3], T[:3, :3])
+    bottom = rested.T_world_obj[2, 3] - 0.5 * rested.size[2]
+    assert bottom == pytest.approx(0.0)
+    tilted = dataclasses.replace(estimate, T_frame_obj=make_T(rot_x(0.5), T[:3, 3]))
+    assert rest_on_plane(tilted, TABLE) is tilted
+    low = dataclasses.replace(estimate, T_frame_obj=make_T(T[:3, :3], [0.45, 0.2, 0.013]))
+    assert rest_on_plane(low, TABLE) is low

@@ -126,8 +126,9 @@ def test_box_symmetry_copies_and_width_limit() -> None:
     size = np.array([0.12, 0.085, 0.04])
     templates = make_templates(category="box", size=size, symmetry=SYMMETRY["box"])
     assert "box_z_across_y" not in templates.name
-    assert set(templates.name) == {"box_x_across_z", "box_y_across_z"}
-    approach = templates.T_obj_grasp[:, :3, 2]
+    assert set(templates.name) == {"box_x_across_z", "box_y_across_z", "box_edge", "box_corner"}
+    faces = np.array([n not in ("box_edge", "box_corner") for n in templates.name])
+    approach = templates.T_obj_grasp[faces, :3, 2]
     assert {tuple(np.round(a).astype(int)) for a in approach} == {
         (-1, 0, 0),
         (1, 0, 0),
@@ -142,6 +143,39 @@ def test_box_symmetry_copies_and_width_limit() -> None:
         )
         == 0
     )
+
+
+def test_box_edge_pinches_close_across_the_thinnest_axis_between_the_faces() -> None:
+    """A flat box's edge pinches close along its thin z, approach level in its xy plane at
+    every 15 deg between the face normals where the palm stays clear, the grasp point
+    1.5 cm inside the rim where the approach line crosses it."""
+    size = np.array([0.20, 0.12, 0.03])
+    templates = make_templates(category="box", size=size, symmetry=SYMMETRY["box"])
+    edge = np.array([n == "box_edge" for n in templates.name])
+    T = templates.T_obj_grasp[edge]
+    closing, approach, origin = T[:, :3, 1], T[:, :3, 2], T[:, :3, 3]
+    np.testing.assert_allclose(np.abs(closing[:, 2]), 1.0, atol=1e-9)
+    np.testing.assert_allclose(approach[:, 2], 0.0, atol=1e-9)
+    azimuth = set(np.round(np.rad2deg(np.arctan2(-approach[:, 1], -approach[:, 0])) % 360))
+    # At 45 deg from the faces the palm's corner would meet the long side: not closed.
+    assert azimuth == {a for a in range(15, 360, 15) if a % 90 and a % 90 != 45}
+    np.testing.assert_allclose(templates.width[edge], size[2])
+    # Each point lies 1.5 cm (along the approach) inside the footprint's rim.
+    rim = origin - 0.015 * approach
+    on_x = np.isclose(np.abs(rim[:, 0]), 0.5 * size[0])
+    on_y = np.isclose(np.abs(rim[:, 1]), 0.5 * size[1])
+    assert np.all(on_x | on_y)
+    assert np.all(np.abs(rim[:, :2]) <= 0.5 * size[:2] + 1e-9)
+    # Corner pinches: 2 cm inside a corner along a level approach within 45 deg of its
+    # bisector, closing along z.
+    corner = np.array([n == "box_corner" for n in templates.name])
+    T = templates.T_obj_grasp[corner]
+    assert len(T) > 0
+    np.testing.assert_allclose(np.abs(T[:, 2, 1]), 1.0, atol=1e-9)
+    tip = T[:, :3, 3] - 0.02 * T[:, :3, 2]
+    np.testing.assert_allclose(np.abs(tip[:, :2]), np.broadcast_to(0.5 * size[:2], (len(T), 2)))
+    bisector = -np.sign(tip[:, :2]) / np.sqrt(2.0)
+    assert np.all(np.sum(T[:, :2, 2] * bisector, axis=1) >= np.cos(np.deg2rad(45.0)) - 1e-9)
 
 
 def test_mug_rim_avoids_the_handle() -> None:
