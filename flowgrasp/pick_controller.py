@@ -25,6 +25,7 @@ from flowgrasp.pipeline import (
     best_target,
     nothing_to_pick,
 )
+from flowgrasp.pre_grasp import slide_then_grasp
 from flowgrasp.sequence_play import PlayedFrame, play_tracked
 from flowgrasp.view import glyphs
 from flowgrasp.view.config import scene_kind
@@ -39,11 +40,13 @@ from flowgrasp.view.snapshot import (
     PoseCandidates,
     PoseError,
     RobotView,
+    SlideView,
     Snapshot,
     TableView,
 )
 from flowgrasp.view.tracked import TrackedFrame, TrackedSequence, TrackView
-from grasping.plan_types import GraspPlan, PlanFailure
+from grasping.plan_types import GraspPlan, PlanFailure, PlanFailureReason
+from grasping.slide import SlidePlan
 from perception.tracking import DEFAULT_TRACK, TrackConfig
 
 MAX_CLOUD_POINTS = 20_000
@@ -201,6 +204,11 @@ def tracked_frame(pipeline: Pipeline, scene: TabletopScene, played: PlayedFrame)
         scene, camera=parts["camera"], point_cloud=parts["point_cloud"], panel=panel
     )
     return TrackedFrame(played.index, snapshot, tuple(tracks))
+
+
+def slide_view(plan: SlidePlan) -> SlideView:
+    """The viewer's glyph of a slide pre-grasp: where it presses and where the drag ends."""
+    return SlideView(contact_world=plan.contact_world, end_world=plan.end_world)
 
 
 def grasp_parts(plan: GraspPlan | PlanFailure) -> tuple[GraspCandidates | None, dict]:
@@ -367,7 +375,12 @@ class PickController:
         panda.on_step = stream
         tick = time.perf_counter()
         try:
-            result = self.pipeline.execute(self.scene, self._perceived, self._plan, self._target)
+            if self._slides():
+                result = self._slide_then_grasp(on_step)
+            else:
+                result = self.pipeline.execute(
+                    self.scene, self._perceived, self._plan, self._target
+                )
         finally:
             panda.on_step = None
         self._held = result.outcome.name == "SUCCESS" and isinstance(self._plan, GraspPlan)
@@ -380,6 +393,54 @@ class PickController:
             notes={**self._panel.notes, "result": result.reason},
         )
         return self._snapshot()
+
+    def _slides(self) -> bool:
+        """Whether Execute slides the target first: refused as it lies, with the slide
+        pre-grasp configured (``view --pre-grasp slide``)."""
+        return (
+            self.pipeline.config.pre_grasp == "slide"
+            and isinstance(self._plan, PlanFailure)
+            and self._plan.reason == PlanFailureReason.NOT_GRASPABLE_AS_PLACED
+        )
+
+    def _slide_then_grasp(self, on_step: Callable[[Snapshot], None]):
+        """Slide the target, look again, plan and grasp as a pick does
+        (``flowgrasp.pre_grasp``); the slide's arrow, the fresh frame and the grasp are
+        shown as they come."""
+        controller = self
+
+        class _Shown:
+            def sliding(self, scene, perceived, target, plan) -> None:
+                controller._parts["slide"] = slide_view(plan)
+                controller._target = target
+                controller._panel = dataclasses.replace(controller._panel, stage="slide")
+                on_step(controller._snapshot())
+
+            def perceived(self, scene, perceived) -> None:
+                slide = controller._parts.get("slide")
+                controller._parts = perception_parts(controller.pipeline, scene, perceived)
+                controller._parts["slide"] = slide
+
+            def planned(self, scene, perceived, target, plan) -> None:
+                controller._parts["grasps"] = grasp_parts(plan)[0]
+                controller._perceived, controller._target = perceived, target
+                on_step(controller._snapshot())
+
+        slid = slide_then_grasp(
+            self.pipeline,
+            self.scene,
+            self._perceived,
+            self._target,
+            self._plan,
+            rng=np.random.default_rng([self.seed, 17]),
+            camera_pose=self.pipeline.camera_pose(self.seed, 0),
+            observer=_Shown(),
+        )
+        self._perceived, self._target, self._plan = slid.perceived, slid.target, slid.plan
+        self._panel = dataclasses.replace(
+            self._panel, notes={**self._panel.notes, "slides": str(slid.strokes)}
+        )
+        return slid.result
 
     def place(self, *, on_step: Callable[[Snapshot], None]) -> Snapshot:
         """`flowgrasp place`'s place on the held object (``flowgrasp.place``): the target
@@ -557,7 +618,10 @@ class LiveViewer:
         self.app.show(scene_snapshot(scene, target=target, panel=self._panel, **parts))
 
     def perceived(self, scene: TabletopScene, perceived: Perceived) -> None:
+        slide = self._parts.get("slide")  # a frame after a slide still shows it
         self._parts = perception_parts(self.pipeline, scene, perceived)
+        if slide is not None:
+            self._parts["slide"] = slide
         self._panel = Panel(
             stage="perception",
             pose_errors=self._parts["errors"],
@@ -566,12 +630,23 @@ class LiveViewer:
         )
         self._show(scene)
 
+    def sliding(self, scene: TabletopScene, perceived: Perceived, instance_id: int, plan) -> None:
+        self._parts["slide"] = slide_view(plan)
+        self._panel = dataclasses.replace(self._panel, stage="slide")
+        target = _target_name(self._parts, instance_id)
+        self._show(scene, target)
+        self._stream(scene, target)
+
     def planned(self, scene: TabletopScene, perceived: Perceived, instance_id: int, plan) -> None:
         grasps, notes = grasp_parts(plan)
         self._parts["grasps"] = grasps
         self._panel = dataclasses.replace(self._panel, stage="plan", notes=notes)
         target = _target_name(self._parts, instance_id)
         self._show(scene, target)
+        self._stream(scene, target)
+
+    def _stream(self, scene: TabletopScene, target: str | None) -> None:
+        """Show the scene every ``STREAM_EVERY`` simulation steps of the arm's motion."""
         counter = {"n": 0}
 
         def stream() -> None:

@@ -754,6 +754,7 @@ class Pipeline:
                 plan,
                 rng=rng,
                 camera_pose=self.camera_pose(seed, index, look),
+                observer=observer,
             )
             # The record describes the grasp taken after the slides, from the frame it
             # was planned in.

@@ -137,6 +137,9 @@ class LastPlan:
     def perceived(self, scene, perceived) -> None:
         self.frame = perceived
 
+    def sliding(self, scene, perceived, target, plan) -> None:
+        pass  # the slide is no grasp: what is kept is planned after it
+
     def planned(self, scene, perceived, target, plan) -> None:
         self.frame, self.target, self.plan = perceived, target, plan
         self.estimate_world = self.pipeline.world_estimate(scene, perceived, target)

@@ -83,13 +83,17 @@ def slide_then_grasp(
     *,
     rng: np.random.Generator,
     camera_pose: np.ndarray,
+    observer=None,
 ) -> SlideOutcome:
     """Slide instance ``target`` of ``perceived`` (refused as it lies with ``refused``) and
     grasp it from the frame perceived after (the camera at ``camera_pose``'s position (4,
     4), turned to where the object should be).
 
     The result's reason starts with what the slides did; a slide that cannot be planned
-    leaves the refusal, its reason extended by why."""
+    leaves the refusal, its reason extended by why. ``observer`` (optional, the pick's) is
+    told ``sliding(scene, perceived, target, plan)`` before each stroke (a
+    ``grasping.slide.SlidePlan``), ``perceived(scene, perceived)`` of the frame after it and
+    ``planned(scene, perceived, target, plan)`` of the grasp planned from that frame."""
     notes: list[str] = []
     strokes = 0
     failure: PlanFailure = refused
@@ -108,6 +112,8 @@ def slide_then_grasp(
         if isinstance(plan, SlideRefusal):
             notes.append(plan.detail)
             break
+        if observer is not None:
+            observer.sliding(scene, perceived, target, plan)
         slid = execute_slide(
             scene,
             plan,
@@ -138,6 +144,9 @@ def slide_then_grasp(
         grasp = pipeline.plan(
             scene, perceived, target, rng, table_extent=TABLE_EXTENT, resting=True
         )
+        if observer is not None:
+            observer.perceived(scene, perceived)
+            observer.planned(scene, perceived, target, grasp)
         if isinstance(grasp, GraspPlan):
             result = pipeline.execute(scene, perceived, grasp, target, table_extent=TABLE_EXTENT)
             return SlideOutcome(_noted(result, notes), strokes, grasp, perceived, target)

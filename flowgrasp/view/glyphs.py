@@ -30,6 +30,7 @@ CHOSEN_GRASP_RGB = (255, 0, 255)
 FUSED_POSE_RGB = (230, 25, 25)
 TRUE_POSE_RGB = (20, 20, 20)
 PLACE_TARGET_RGB = (255, 140, 0)
+SLIDE_RGB = (0, 190, 255)
 WRONG_CATEGORY_RGB = (200, 0, 0)
 
 # Mask colours of instances 1, 2, ...: saturated, and each at least 40 away in some channel
@@ -86,6 +87,22 @@ def box_edges(size: np.ndarray) -> np.ndarray:
     # Corner index bits are (x, y, z); an edge joins corners that differ in one bit.
     pairs = [(a, a | bit) for bit in (4, 2, 1) for a in range(8) if not a & bit]
     return corners[np.array(pairs)]
+
+
+def arrow_segments(start: np.ndarray, end: np.ndarray, head: float = 0.03) -> np.ndarray:
+    """(3,) start and end -> (3, 2, 3): the shaft and two barbs at ``end``, 30 deg off the
+    shaft in the horizontal plane (a drag over the table), ``head`` metres long."""
+    start, end = np.asarray(start, dtype=np.float64), np.asarray(end, dtype=np.float64)
+    back = start - end
+    back[2] = 0.0
+    norm = float(np.linalg.norm(back))
+    back = back / norm if norm > 1e-9 else np.array([-1.0, 0.0, 0.0])
+    c, s = np.cos(np.pi / 6), np.sin(np.pi / 6)
+    barbs = [
+        np.array([c * back[0] - k * s * back[1], k * s * back[0] + c * back[1], 0.0])
+        for k in (1, -1)
+    ]
+    return np.stack([np.stack([start, end]), *(np.stack([end, end + head * b]) for b in barbs)])
 
 
 def gripper_edges(widths: np.ndarray) -> np.ndarray:

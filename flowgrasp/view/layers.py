@@ -48,6 +48,7 @@ LAYERS: tuple[Layer, ...] = (
     Layer("grasps", "Grasp candidates"),
     Layer("chosen", "Chosen grasp"),
     Layer("place", "Place target"),
+    Layer("slide", "Slide"),
     Layer("outcome", "Outcome"),
 )
 
@@ -109,6 +110,7 @@ class SceneLayers:
         self._draw_poses(snapshot, selected)
         self._draw_grasps(snapshot)
         self._draw_place(snapshot)
+        self._draw_slide(snapshot)
         self._draw_outcome(snapshot)
         self._draw_tracks(tracks)
 
@@ -327,6 +329,27 @@ class SceneLayers:
         wxyz, position = glyphs.wxyz_position(place.T_world_target)
         self._scene.add_frame(
             "/place/axes", axes_length=0.05, axes_radius=0.002, wxyz=wxyz, position=position
+        )
+
+    def _draw_slide(self, snapshot: Snapshot) -> None:
+        slide = snapshot.slide
+        key = () if slide is None else (slide.contact_world, slide.end_world)
+        if not self._changed("slide", *key):
+            return
+        if slide is None:
+            self._clear("/slide/arrow")
+            self._clear("/slide/label")
+            return
+        self._scene.add_line_segments(
+            "/slide/arrow",
+            points=glyphs.arrow_segments(slide.contact_world, slide.end_world),
+            colors=glyphs.SLIDE_RGB,
+            thickness=0.006,
+        )
+        self._scene.add_label(
+            "/slide/label",
+            text=f"slide {slide.distance:.2f} m",
+            position=slide.contact_world + [0.0, 0.0, 0.05],
         )
 
     def _draw_outcome(self, snapshot: Snapshot) -> None:

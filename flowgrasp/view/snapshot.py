@@ -320,6 +320,26 @@ class PlaceTargetView:
 
 
 @dataclass(frozen=True)
+class SlideView:
+    """A slide pre-grasp (``grasping.slide.SlidePlan``): where the closed fingertips press
+    and where the drag ends, world frame, metres."""
+
+    contact_world: np.ndarray
+    """(3,) where the fingertips first press: a point on the object's top."""
+    end_world: np.ndarray
+    """(3,) where they stop pressing."""
+
+    def __post_init__(self) -> None:
+        for name in ("contact_world", "end_world"):
+            _set(self, name, _array(getattr(self, name), (3,), f"SlideView.{name}"))
+
+    @property
+    def distance(self) -> float:
+        """Length of the drag, metres."""
+        return float(np.linalg.norm(self.end_world - self.contact_world))
+
+
+@dataclass(frozen=True)
 class PoseError:
     """Symmetry-aware error of a fused pose against the ground truth (report units)."""
 
@@ -368,6 +388,8 @@ class Snapshot:
     grasps: GraspCandidates | None = None
     place: PlaceTargetView | None = None
     """Where the held object is to be set down (after a pick, for a place)."""
+    slide: SlideView | None = None
+    """The slide pre-grasp of an object refused as it lies, while and after it is slid."""
     target: str | None = None
     """The object (or instance) being picked; its candidates are shown by default."""
     panel: Panel = field(default_factory=Panel)

@@ -13,7 +13,7 @@ from test_view_synthetic import SyntheticController
 from flowgrasp.view import ViewConfig, glyphs, run
 from flowgrasp.view.masks import LABEL_LIFT, TOWARDS_CAMERA, label_anchor
 from flowgrasp.view.panel import instance_label
-from flowgrasp.view.snapshot import InstanceView, Panel, PoseCandidates, Snapshot
+from flowgrasp.view.snapshot import InstanceView, Panel, PoseCandidates, SlideView, Snapshot
 
 
 @pytest.fixture
@@ -258,3 +258,16 @@ def test_view_config_refuses_an_unknown_perception():
     assert ViewConfig(perception="oracle").perception == "oracle"
     with pytest.raises(ValueError, match="unknown perception 'truth'"):
         ViewConfig(perception="truth")
+
+
+def test_a_slide_is_drawn_with_its_distance_and_goes_with_its_layer(app):
+    snapshot = _perceived_instances(num_objects=1)
+    slide = SlideView(contact_world=[0.5, -0.1, 0.03], end_world=[0.5, -0.4, 0.03])
+    app.show(dataclasses.replace(snapshot, slide=slide))
+    label = app.server.scene.get_handle_by_name("/slide/label")
+    assert label.text == "slide 0.30 m"
+    assert np.allclose(label.position, [0.5, -0.1, 0.08])
+    arrow = app.server.scene.get_handle_by_name("/slide/arrow")
+    assert np.allclose(np.asarray(arrow.points)[0], [slide.contact_world, slide.end_world])
+    app.show(snapshot)  # no slide any more: its glyphs are gone
+    assert app.server.scene.get_handle_by_name("/slide/arrow") is None

@@ -23,6 +23,7 @@ from flowgrasp.view.snapshot import (
     PoseCandidates,
     PoseError,
     RobotView,
+    SlideView,
     Snapshot,
 )
 
@@ -247,6 +248,22 @@ def test_gripper_outline_opens_to_its_width_and_points_back_along_minus_z():
     assert np.allclose(tips[:, :, 1], [[0.02, -0.02], [0.04, -0.04]])
     assert np.allclose(tips[:, :, [0, 2]], 0.0)
     assert np.all(edges[..., 2] <= 0.0)
+
+
+def test_a_slide_is_an_arrow_from_the_press_to_the_drag_end():
+    slide = SlideView(contact_world=[0.5, -0.1, 0.03], end_world=[0.5, -0.4, 0.03])
+    assert slide.distance == pytest.approx(0.3)
+    arrow = glyphs.arrow_segments(slide.contact_world, slide.end_world)
+    assert arrow.shape == (3, 2, 3)
+    np.testing.assert_allclose(arrow[0], [slide.contact_world, slide.end_world])
+    for barb in arrow[1:]:
+        np.testing.assert_allclose(barb[0], slide.end_world)
+        back = barb[1] - barb[0]
+        assert np.linalg.norm(back) == pytest.approx(0.03)
+        cos = back @ np.array([0.0, 1.0, 0.0]) / np.linalg.norm(back)
+        assert cos == pytest.approx(np.cos(np.pi / 6)), "30 deg off the shaft, pointing back"
+    with pytest.raises(ValueError, match="SlideView.end_world"):
+        SlideView(contact_world=[0.5, -0.1, 0.03], end_world=[0.5, -0.4])
 
 
 def test_posed_segments_apply_each_pose_to_its_glyph():
