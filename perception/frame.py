@@ -120,6 +120,36 @@ class FrameResult:
     timing_ms: dict[str, float] = field(default_factory=dict)
 
 
+def instance_points(
+    frame: Capture,
+    *,
+    ignore: np.ndarray | None = None,
+    config: SegmentationConfig | None = None,
+) -> tuple[Segmentation | None, list[tuple[int, np.ndarray, np.ndarray]]]:
+    """The instances of a frame and their points, as the category head and the estimator
+    are given them.
+
+    Returns (the segmentation, or None when the frame's own mask gave the instances, [(id,
+    (H, W) bool mask of its pixels with valid depth, (N, 3) float64 camera-frame points in
+    metres, row-major pixel order)]). ``ignore`` ((H, W) bool): pixels no object is found
+    in (the robot's own); ``config``: how the frame is segmented when it has no mask.
+    """
+    depth, K, mask = frame.depth, frame.intrinsics.K, frame.mask
+    if mask is None:
+        seg = segment(
+            frame.color, depth, K, T_world_cam=frame.T_world_cam, ignore=ignore, config=config
+        )
+        # float64 from the depth (the segmentation's own points are float32 rays)
+        return seg, [(i.id, i.mask, deproject(depth, K, i.mask)) for i in seg.instances]
+    valid = depth > 0
+    masks = []
+    for i in np.unique(mask):
+        if i > 0:
+            m = (mask == i) & valid
+            masks.append((int(i), m, deproject(depth, K, m)))
+    return None, masks
+
+
 def find_instances(
     estimator: PoseEstimator | None,
     frame: Capture,
@@ -135,23 +165,10 @@ def find_instances(
     The frame's ``categories`` (id -> name) skip the category head for the ids they name;
     ``ignore`` ((H, W) bool) are pixels no object is found in (the robot's own).
     """
-    depth, K, mask, categories = frame.depth, frame.intrinsics.K, frame.mask, frame.categories
+    categories = frame.categories
     timing: dict[str, float] = {}
     tick = time.perf_counter()
-    seg = None
-    if mask is None:
-        seg = segment(
-            frame.color, depth, K, T_world_cam=frame.T_world_cam, ignore=ignore, config=config
-        )
-        # float64 from the depth (the segmentation's own points are float32 rays)
-        masks = [(inst.id, inst.mask, deproject(depth, K, inst.mask)) for inst in seg.instances]
-    else:
-        valid = depth > 0
-        masks = []
-        for i in np.unique(mask):
-            if i > 0:
-                m = (mask == i) & valid
-                masks.append((int(i), m, deproject(depth, K, m)))
+    seg, masks = instance_points(frame, ignore=ignore, config=config)
     timing["segment"] = 1e3 * (time.perf_counter() - tick)
     tick = time.perf_counter()
     given = categories or {}

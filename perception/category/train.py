@@ -9,11 +9,16 @@ exposure), each step also draws ``outlier_batch`` rendered views of fit-only
 out-of-category shapes (``envs.ood_fit``: never the reported families of
 ``envs.ood_shapes``), subsampled and augmented alike, and adds ``outlier_weight`` times their
 cross-entropy to the uniform distribution over the known categories, so that strange
-shapes get low confidence. Then:
+shapes get low confidence. With ``views`` (``perception.category.views``: instances the
+pipeline's own segmenters cut out of realistic-camera frames, labelled by the body each
+matched), ``view_fraction`` of each batch's B objects are drawn from those views instead,
+so the head also learns the masks it is given at run time; the views of a seeded
+``view_calibration`` share of their frames are held apart from training. Then:
 
-1. class Gaussians of the head's last hidden layer, from every training object (one fresh
-   subsample each, no augmentation), for the OOD score;
-2. on the validation split's fit half (even instance indices, ``perception.category.evaluation``):
+1. class Gaussians of the head's last hidden layer, from every training object and
+   training view (one fresh subsample each, no augmentation), for the OOD score;
+2. on the validation split's fit half (even instance indices, ``perception.category.evaluation``)
+   and the held-apart views:
    the temperature (NLL-optimal), and the OOD thresholds, one per class at the
    (1 - ood_false_rejection) quantile of the scores of the in-distribution objects whose
    nearest class Gaussian it is (a broad class scores its own members higher). No
@@ -51,6 +56,7 @@ from perception.category.head import (
     fit_temperature,
     save_category_head,
 )
+from perception.category.views import ViewSampler, read_category_views
 from perception.checkpoint import load_checkpoint
 from perception.estimator import PoseEstimator
 from perception.networks import RFMPoseModel
@@ -105,6 +111,16 @@ class TrainCategoryConfig:
     """Outlier views per step (with ``outliers``)."""
     outlier_weight: float = 0.25
     """Weight of the outliers' cross-entropy to the uniform distribution in the loss."""
+    views: str | None = "data/category_views/views.npz"
+    """Views of instances cut out by the pipeline's own segmenters in realistic-camera
+    frames, labelled by the body each matched (``perception.category.views``; ``flowgrasp
+    train-category`` renders the file when it is missing), or None for the training
+    split's true-mask objects only."""
+    view_fraction: float = 0.25
+    """Share of each batch's B objects drawn from the views (with ``views``)."""
+    view_calibration: float = 0.2
+    """Share of the views' frames held apart from training: their views join the
+    validation fit half in the temperature and the OOD thresholds."""
     seed: int = 0
     """Seed of the head's initialisation, the data order, subsamples and augmentation."""
     num_threads: int = 2
@@ -125,6 +141,8 @@ class TrainCategoryConfig:
             "outlier_weight": (0.0, math.inf, True, False),
             "jitter": (0.0, math.inf, True, False),
             "max_dropout": (0.0, 1.0, True, False),
+            "view_fraction": (0.0, 1.0, True, False),
+            "view_calibration": (0.0, 1.0, True, False),
             "shrinkage": (0.0, 1.0, True, False),
             "ood_false_rejection": (0.0, 1.0, False, False),
             "min_confidence": (0.0, 1.0, True, True),
@@ -184,11 +202,26 @@ def run(cfg: TrainCategoryConfig) -> dict:
     rng = np.random.default_rng(cfg.seed)
     torch.manual_seed(cfg.seed)
     augment = Augment(jitter=cfg.jitter, max_dropout=cfg.max_dropout)
+    views = apart = sampler = None
+    view_batch = 0
+    if cfg.views is not None:
+        views = read_category_views(cfg.views)
+        apart = views.held_apart(cfg.view_calibration, cfg.seed)
+        # At least one training-split object a step, so the stream's order is defined.
+        view_batch = min(int(round(cfg.view_fraction * cfg.batch)), cfg.batch - 1)
+        if view_batch:
+            sampler = ViewSampler(
+                views.subset(~apart),
+                categories,
+                num_points=num_points,
+                augment=augment,
+                rng=np.random.default_rng([cfg.seed, 2]),
+            )
     stream = iter(
         ShardStream(
             [train_split],
             categories=categories,
-            batch_size=cfg.batch,
+            batch_size=cfg.batch - view_batch,
             num_points=num_points,
             augment=augment,
             rng=rng,
@@ -211,9 +244,11 @@ def run(cfg: TrainCategoryConfig) -> dict:
         batch = next(stream)
         for group in optimizer.param_groups:
             group["lr"] = cfg.lr * 0.5 * (1.0 + math.cos(math.pi * step / cfg.steps))
-        loss = torch.nn.functional.cross_entropy(
-            head(_features(model, batch.points_cam)), batch.category
-        )
+        points, labels = batch.points_cam, batch.category
+        if sampler is not None:
+            view_points, view_labels = sampler.sample(view_batch)
+            points, labels = torch.cat([points, view_points]), torch.cat([labels, view_labels])
+        loss = torch.nn.functional.cross_entropy(head(_features(model, points)), labels)
         if outliers is not None:
             pick = outliers[outlier_rng.integers(len(outliers), size=cfg.outlier_batch)]
             points = _subsample(pick, num_points, augment, outlier_rng)
@@ -236,15 +271,26 @@ def run(cfg: TrainCategoryConfig) -> dict:
         num_points=num_points,
         rng=rng,
     )
+    points, labels = everything.points_cam, everything.category
+    if views is not None:
+        # The training views too, so the class Gaussians know the segmenters' cut-outs.
+        mine = views.subset(~apart)
+        picked = _subsample(mine.points_cam, num_points, None, rng)
+        points = torch.cat([points, torch.from_numpy(picked)])
+        labels = torch.cat([labels, torch.from_numpy(mine.labels(categories))])
     with torch.no_grad():
-        embedding = head.embed(_features(model, everything.points_cam))
-    head.fit_gaussians(embedding, everything.category, shrinkage=cfg.shrinkage, seed=cfg.seed)
-    del everything, embedding
+        embedding = head.embed(_features(model, points))
+    head.fit_gaussians(embedding, labels, shrinkage=cfg.shrinkage, seed=cfg.seed)
+    del everything, embedding, points
 
     fit = read_objects(cfg.val_dir, half="fit")
     # The estimator's subsampling: num_points of each object's points, without replacement.
     picks = [p[rng.permutation(len(p))[:num_points]] for p in fit.points_cam]
     labels = torch.tensor([categories.index(fit.categories[c]) for c in fit.category])
+    if views is not None and apart.any():
+        held = views.subset(apart)
+        picks += list(_subsample(held.points_cam, num_points, None, rng))
+        labels = torch.cat([labels, torch.from_numpy(held.labels(categories))])
     with torch.no_grad():
         feature = _features(model, torch.from_numpy(np.stack(picks)))
         logits, (scores, nearest) = head(feature), head.ood_scores(head.embed(feature))
@@ -265,6 +311,11 @@ def run(cfg: TrainCategoryConfig) -> dict:
         "categories": list(categories),
         "fit_objects": len(labels),
         "outlier_views": 0 if outliers is None else len(outliers),
+        "category_views": {
+            "trained": 0 if views is None else int((~apart).sum()),
+            "calibration": 0 if views is None else int(apart.sum()),
+            "per_batch": view_batch,
+        },
         "train_s": round(train_s, 1),
         "calibration": asdict(head.calibration),
     }

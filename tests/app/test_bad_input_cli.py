@@ -1248,6 +1248,13 @@ TRAIN_CATEGORY = _prefixed(
             "no manifest.json in split directory",
             _c("train-category --train-dir {tmp}/none"),
         ),
+        Cell(
+            "views-not-views",
+            "a --views file that holds something else (refused before any rendering)",
+            ONE_LINE,
+            "not a category-view file",
+            _c("train-category --train-dir {split} --views {tmp}/v.npz", {"v.npz": "not views"}),
+        ),
     ],
 )
 

@@ -236,6 +236,7 @@ def test_training_is_seeded_calibrates_and_evaluates(tmp_path, synthetic_splits,
         stats_batches=2,
         hidden=(16,),
         outliers=None,
+        views=None,
         num_threads=1,
         progress=False,
     )
@@ -277,7 +278,8 @@ def test_outlier_exposure_lowers_the_confidence_on_outliers_only(
         save_checkpoint(ckpt, model=tiny_estimator.model, meta=tiny_estimator.meta)
         cfg = TrainCategoryConfig(
             checkpoint=str(ckpt), train_dir=str(train), val_dir=str(val), steps=60, batch=32,
-            stats_batches=2, hidden=(16,), outliers=path, outlier_weight=1.0, num_threads=1,
+            stats_batches=2, hidden=(16,), outliers=path, outlier_weight=1.0, views=None,
+            num_threads=1,
             progress=False,
         )  # fmt: skip
         summary = run(cfg)
