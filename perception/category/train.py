@@ -111,11 +111,12 @@ class TrainCategoryConfig:
     """Outlier views per step (with ``outliers``)."""
     outlier_weight: float = 0.25
     """Weight of the outliers' cross-entropy to the uniform distribution in the loss."""
-    views: str | None = "data/category_views/views.npz"
+    views: str | None = None
     """Views of instances cut out by the pipeline's own segmenters in realistic-camera
     frames, labelled by the body each matched (``perception.category.views``; ``flowgrasp
-    train-category`` renders the file when it is missing), or None for the training
-    split's true-mask objects only."""
+    train-category`` renders the file when it is missing, e.g.
+    ``data/category_views/views.npz``), or None (the default, the shipped head's recipe)
+    for the training split's true-mask objects only."""
     view_fraction: float = 0.25
     """Share of each batch's B objects drawn from the views (with ``views``)."""
     view_calibration: float = 0.2
