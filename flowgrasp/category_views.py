@@ -61,8 +61,8 @@ assert VIEW_SEED0 + 100_000 < HELDOUT_FIRST_SEED
 class CategoryViewsConfig:
     """What ``render_category_views`` renders."""
 
-    frames: int = 500
-    """Frames (scenes) to render."""
+    frames: int = 400
+    """Frames (scenes) to render (400: about 5,000 views, 7 min on one core)."""
     seed0: int = VIEW_SEED0
     """Frame k is the scene of episode seed ``seed0 + k`` (development seeds only)."""
     segmenters: tuple[Grouping, ...] = ("creases", "votes", "boundary")

@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from conftest import CATEGORIES, make_objects
 
 from perception.category.head import category_head_paths
 from perception.category.train import TrainCategoryConfig, run
@@ -14,11 +13,13 @@ from perception.category.views import CategoryViews, ViewSampler, read_category_
 from perception.checkpoint import save_checkpoint
 from perception.training.data import Augment
 
-# Stored in another order than the model's, so the labels must be mapped.
+CATEGORIES = ("can", "box", "mug")
+"""The synthetic splits' categories (``tests/perception/conftest.py``), the model's order."""
 STORED = ("mug", "can", "box")
+"""The views' own order, so the labels must be mapped."""
 
 
-def _views(num: int = 48, seed: int = 5) -> CategoryViews:
+def _views(make_objects, num: int = 48, seed: int = 5) -> CategoryViews:
     """``num`` synthetic views, 4 a frame: objects whose top tenth (a cut-off rim, as a
     segmenter's mask can leave) is gone."""
     objects = make_objects(num, seed)
@@ -41,8 +42,8 @@ def _views(num: int = 48, seed: int = 5) -> CategoryViews:
     )
 
 
-def test_views_round_trip_and_map_their_labels(tmp_path):
-    views = _views()
+def test_views_round_trip_and_map_their_labels(tmp_path, synthetic_objects):
+    views = _views(synthetic_objects)
     read = read_category_views(views.write(tmp_path / "v.npz"))
     np.testing.assert_array_equal(read.points_cam, views.points_cam)
     assert read.categories == STORED and read.settings == {"synthetic": True}
@@ -52,8 +53,8 @@ def test_views_round_trip_and_map_their_labels(tmp_path):
         read.labels(("can", "box"))
 
 
-def test_held_apart_views_are_whole_frames_and_seeded():
-    views = _views()
+def test_held_apart_views_are_whole_frames_and_seeded(synthetic_objects):
+    views = _views(synthetic_objects)
     apart = views.held_apart(0.25, seed=0)
     assert np.array_equal(apart, views.held_apart(0.25, seed=0))
     assert not np.array_equal(apart, views.held_apart(0.25, seed=1))
@@ -63,8 +64,8 @@ def test_held_apart_views_are_whole_frames_and_seeded():
     assert views.subset(apart).points_cam.shape == (12, 1024, 3)
 
 
-def test_the_sampler_is_seeded_and_labels_what_it_draws():
-    views = _views()
+def test_the_sampler_is_seeded_and_labels_what_it_draws(synthetic_objects):
+    views = _views(synthetic_objects)
 
     def draw(seed: int):
         rng = np.random.default_rng(seed)
@@ -88,9 +89,9 @@ def test_the_sampler_is_seeded_and_labels_what_it_draws():
         ("names", r"category indices must lie in \[0, 3\)"),
     ],
 )
-def test_a_bad_views_file_is_one_clear_error_line(tmp_path, arrays, message):
+def test_a_bad_views_file_is_one_clear_error_line(tmp_path, synthetic_objects, arrays, message):
     path = tmp_path / "bad.npz"
-    good = dict(np.load(_views().write(tmp_path / "good.npz")))
+    good = dict(np.load(_views(synthetic_objects).write(tmp_path / "good.npz")))
     if arrays == "points_cam":
         good["points_cam"] = good["points_cam"][:, 0]
     elif arrays == "category":
@@ -112,10 +113,11 @@ def test_a_bad_views_file_is_one_clear_error_line(tmp_path, arrays, message):
 
 
 def test_training_with_views_mixed_in_changes_the_head_and_is_seeded(
-    tmp_path, synthetic_splits, tiny_estimator
+    tmp_path, synthetic_splits, tiny_estimator, synthetic_objects
 ):
     train, val = synthetic_splits
-    views = str(_views().write(tmp_path / "views.npz"))
+    assert tiny_estimator.categories == CATEGORIES
+    views = str(_views(synthetic_objects).write(tmp_path / "views.npz"))
     heads, summaries = {}, {}
     for name, path in (("plain", None), ("views", views), ("again", views)):
         ckpt = tmp_path / name
