@@ -16,8 +16,9 @@ head to be asked (``perception.frame.MIN_POINTS``); it is labelled with that bod
 category. Instances that match no body (a merge of two, a fragment, a piece of table) are
 left out, as the evaluation leaves them out of the category accuracy.
 
-Frames are of development seeds from :data:`VIEW_SEED0` on (their own stream: no
-evaluation, tuning or test draws them), the scene kinds mixed as :data:`KINDS` says.
+Frames are of development seeds from :data:`VIEW_SEED0` on (never a held-out seed; the
+development evaluations of the head use seeds from 800,000), the scene kinds mixed as
+:data:`KINDS` says.
 """
 
 from __future__ import annotations
