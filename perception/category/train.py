@@ -29,24 +29,23 @@ so the head also learns the masks it is given at run time; the views of a seeded
 The outlier views are read from ``outliers``, an ``.npz`` with ``points_cam`` (N, P, 3) metres,
 and the segmented views from ``views``; ``flowgrasp train-category``
 (``flowgrasp.train_category``) renders either first when it is missing (perception renders
-nothing). With the outliers, 3000 steps, and before the views were added: on the
-development renders of ``flowgrasp eval-category --stream dev`` the head rejected 72 % of
-the six unknown families' shapes (46 % without outliers, 1200 steps) while naming 87.5 %
-of the validation objects right (87.1 %) and rejecting 3.8 % of the rendered known ones
-(4.2 %); 1200 steps with outliers cost 3 points of known accuracy. The shipped head adds
-the views (the defaults: 5,069 views of 400 frames, a quarter of each batch, a fifth of
-the frames held apart): on development frames (``flowgrasp eval-perception --seed 800000
---frames 40 --camera realistic --segmenter creases``, paired over the same objects) its
-category accuracy went from 53.0 to 60.3 % on pile (+7.3 [+1.3, +13.2]), 75.8 to 82.4 % on
-packed (+6.7 [+3.0, +11.0]) and 85.6 to 87.2 % on clutter (+1.7 [-1.7, +5.0]); half of each
-batch did worse on all three (57.6, 80.0, 86.1). ``eval-category --stream dev`` on
-regenerated splits, without and with the views: validation report half 84.5 / 85.3 %
-right, unknown families rejected 71.5 / 76.5 % on average (torus 32 / 44, blob 80 / 82,
-toy 81 / 90, cone 75 / 65, bracket 76 / 91, pyramid 85 / 87), rendered known objects 2.9 /
-4.2 % rejected. About 11 minutes on two shared CPU cores for the default split and
-settings (the frozen encoder's passes dominate; a first render of the outliers adds about
-3 minutes, of the views about 7); same seed, thread count, outlier and view files, same
-head.
+nothing). The shipped head is trained with the outliers, without the views, 3000 steps: on
+the development renders of ``flowgrasp eval-category --stream dev`` it rejected 72 % of the
+six unknown families' shapes (46 % without outliers, 1200 steps) while naming 87.5 % of the
+validation objects right (87.1 %) and rejecting 3.8 % of the rendered known ones (4.2 %);
+1200 steps with outliers cost 3 points of known accuracy. With the views
+(``views=data/category_views/views.npz``: 5,069 views of 400 frames, a quarter of each
+batch, a fifth of the frames held apart): on development frames (``flowgrasp
+eval-perception --seed 800000 --frames 40 --camera realistic --segmenter creases``, paired
+over the same objects) category accuracy went from 53.0 to 60.3 % on pile (+7.3 [+1.3,
++13.2]), 75.8 to 82.4 % on packed (+6.7 [+3.0, +11.0]) and 85.6 to 87.2 % on clutter (+1.7
+[-1.7, +5.0]); half of each batch did worse on all three (57.6, 80.0, 86.1). It is not
+shipped: it rejects twice as many rendered known objects (``eval-category``: 2.9 -> 5.4 %)
+and loses a can being pushed by the arm in 4 of 8 frames where the shipped head loses none
+(``tests/app/test_pushed_sequence.py``). About 4 minutes on two CPU cores for the default
+split and settings (the frozen encoder's passes dominate; a first render of the outliers
+adds about 3 minutes, of the views about 7); same seed, thread count, outlier and view
+files, same head.
 """
 
 from __future__ import annotations
@@ -122,11 +121,12 @@ class TrainCategoryConfig:
     """Outlier views per step (with ``outliers``)."""
     outlier_weight: float = 0.25
     """Weight of the outliers' cross-entropy to the uniform distribution in the loss."""
-    views: str | None = "data/category_views/views.npz"
+    views: str | None = None
     """Views of instances cut out by the pipeline's own segmenters in realistic-camera
     frames, labelled by the body each matched (``perception.category.views``; ``flowgrasp
-    train-category`` renders the file when it is missing), or None for the training
-    split's true-mask objects only."""
+    train-category`` renders the file when it is missing, e.g.
+    ``data/category_views/views.npz``), or None (the default, the shipped head's recipe)
+    for the training split's true-mask objects only."""
     view_fraction: float = 0.25
     """Share of each batch's B objects drawn from the views (with ``views``)."""
     view_calibration: float = 0.2

@@ -20,9 +20,9 @@ from flowgrasp.pipeline import DEFAULT_CHECKPOINT
 from perception.category.head import UNKNOWN, category_head_paths, checkpoint_sha256
 from perception.estimator import PoseEstimator
 
-# Families the shipped head rejects most of the time, 82-91% of the development renders of
-# `flowgrasp eval-category --stream dev` (it gives every family's rate; tori, 44%, taken
-# for bowls and boxes, are the hard ones, and cones, 65%, for bottles).
+# Families the shipped head rejects most of the time, 78-84% of the development renders of
+# `flowgrasp eval-category --stream dev` (it gives every family's rate; tori, 36%, taken
+# for bowls and boxes, are the hard ones, and cones, 74%, for bottles).
 REJECTED_FAMILIES = ("blob", "toy", "bracket", "pyramid")
 
 
